@@ -300,7 +300,11 @@ impl Volume {
             });
         }
         let bpv = self.voxel.bytes_per_voxel();
-        let Dims { x: nx, y: ny, z: nz } = self.dims;
+        let Dims {
+            x: nx,
+            y: ny,
+            z: nz,
+        } = self.dims;
         let (width, height) = match axis {
             Axis::X => (ny, nz),
             Axis::Y => (nx, nz),
@@ -338,7 +342,11 @@ impl Volume {
     /// (`index = (x * ny + y) * nz + z`), components as in memory.
     pub fn to_x_slowest(&self) -> Vec<u8> {
         let bpv = self.voxel.bytes_per_voxel();
-        let Dims { x: nx, y: ny, z: nz } = self.dims;
+        let Dims {
+            x: nx,
+            y: ny,
+            z: nz,
+        } = self.dims;
         let mut out = vec![0u8; self.data.len()];
         for z in 0..nz {
             for y in 0..ny {
@@ -368,7 +376,11 @@ impl Volume {
             });
         }
         let bpv = voxel.bytes_per_voxel();
-        let Dims { x: nx, y: ny, z: nz } = dims;
+        let Dims {
+            x: nx,
+            y: ny,
+            z: nz,
+        } = dims;
         let mut out = vec![0u8; expected];
         for x in 0..nx {
             for y in 0..ny {
@@ -457,7 +469,11 @@ impl Volume {
         let mut out = Vec::with_capacity(self.data.len() / self.voxel.component_bytes());
         self.voxel.for_each_component(&self.data, |v| {
             let t = ((v - lo) * scale).round();
-            out.push(if t.is_nan() { 0 } else { t.clamp(0.0, 255.0) as u8 });
+            out.push(if t.is_nan() {
+                0
+            } else {
+                t.clamp(0.0, 255.0) as u8
+            });
         });
         let target = match self.voxel.components() {
             1 => VoxelType::U8,
@@ -499,7 +515,14 @@ mod tests {
     #[test]
     fn length_is_checked() {
         let err = Volume::new(Dims::new(2, 2, 2), VoxelType::I16, vec![0; 15]).unwrap_err();
-        assert!(matches!(err, VolumeError::DataLength { expected: 16, got: 15, .. }));
+        assert!(matches!(
+            err,
+            VolumeError::DataLength {
+                expected: 16,
+                got: 15,
+                ..
+            }
+        ));
         assert!(matches!(
             Volume::zeros(Dims::new(0, 2, 2), VoxelType::U8),
             Err(VolumeError::ZeroDimension(_))

@@ -209,15 +209,25 @@ mod tests {
         let b: Box3 = "1,2,3,4,5,6".parse().unwrap();
         assert_eq!(b.dims(), Dims::new(3, 3, 3));
         assert_eq!(b.to_string(), "1,2,3,4,5,6");
-        assert!(matches!("1,2,3".parse::<Box3>(), Err(RoiError::Malformed(_))));
-        assert!(matches!("1,2,3,4,5,-6".parse::<Box3>(), Err(RoiError::Malformed(_))));
+        assert!(matches!(
+            "1,2,3".parse::<Box3>(),
+            Err(RoiError::Malformed(_))
+        ));
+        assert!(matches!(
+            "1,2,3,4,5,-6".parse::<Box3>(),
+            Err(RoiError::Malformed(_))
+        ));
         assert!(matches!(
             "4,2,3,1,5,6".parse::<Box3>(),
             Err(RoiError::Empty { axis: Axis::X, .. })
         ));
         assert!(matches!(
             b.check_within(Dims::new(10, 10, 5)),
-            Err(RoiError::OutOfRange { axis: Axis::Z, end: 6, extent: 5 })
+            Err(RoiError::OutOfRange {
+                axis: Axis::Z,
+                end: 6,
+                extent: 5
+            })
         ));
     }
 

@@ -150,7 +150,9 @@ impl FromStr for VoxelType {
             .into_iter()
             .find(|t| t.name().eq_ignore_ascii_case(s))
             .ok_or_else(|| {
-                format!("unknown voxel type {s:?}: expected one of u8, i16, u16, f32, rgba8, rgbab64")
+                format!(
+                    "unknown voxel type {s:?}: expected one of u8, i16, u16, f32, rgba8, rgbab64"
+                )
             })
     }
 }
