@@ -250,9 +250,35 @@ fn gz_error(e: std::io::Error) -> FormatError {
 ///
 /// # Errors
 /// As [`parse_header`], plus I/O errors.
+///
+/// The voxel data is checked to be present: by the file length for `.nii`,
+/// by streaming through the decompressed data (without keeping it) for
+/// `.nii.gz`.
 pub fn probe(path: &Path) -> Result<NiftiHeader> {
-    let (mut r, _) = open_reader(path)?;
-    read_header_from(&mut r)
+    let (mut r, file_len) = open_reader(path)?;
+    let h = read_header_from(&mut r)?;
+    let need = h
+        .data_len()
+        .and_then(|n| n.checked_add(h.vox_offset))
+        .ok_or_else(|| invalid(format!("dimensions {} overflow", h.dims)))?;
+    let have = match file_len {
+        Some(len) => len,
+        None => {
+            HEADER_LEN as u64
+                + std::io::copy(
+                    &mut (&mut r).take(need - HEADER_LEN as u64),
+                    &mut std::io::sink(),
+                )
+                .map_err(gz_error)?
+        }
+    };
+    if have < need {
+        return Err(invalid(format!(
+            "truncated NIfTI file: {} voxels of {} need {need} bytes with the header, found {have}",
+            h.dims, h.voxel
+        )));
+    }
+    Ok(h)
 }
 
 /// Reads a `.nii` or `.nii.gz` volume.

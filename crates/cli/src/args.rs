@@ -1,0 +1,159 @@
+//! Command-line flags. Names are an interface: later tools and checks rely
+//! on them, so they change only with care.
+
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+use volstream_format::{Endian, RawSpec};
+use volstream_volume::{Axis, Box3, Dims, VoxelType};
+
+/// volstream: progressive, lossless viewing of large biomedical volumes.
+#[derive(Parser, Debug)]
+#[command(name = "volstream", version, about, max_term_width = 100)]
+pub struct Cli {
+    /// The command.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Describe a volume file (or a store) from its header.
+    Info {
+        /// The file.
+        file: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        raw: RawArgs,
+    },
+    /// Convert between formats; the output format follows OUT's extension
+    /// (.vols .volb .volc .nii .nii.gz .raw).
+    Convert {
+        /// Input file.
+        input: PathBuf,
+        /// Output file.
+        output: PathBuf,
+        /// Write VOL V2 with N^3 chunks.
+        #[arg(long, value_name = "N")]
+        chunk: Option<usize>,
+        /// Rescale linearly from LO..HI to 0..255 (u8).
+        #[arg(long, value_name = "LO,HI", value_parser = parse_window)]
+        window: Option<(f64, f64)>,
+        #[command(flatten)]
+        raw: RawArgs,
+    },
+    /// Write the cross-section perpendicular to an axis as PNG.
+    Slice {
+        /// The volume.
+        file: PathBuf,
+        /// x, y or z.
+        #[arg(long, value_parser = parse_axis)]
+        axis: Axis,
+        /// Index along the axis.
+        #[arg(long)]
+        index: usize,
+        /// Output PNG.
+        #[arg(short = 'o', long = "output", value_name = "OUT.png")]
+        output: PathBuf,
+        /// Map LO..HI to 8-bit grey instead of writing the stored values.
+        #[arg(long, value_name = "LO,HI", value_parser = parse_window)]
+        window: Option<(f64, f64)>,
+        #[command(flatten)]
+        raw: RawArgs,
+    },
+    /// Cut the sub-volume inside a half-open box [X0,X1) x [Y0,Y1) x [Z0,Z1).
+    Extract {
+        /// The volume.
+        file: PathBuf,
+        /// The box in voxel indices.
+        #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", value_parser = parse_roi)]
+        roi: Box3,
+        /// Output file; format by extension as for convert.
+        #[arg(short = 'o', long = "output", value_name = "OUT")]
+        output: PathBuf,
+        /// Write VOL V2 with N^3 chunks.
+        #[arg(long, value_name = "N")]
+        chunk: Option<usize>,
+        /// Rescale linearly from LO..HI to 0..255 (u8).
+        #[arg(long, value_name = "LO,HI", value_parser = parse_window)]
+        window: Option<(f64, f64)>,
+        #[command(flatten)]
+        raw: RawArgs,
+    },
+}
+
+/// The layout of a headerless raw input.
+#[derive(Args, Debug, Clone)]
+pub struct RawArgs {
+    /// Raw input: dimensions.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_dims)]
+    pub dims: Option<Dims>,
+    /// Raw input: voxel type (u8, i16, u16, f32, rgba8, rgbab64).
+    #[arg(long = "type", value_name = "T")]
+    pub voxel: Option<VoxelType>,
+    /// Raw input: byte order.
+    #[arg(long, value_name = "little|big", value_parser = parse_endian)]
+    pub endian: Option<Endian>,
+    /// Raw input: bytes to skip.
+    #[arg(long, value_name = "N")]
+    pub offset: Option<u64>,
+}
+
+impl RawArgs {
+    /// The raw spec when `--dims` and `--type` are given.
+    pub fn spec(&self) -> Result<Option<RawSpec>, String> {
+        match (self.dims, self.voxel) {
+            (Some(dims), Some(voxel)) => Ok(Some(RawSpec {
+                dims,
+                voxel,
+                endian: self.endian.unwrap_or_default(),
+                offset: self.offset.unwrap_or(0),
+            })),
+            (None, None) if self.endian.is_none() && self.offset.is_none() => Ok(None),
+            _ => Err("a raw input needs both --dims X,Y,Z and --type T".into()),
+        }
+    }
+}
+
+fn parse_axis(s: &str) -> Result<Axis, String> {
+    s.parse()
+}
+
+fn parse_endian(s: &str) -> Result<Endian, String> {
+    s.parse()
+}
+
+fn parse_roi(s: &str) -> Result<Box3, String> {
+    s.parse()
+        .map_err(|e: volstream_volume::RoiError| e.to_string())
+}
+
+fn parse_dims(s: &str) -> Result<Dims, String> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|p| p.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("dimensions {s:?} are malformed: expected X,Y,Z"))?;
+    match v.as_slice() {
+        [x, y, z] if *x > 0 && *y > 0 && *z > 0 => Ok(Dims::new(*x, *y, *z)),
+        [_, _, _] => Err(format!("dimensions {s:?} must each be at least 1")),
+        _ => Err(format!("dimensions {s:?} are malformed: expected X,Y,Z")),
+    }
+}
+
+/// Parses `LO,HI` with LO < HI.
+pub fn parse_window(s: &str) -> Result<(f64, f64), String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    let bad = || format!("window {s:?} is malformed: expected LO,HI with LO < HI");
+    let [lo, hi] = parts.as_slice() else {
+        return Err(bad());
+    };
+    let lo: f64 = lo.trim().parse().map_err(|_| bad())?;
+    let hi: f64 = hi.trim().parse().map_err(|_| bad())?;
+    if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+        return Err(bad());
+    }
+    Ok((lo, hi))
+}

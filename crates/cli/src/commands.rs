@@ -1,0 +1,219 @@
+//! The subcommands.
+
+use crate::args::{Cli, Command, RawArgs};
+use crate::failure::{Failure, WithPath};
+use serde_json::json;
+use std::path::Path;
+use std::time::Duration;
+use volstream_format::{self as format, FileInfo, OutputFormat, RawSpec};
+use volstream_volume::{Axis, Box3, Volume, VoxelSource, VoxelType};
+
+/// Runs one command.
+pub fn run(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::Info { file, json, raw } => info(&file, json, &raw),
+        Command::Convert {
+            input,
+            output,
+            chunk,
+            window,
+            raw,
+        } => {
+            let spec = raw_spec(&raw)?;
+            let progress = Spinner::start(format!("reading {}", input.display()));
+            let vol = format::read_path_with(&input, spec.as_ref()).at(&input)?;
+            progress.set(format!("writing {}", output.display()));
+            let vol = prepare_for_output(vol, &input, &output, window)?;
+            format::write_path(&vol, &output, chunk).at(&output)?;
+            Ok(())
+        }
+        Command::Slice {
+            file,
+            axis,
+            index,
+            output,
+            window,
+            raw,
+        } => slice(&file, axis, index, &output, window, &raw),
+        Command::Extract {
+            file,
+            roi,
+            output,
+            chunk,
+            window,
+            raw,
+        } => {
+            let spec = raw_spec(&raw)?;
+            let source = format::open_source(&file, spec.as_ref()).at(&file)?;
+            roi.check_within(source.dims())
+                .map_err(|e| Failure::usage(format!("{}: {e}", file.display())))?;
+            let vol = read_box(source.as_ref(), &roi, &file)?;
+            let vol = prepare_for_output(vol, &file, &output, window)?;
+            format::write_path(&vol, &output, chunk).at(&output)?;
+            Ok(())
+        }
+    }
+}
+
+fn raw_spec(raw: &RawArgs) -> Result<Option<RawSpec>, Failure> {
+    raw.spec().map_err(Failure::usage)
+}
+
+fn read_box(source: &(dyn VoxelSource + Send), roi: &Box3, path: &Path) -> Result<Volume, Failure> {
+    let vol = source
+        .read_box(roi)
+        .map_err(|e| Failure::usage(format!("{}: {e}", path.display())))?;
+    Ok(vol.with_spacing(source.spacing()))
+}
+
+/// Applies `--window`, or the exact narrowing to u8 that VOLS needs, and
+/// refuses a conversion that would lose information.
+fn prepare_for_output(
+    vol: Volume,
+    input: &Path,
+    output: &Path,
+    window: Option<(f64, f64)>,
+) -> Result<Volume, Failure> {
+    let target = OutputFormat::for_path(output).at(output)?;
+    let vol = match window {
+        Some((lo, hi)) => vol
+            .window_to_u8(lo, hi)
+            .map_err(|e| Failure::usage(format!("{}: {e}", input.display())))?,
+        None => vol,
+    };
+    if target.holds(vol.voxel()) {
+        return Ok(vol);
+    }
+    if let OutputFormat::Vol(flavor) = target {
+        let want = flavor.voxel();
+        if want == VoxelType::U8 && vol.voxel().components() == 1 && vol.fits_exactly(VoxelType::U8)
+        {
+            if let Some(v) = vol.convert_exact(VoxelType::U8) {
+                return Ok(v);
+            }
+        }
+        let (lo, hi) = vol.value_range();
+        let hint = if want == VoxelType::U8 && vol.voxel().components() == 1 {
+            "; add --window LO,HI to rescale linearly to 0..255"
+        } else {
+            ""
+        };
+        return Err(Failure::usage(format!(
+            "{}: {} voxels (values {lo}..{hi}) do not fit {} ({} voxels) without loss{hint}",
+            input.display(),
+            vol.voxel(),
+            output.display(),
+            want
+        )));
+    }
+    Ok(vol)
+}
+
+fn slice(
+    file: &Path,
+    axis: Axis,
+    index: usize,
+    output: &Path,
+    window: Option<(f64, f64)>,
+    raw: &RawArgs,
+) -> Result<(), Failure> {
+    let spec = raw_spec(raw)?;
+    let source = format::open_source(file, spec.as_ref()).at(file)?;
+    let dims = source.dims();
+    let extent = dims.get(axis);
+    if index >= extent {
+        return Err(Failure::usage(format!(
+            "{}: slice index {index} along {axis} is out of range: the extent is {extent}",
+            file.display()
+        )));
+    }
+    let mut plane = dims.full_box();
+    plane.min[axis.index()] = index;
+    plane.max[axis.index()] = index + 1;
+    let mut vol = read_box(source.as_ref(), &plane, file)?;
+    if let Some((lo, hi)) = window {
+        vol = vol
+            .window_to_u8(lo, hi)
+            .map_err(|e| Failure::usage(format!("{}: {e}", file.display())))?;
+    }
+    let image = vol
+        .slice(axis, 0)
+        .map_err(|e| Failure::usage(format!("{}: {e}", file.display())))?;
+    format::png_out::write(&image, vol.value_range(), output).at(output)
+}
+
+fn info(file: &Path, as_json: bool, raw: &RawArgs) -> Result<(), Failure> {
+    let spec = raw_spec(raw)?;
+    let info = format::probe_path(file, spec.as_ref()).at(file)?;
+    if as_json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&info_json(&info)).map_err(Failure::runtime)?
+        );
+    } else {
+        print_info(file, &info);
+    }
+    Ok(())
+}
+
+fn info_json(i: &FileInfo) -> serde_json::Value {
+    json!({
+        "format": i.format.name(),
+        "variant": i.variant,
+        "flavor": i.flavor.map(|f| f.name()),
+        "dims": i.dims.to_array(),
+        "voxel": i.voxel.name(),
+        "spacing": i.spacing,
+        "origin": i.origin,
+        "chunk": i.chunk,
+        "scaling": i.scaling.map(|(slope, inter)| json!({"slope": slope, "inter": inter})),
+        "file_bytes": i.file_bytes,
+        "voxel_bytes": i.dims.byte_len(i.voxel),
+    })
+}
+
+fn print_info(file: &Path, i: &FileInfo) {
+    let mut kind = i.format.name().to_string();
+    if let (Some(v), Some(f)) = (i.variant, i.flavor) {
+        kind = format!("{kind} {v} ({})", f.name());
+    }
+    let triple = |a: [f64; 3]| format!("{} x {} x {}", a[0], a[1], a[2]);
+    println!("file     {}", file.display());
+    println!("format   {kind}");
+    println!("dims     {} x {} x {}", i.dims.x, i.dims.y, i.dims.z);
+    println!("voxel    {}", i.voxel);
+    println!("spacing  {}", i.spacing.map_or("unknown".into(), triple));
+    if let Some(o) = i.origin {
+        println!("origin   {}", triple(o));
+    }
+    if let Some(c) = i.chunk {
+        println!("chunk    {} x {} x {}", c[0], c[1], c[2]);
+    }
+    if let Some((slope, inter)) = i.scaling {
+        println!("scaling  value = {slope} * stored + {inter} (not applied)");
+    }
+    println!("bytes    {}", i.file_bytes);
+}
+
+/// A spinner on stderr when it is a terminal (indicatif hides it otherwise).
+pub struct Spinner(indicatif::ProgressBar);
+
+impl Spinner {
+    /// Starts a spinner with a message.
+    pub fn start(msg: String) -> Self {
+        let bar = indicatif::ProgressBar::new_spinner();
+        bar.set_message(msg);
+        bar.enable_steady_tick(Duration::from_millis(120));
+        Self(bar)
+    }
+    /// Changes the message.
+    pub fn set(&self, msg: String) {
+        self.0.set_message(msg);
+    }
+}
+
+impl Drop for Spinner {
+    fn drop(&mut self) {
+        self.0.finish_and_clear();
+    }
+}
