@@ -115,8 +115,7 @@ impl Box3 {
     /// # Errors
     /// [`RoiError::Empty`] or [`RoiError::OutOfRange`].
     pub fn check_within(&self, dims: Dims) -> Result<(), RoiError> {
-        let ext = dims.to_array();
-        for a in 0..3 {
+        for (a, &extent) in dims.to_array().iter().enumerate() {
             if self.min[a] >= self.max[a] {
                 return Err(RoiError::Empty {
                     axis: Axis::from_index(a),
@@ -124,11 +123,11 @@ impl Box3 {
                     end: self.max[a],
                 });
             }
-            if self.max[a] > ext[a] {
+            if self.max[a] > extent {
                 return Err(RoiError::OutOfRange {
                     axis: Axis::from_index(a),
                     end: self.max[a],
-                    extent: ext[a],
+                    extent,
                 });
             }
         }

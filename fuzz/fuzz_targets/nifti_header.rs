@@ -1,0 +1,21 @@
+//! Fuzzes the NIfTI-1 header parser and reader; a volume that reads must
+//! round-trip through the writer.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use volstream_format::nifti;
+
+fuzz_target!(|data: &[u8]| {
+    if nifti::parse_header(data).is_err() {
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("volstream-fuzz-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&dir);
+    let path = dir.join("in.nii");
+    std::fs::write(&path, data).unwrap();
+    let Ok((vol, _)) = nifti::read(&path) else { return };
+    let out = dir.join("out.nii");
+    nifti::write(&vol, &out).unwrap();
+    let (back, _) = nifti::read(&out).unwrap();
+    assert_eq!(back.data(), vol.data());
+});
