@@ -82,6 +82,87 @@ pub enum Command {
         #[command(flatten)]
         raw: RawArgs,
     },
+    /// Encode a volume into a store (lossless 3-D Haar, packets by level and brick).
+    Encode {
+        /// Input volume (any format `info` reads).
+        input: PathBuf,
+        /// The store folder to create.
+        #[arg(short = 'o', long = "output", value_name = "STORE")]
+        output: PathBuf,
+        /// Number of levels (default: every axis of the coarse band at most 64).
+        #[arg(long, value_name = "L")]
+        levels: Option<u32>,
+        /// Brick edge B of the detail packets.
+        #[arg(long, value_name = "B", default_value_t = 32)]
+        brick: u32,
+        #[command(flatten)]
+        raw: RawArgs,
+    },
+    /// Decode a store (or a part of it) into a volume file.
+    Decode {
+        /// The store folder.
+        store: PathBuf,
+        /// Output file; format by extension as for convert.
+        #[arg(short = 'o', long = "output", value_name = "OUT")]
+        output: PathBuf,
+        /// Level T: output of ceil(n / 2^T) voxels per axis.
+        #[arg(long, value_name = "T", default_value_t = 0)]
+        level: u32,
+        /// Box in level-0 voxels (divided by 2^T: floor start, ceil end).
+        #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", value_parser = parse_roi)]
+        roi: Option<Box3>,
+        /// Rescale linearly from LO..HI to 0..255 (u8).
+        #[arg(long, value_name = "LO,HI", value_parser = parse_window)]
+        window: Option<(f64, f64)>,
+    },
+    /// Check every CRC and the index of a store; exit 2 on damage.
+    Verify {
+        /// The store folder.
+        store: PathBuf,
+    },
+    /// Serve a repository of volumes over HTTP.
+    Serve {
+        /// The repository folder (subfolders allowed).
+        repo: PathBuf,
+        /// Address to listen on.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        addr: std::net::SocketAddr,
+        /// Folder for encoded stores (default REPO/.volstream-cache).
+        #[arg(long, value_name = "DIR")]
+        cache: Option<PathBuf>,
+        /// Pace every stream to this many bytes per second.
+        #[arg(long, value_name = "BYTES_PER_S")]
+        max_rate: Option<u64>,
+        /// The built web client (default: web/dist when present).
+        #[arg(long, value_name = "DIR")]
+        web: Option<PathBuf>,
+        /// Concurrent streams before answering 503.
+        #[arg(long, value_name = "N", default_value_t = 64)]
+        max_streams: usize,
+        /// Largest sub-volume answer before 413, in bytes.
+        #[arg(long, value_name = "BYTES", default_value_t = 256 << 20)]
+        max_subvolume_bytes: u64,
+    },
+    /// Fetch a dataset (or its ROI) from a server through the progressive stream.
+    Fetch {
+        /// Server URL, e.g. http://127.0.0.1:8080
+        url: String,
+        /// Dataset id.
+        #[arg(long)]
+        dataset: String,
+        /// Box in level-0 voxels (default: the whole volume).
+        #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", value_parser = parse_roi)]
+        roi: Option<Box3>,
+        /// Level T of the ROI.
+        #[arg(long, value_name = "T", default_value_t = 0)]
+        level: u32,
+        /// Whole-volume context level C (> T).
+        #[arg(long, value_name = "C")]
+        context: Option<u32>,
+        /// Output file; format by extension as for convert.
+        #[arg(short = 'o', long = "output", value_name = "OUT")]
+        output: PathBuf,
+    },
 }
 
 /// The layout of a headerless raw input.

@@ -11,7 +11,26 @@ use volstream_volume::{Axis, Box3, Volume, VoxelSource, VoxelType};
 /// Runs one command.
 pub fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
-        Command::Info { file, json, raw } => info(&file, json, &raw),
+        Command::Info { file, json, raw } => {
+            if crate::codec_cmds::is_store(&file) {
+                crate::codec_cmds::info(&file, json)
+            } else {
+                info(&file, json, &raw)
+            }
+        }
+        Command::Encode { input, output, levels, brick, raw } => {
+            crate::codec_cmds::encode(&input, &output, levels, brick, &raw)
+        }
+        Command::Decode { store, output, level, roi, window } => {
+            crate::codec_cmds::decode(&store, &output, level, roi, window)
+        }
+        Command::Verify { store } => crate::codec_cmds::verify(&store),
+        Command::Serve { repo, addr, cache, max_rate, web, max_streams, max_subvolume_bytes } => {
+            crate::net::serve(crate::net::ServeArgs { repo, addr, cache, max_rate, web, max_streams, max_subvolume_bytes })
+        }
+        Command::Fetch { url, dataset, roi, level, context, output } => {
+            crate::net::fetch(&url, &dataset, roi, level, context, &output)
+        }
         Command::Convert {
             input,
             output,
@@ -55,7 +74,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
     }
 }
 
-fn raw_spec(raw: &RawArgs) -> Result<Option<RawSpec>, Failure> {
+pub(crate) fn raw_spec(raw: &RawArgs) -> Result<Option<RawSpec>, Failure> {
     raw.spec().map_err(Failure::usage)
 }
 
@@ -68,7 +87,7 @@ fn read_box(source: &(dyn VoxelSource + Send), roi: &Box3, path: &Path) -> Resul
 
 /// Applies `--window`, or the exact narrowing to u8 that VOLS needs, and
 /// refuses a conversion that would lose information.
-fn prepare_for_output(
+pub(crate) fn prepare_for_output(
     vol: Volume,
     input: &Path,
     output: &Path,
@@ -193,6 +212,34 @@ fn print_info(file: &Path, i: &FileInfo) {
         println!("scaling  value = {slope} * stored + {inter} (not applied)");
     }
     println!("bytes    {}", i.file_bytes);
+}
+
+/// A progress bar on stderr when it is a terminal (hidden otherwise).
+pub struct Progress(indicatif::ProgressBar);
+
+impl Progress {
+    /// A bar with a message; it shows once work has taken a moment.
+    pub fn bar(msg: String) -> Self {
+        let bar = indicatif::ProgressBar::new(0);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {percent:>3}% {elapsed_precise} eta {eta}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        bar.set_message(msg);
+        Self(bar)
+    }
+    /// Sets done and total work.
+    pub fn update(&self, done: u64, total: u64) {
+        self.0.set_length(total);
+        self.0.set_position(done);
+    }
+}
+
+impl Drop for Progress {
+    fn drop(&mut self) {
+        self.0.finish_and_clear();
+    }
 }
 
 /// A spinner on stderr when it is a terminal (indicatif hides it otherwise).

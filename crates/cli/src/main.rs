@@ -4,8 +4,10 @@
 //! or a bad input file. Errors are one line on stderr naming the file.
 
 mod args;
+mod codec_cmds;
 mod commands;
 mod failure;
+mod net;
 
 use clap::Parser;
 use failure::Failure;

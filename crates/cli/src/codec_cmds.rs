@@ -1,0 +1,119 @@
+//! `encode`, `decode`, `verify` and `info STORE`.
+
+use crate::commands::{prepare_for_output, raw_spec, Progress};
+use crate::args::RawArgs;
+use crate::failure::{Failure, WithPath};
+use serde_json::json;
+use std::path::Path;
+use volstream_store::{EncodeOptions, Store};
+use volstream_volume::Box3;
+
+/// True when `path` is a store folder.
+pub fn is_store(path: &Path) -> bool {
+    path.is_dir() && path.join("manifest.json").is_file()
+}
+
+fn store_failure(path: &Path, e: volstream_store::StoreError) -> Failure {
+    let msg = format!("{}: {e}", path.display());
+    if e.is_damage() { Failure::usage(msg) } else { Failure::runtime(msg) }
+}
+
+/// `volstream encode`.
+pub fn encode(input: &Path, output: &Path, levels: Option<u32>, brick: u32, raw: &RawArgs) -> Result<(), Failure> {
+    let spec = raw_spec(raw)?;
+    let source = volstream_format::open_source(input, spec.as_ref()).at(input)?;
+    let options = EncodeOptions { levels, brick, ..EncodeOptions::default() };
+    let bar = Progress::bar(format!("encoding {}", input.display()));
+    let progress = |done: u64, total: u64| bar.update(done, total);
+    let manifest = volstream_store::encode_to_store(source.as_ref(), output, options, &progress).map_err(|e| {
+        let msg = format!("{}: {e}", input.display());
+        if e.is_damage() || e.is_usage() { Failure::usage(msg) } else { Failure::runtime(msg) }
+    })?;
+    drop(bar);
+    eprintln!(
+        "{}: {} levels, {} packets, {} -> {} bytes ({:.2}:1)",
+        output.display(),
+        manifest.levels,
+        manifest.packets.len(),
+        manifest.original_bytes,
+        manifest.compressed_bytes,
+        manifest.original_bytes as f64 / manifest.compressed_bytes.max(1) as f64
+    );
+    Ok(())
+}
+
+/// `volstream decode`.
+pub fn decode(
+    store_path: &Path,
+    output: &Path,
+    level: u32,
+    roi: Option<Box3>,
+    window: Option<(f64, f64)>,
+) -> Result<(), Failure> {
+    let store = Store::open(store_path).map_err(|e| store_failure(store_path, e))?;
+    let m = store.manifest();
+    if level > m.levels {
+        return Err(Failure::usage(format!(
+            "{}: level {level} is beyond the coarsest level {}",
+            store_path.display(),
+            m.levels
+        )));
+    }
+    if let Some(r) = roi {
+        r.check_within(m.dims).map_err(|e| Failure::usage(format!("{}: roi: {e}", store_path.display())))?;
+    }
+    let vol = store.decode(level, roi).map_err(|e| store_failure(store_path, e))?;
+    let vol = prepare_for_output(vol, store_path, output, window)?;
+    volstream_format::write_path(&vol, output, None).at(output)
+}
+
+/// `volstream verify`.
+pub fn verify(store_path: &Path) -> Result<(), Failure> {
+    let store = Store::open(store_path).map_err(|e| store_failure(store_path, e))?;
+    let report = store.verify().map_err(|e| store_failure(store_path, e))?;
+    println!("{}: ok, {} packets, {} bytes checked", store_path.display(), report.packets, report.bytes);
+    Ok(())
+}
+
+/// `volstream info STORE`.
+pub fn info(store_path: &Path, as_json: bool) -> Result<(), Failure> {
+    let store = Store::open(store_path).map_err(|e| store_failure(store_path, e))?;
+    let m = store.manifest();
+    if as_json {
+        let v = json!({
+            "format": "store",
+            "variant": null,
+            "flavor": null,
+            "dims": m.dims.to_array(),
+            "voxel": m.voxel.name(),
+            "spacing": m.spacing,
+            "origin": m.origin,
+            "chunk": null,
+            "levels": m.levels,
+            "brick": m.brick,
+            "codec": m.codec_name,
+            "value_range": m.value_range,
+            "bytes_per_level": m.bytes_per_level,
+            "compressed_bytes": m.compressed_bytes,
+            "original_bytes": m.original_bytes,
+            "packets": m.packets.len(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v).map_err(Failure::runtime)?);
+    } else {
+        println!("store    {}", store_path.display());
+        println!("dims     {} x {} x {}", m.dims.x, m.dims.y, m.dims.z);
+        println!("voxel    {}", m.voxel);
+        println!("levels   {} (brick {}, codec {})", m.levels, m.brick, m.codec_name);
+        println!("packets  {}", m.packets.len());
+        println!(
+            "bytes    {} original, {} compressed ({:.2}:1)",
+            m.original_bytes,
+            m.compressed_bytes,
+            m.original_bytes as f64 / m.compressed_bytes.max(1) as f64
+        );
+        for (k, b) in m.bytes_per_level.iter().enumerate() {
+            println!("level {k:<2} {b} bytes");
+        }
+    }
+    Ok(())
+}

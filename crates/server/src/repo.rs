@@ -1,0 +1,119 @@
+//! The repository: the volumes under REPO, each a dataset with a stable,
+//! URL-safe id derived from its path inside REPO.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// File names volstream serves as volumes.
+const VOLUME_SUFFIXES: [&str; 6] = [".vols", ".volb", ".volc", ".vol", ".nii", ".nii.gz"];
+
+/// One volume found in the repository.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Entry {
+    /// The id: the relative path with `/` as `~`, the volume suffix dropped
+    /// and any other character outside `[A-Za-z0-9._-]` as `_`.
+    pub id: String,
+    /// The relative path, for display.
+    pub name: String,
+    /// The absolute path of the file.
+    pub path: PathBuf,
+}
+
+/// True when `name` ends with a volume suffix.
+pub fn is_volume(name: &str) -> bool {
+    let lower = name.to_ascii_lowercase();
+    VOLUME_SUFFIXES.iter().any(|s| lower.ends_with(s))
+}
+
+/// The id of a relative path.
+pub fn id_for(rel: &Path) -> String {
+    let text = rel.to_string_lossy().replace('\\', "/");
+    let lower = text.to_ascii_lowercase();
+    let stem_len = VOLUME_SUFFIXES
+        .iter()
+        .filter(|s| lower.ends_with(*s))
+        .map(|s| text.len() - s.len())
+        .min()
+        .unwrap_or(text.len());
+    text[..stem_len]
+        .split('/')
+        .map(|seg| {
+            seg.chars()
+                .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') { c } else { '_' })
+                .collect::<String>()
+        })
+        .collect::<Vec<_>>()
+        .join("~")
+}
+
+/// Lists the volumes under `root` (subfolders included; hidden entries and
+/// `skip` left out), sorted by path, with unique ids.
+///
+/// # Errors
+/// When `root` cannot be read.
+pub fn scan(root: &Path, skip: &Path) -> std::io::Result<Vec<Entry>> {
+    let mut files = Vec::new();
+    walk(root, skip, &mut files, 0)?;
+    files.sort();
+    let mut by_id: BTreeMap<String, usize> = BTreeMap::new();
+    let mut out = Vec::new();
+    for path in files {
+        let rel = path.strip_prefix(root).unwrap_or(&path).to_path_buf();
+        let mut id = id_for(&rel);
+        // Two paths with the same id (a/b and a~b) get a numbered suffix, in
+        // path order, so ids stay stable while the folder is unchanged.
+        let n = by_id.entry(id.clone()).or_insert(0);
+        *n += 1;
+        if *n > 1 {
+            id = format!("{id}-{n}");
+        }
+        out.push(Entry { id, name: rel.to_string_lossy().into_owned(), path });
+    }
+    Ok(out)
+}
+
+fn walk(dir: &Path, skip: &Path, out: &mut Vec<PathBuf>, depth: usize) -> std::io::Result<()> {
+    if depth > 16 {
+        return Ok(());
+    }
+    for entry in std::fs::read_dir(dir)? {
+        let entry = entry?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') {
+            continue;
+        }
+        let path = entry.path();
+        if path == skip {
+            continue;
+        }
+        // Symbolic links are not followed: nothing outside REPO is served.
+        let kind = entry.file_type()?;
+        if kind.is_dir() {
+            walk(&path, skip, out, depth + 1)?;
+        } else if kind.is_file() && is_volume(&name) {
+            out.push(path);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_are_url_safe_and_stable() {
+        assert_eq!(id_for(Path::new("ct/chest scan.nii.gz")), "ct~chest_scan");
+        assert_eq!(id_for(Path::new("head.vols")), "head");
+        assert_eq!(id_for(Path::new("a/b/c.d.NII")), "a~b~c.d");
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("a")).unwrap();
+        std::fs::write(dir.path().join("a/b.vols"), b"").unwrap();
+        std::fs::write(dir.path().join("a~b.nii"), b"").unwrap();
+        std::fs::write(dir.path().join(".hidden.nii"), b"").unwrap();
+        std::fs::write(dir.path().join("notes.txt"), b"").unwrap();
+        let e = scan(dir.path(), &dir.path().join(".cache")).unwrap();
+        let ids: Vec<_> = e.iter().map(|e| e.id.as_str()).collect();
+        assert_eq!(ids, ["a~b", "a~b-2"]);
+    }
+}
