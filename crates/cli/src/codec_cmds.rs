@@ -13,9 +13,14 @@ pub fn is_store(path: &Path) -> bool {
     path.is_dir() && path.join("manifest.json").is_file()
 }
 
+/// Damage, a bad request or a bad input is exit 2; I/O failures exit 1.
 fn store_failure(path: &Path, e: volstream_store::StoreError) -> Failure {
+    use volstream_store::StoreError;
     let msg = format!("{}: {e}", path.display());
-    if e.is_damage() { Failure::usage(msg) } else { Failure::runtime(msg) }
+    match &e {
+        StoreError::Io { source, .. } if source.kind() != std::io::ErrorKind::NotFound => Failure::runtime(msg),
+        _ => Failure::usage(msg),
+    }
 }
 
 /// `volstream encode`.
@@ -25,10 +30,8 @@ pub fn encode(input: &Path, output: &Path, levels: Option<u32>, brick: u32, raw:
     let options = EncodeOptions { levels, brick, ..EncodeOptions::default() };
     let bar = Progress::bar(format!("encoding {}", input.display()));
     let progress = |done: u64, total: u64| bar.update(done, total);
-    let manifest = volstream_store::encode_to_store(source.as_ref(), output, options, &progress).map_err(|e| {
-        let msg = format!("{}: {e}", input.display());
-        if e.is_damage() || e.is_usage() { Failure::usage(msg) } else { Failure::runtime(msg) }
-    })?;
+    let manifest = volstream_store::encode_to_store(source.as_ref(), output, &options, &progress)
+        .map_err(|e| store_failure(input, e))?;
     drop(bar);
     eprintln!(
         "{}: {} levels, {} packets, {} -> {} bytes ({:.2}:1)",
@@ -71,6 +74,17 @@ pub fn decode(
 pub fn verify(store_path: &Path) -> Result<(), Failure> {
     let store = Store::open(store_path).map_err(|e| store_failure(store_path, e))?;
     let report = store.verify().map_err(|e| store_failure(store_path, e))?;
+    if let Some(d) = report.first_damaged() {
+        return Err(Failure::usage(format!(
+            "{}: packet {} ({}) at offset {} is damaged: {} ({} damaged packets in all)",
+            store_path.display(),
+            d.index,
+            d.key,
+            d.offset,
+            d.error,
+            report.damaged.len()
+        )));
+    }
     println!("{}: ok, {} packets, {} bytes checked", store_path.display(), report.packets, report.bytes);
     Ok(())
 }

@@ -122,8 +122,8 @@ fn fetch_slices_statuses_and_restart() {
         (None, 0, None),
         (Some("3,5,7,40,33,90"), 0, None),
         (Some("0,0,0,64,64,93"), 1, None),
-        (Some("10,20,30,11,21,31"), 2, None),
-        (Some("16,16,16,48,48,48"), 0, Some("2")),
+        (Some("10,20,30,11,21,31"), 1, None),
+        (Some("16,16,16,48,48,48"), 0, Some("1")),
     ] {
         let out = work.join("fetched.raw");
         let mut args = vec!["fetch", &server.url, "--dataset", "head", "--level", "0", "-o", s(&out)];
@@ -249,7 +249,7 @@ fn disconnect_frees_the_stream_and_concurrency_is_capped() {
     drop(first); // the client goes away mid-stream
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
-        let mut again = raw_get(&addr, "/api/datasets/head/stream?level=3");
+        let mut again = raw_get(&addr, "/api/datasets/head/stream?level=1");
         let line = status_line(&mut again);
         if line.contains("200") {
             break;

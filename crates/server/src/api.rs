@@ -153,7 +153,7 @@ pub async fn packet_file(
         ));
     }
     let s2 = store.clone();
-    let bytes = blocking(move || s2.read_range(start, end - start).map_err(ApiError::internal)).await?;
+    let bytes = blocking(move || read_range(&s2, start, end - start).map_err(ApiError::internal)).await?;
     let mut resp = ([(header::CONTENT_TYPE, "application/octet-stream"), (header::ACCEPT_RANGES, "bytes")], bytes)
         .into_response();
     if range.is_some() {
@@ -164,6 +164,14 @@ pub async fn packet_file(
     }
     immutable_headers(&mut resp, &tag);
     Ok(resp)
+}
+
+fn read_range(store: &Store, start: u64, len: u64) -> std::io::Result<Vec<u8>> {
+    use std::os::unix::fs::FileExt;
+    let file = std::fs::File::open(store.dir().join(volstream_store::PACKETS_FILE))?;
+    let mut buf = vec![0u8; usize::try_from(len).map_err(std::io::Error::other)?];
+    file.read_exact_at(&mut buf, start)?;
+    Ok(buf)
 }
 
 /// Parses a single byte range into `[start, end)`.
@@ -229,7 +237,7 @@ pub async fn stream(State(state): State<AppState>, Path(id): Path<String>, Query
         ApiError::unavailable(format!("too many concurrent streams (limit {}); retry shortly", state.limits.max_streams), 1)
     })?;
     let packets = &store.manifest().packets;
-    let total_bytes = order.iter().map(|&i| packets[i].length).sum();
+    let total_bytes = order.iter().map(|&i| u64::from(packets[i].length)).sum();
     let header = StreamHeader {
         packets: order.iter().map(|&i| i as u32).collect(),
         total_bytes,
@@ -384,6 +392,7 @@ pub async fn subvolume(State(state): State<AppState>, Path(id): Path<String>, Qu
     if format != "raw" && format != "nii" {
         return Err(ApiError::bad_request(format!("format: {format:?} is not raw or nii")));
     }
+    let nii = format == "nii";
     let voxel = store.manifest().voxel;
     let out_dims = roi.at_level(level).dims();
     let bytes = out_dims.byte_len(voxel).map_or(u64::MAX, |n| n as u64);
@@ -398,7 +407,7 @@ pub async fn subvolume(State(state): State<AppState>, Path(id): Path<String>, Qu
     }
     let body = blocking(move || {
         let vol = store.decode(level, Some(roi)).map_err(ApiError::internal)?;
-        if format == "nii" {
+        if nii {
             let mut out = Vec::new();
             volstream_format::nifti::write_to(&vol, &mut out).map_err(ApiError::internal)?;
             Ok(out)
@@ -414,7 +423,7 @@ pub async fn subvolume(State(state): State<AppState>, Path(id): Path<String>, Qu
         h.insert("x-volstream-dims", v);
     }
     h.insert("x-volstream-voxel", HeaderValue::from_static(voxel.name()));
-    let name = if format == "nii" { format!("{id}.nii") } else { format!("{id}.raw") };
+    let name = if nii { format!("{id}.nii") } else { format!("{id}.raw") };
     if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{name}\"")) {
         h.insert(header::CONTENT_DISPOSITION, v);
     }
@@ -429,7 +438,7 @@ pub async fn openapi() -> Response {
 /// `GET /` when no web client is built: a plain page listing the datasets.
 pub async fn index_page(State(state): State<AppState>) -> Html<String> {
     let mut rows = String::new();
-    for id in &state.order {
+    for id in state.order.iter() {
         let j = dataset_json(&state.datasets[id]);
         rows.push_str(&format!(
             "<tr><td><code>{}</code></td><td>{}</td><td>{}</td><td>{}</td></tr>",

@@ -135,7 +135,7 @@ fn ingest_one(d: &Dataset, options: &EncodeOptions) {
                 let p = if total == 0 { 0.0 } else { done as f64 / total as f64 };
                 d.set_status(Status::Ingesting { progress: p });
             };
-            volstream_store::encode_to_store(source.as_ref(), &d.store_dir, options.clone(), &progress)
+            volstream_store::encode_to_store(source.as_ref(), &d.store_dir, options, &progress)
                 .map_err(|e| e.to_string())
         })
         .and_then(|_| Store::open(&d.store_dir).map_err(|e| e.to_string()));

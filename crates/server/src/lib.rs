@@ -208,7 +208,10 @@ pub fn app(state: AppState, web: Option<PathBuf>) -> Router {
         .route("/api/datasets/{id}/slice", get(api::slice))
         .route("/api/datasets/{id}/subvolume", get(api::subvolume))
         .route("/api/openapi.json", get(api::openapi))
-        .layer(tower_http::timeout::TimeoutLayer::new(Duration::from_secs(120)));
+        .layer(tower_http::timeout::TimeoutLayer::with_status_code(
+            axum::http::StatusCode::REQUEST_TIMEOUT,
+            Duration::from_secs(120),
+        ));
     // Streams are long by design: paced, not timed out.
     let streaming = Router::new().route("/api/datasets/{id}/stream", get(api::stream));
     let mut router = bounded.merge(streaming).route("/api", get(api::fallback)).route("/api/{*rest}", get(api::fallback));

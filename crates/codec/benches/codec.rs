@@ -1,0 +1,170 @@
+//! Criterion benchmarks of the codec, in MB/s of original voxel bytes,
+//! with a memcpy of the same buffer as the ceiling.
+//!
+//! `cargo bench -p volstream-codec --bench codec` (real volumes from
+//! `../shared/data` or `$VOLSTREAM_SHARED_DATA`, skipped when missing, and
+//! a synthetic 128³ u16 cube). Everything runs on one thread except
+//! `extract`, which uses rayon over tiles like the library does.
+
+// criterion's macros generate undocumented functions.
+#![allow(missing_docs)]
+
+#[path = "../../store/tests/common/nifti.rs"]
+mod nifti;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use std::hint::black_box;
+use std::sync::Mutex;
+use std::time::Duration;
+use volstream_codec::transform::Pyramid;
+use volstream_codec::{decode_packet, encode, EncodeOptions, Reconstructor};
+use volstream_volume::{Dims, Volume, VoxelType};
+
+fn synthetic() -> Volume {
+    let dims = Dims::new(128, 128, 128);
+    let mut data = Vec::with_capacity(128 * 128 * 128 * 2);
+    let mut s = 0x9e3779b97f4a7c15u64;
+    for z in 0..128usize {
+        for y in 0..128usize {
+            for x in 0..128usize {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                let r = ((x as f64 - 64.0).powi(2)
+                    + (y as f64 - 64.0).powi(2)
+                    + (z as f64 - 64.0).powi(2))
+                .sqrt();
+                let v = if r < 50.0 {
+                    1000.0 + 300.0 * (x as f64 / 9.0).sin()
+                } else {
+                    20.0
+                };
+                data.extend_from_slice(&((v as u64 + s % 24) as u16).to_le_bytes());
+            }
+        }
+    }
+    Volume::new(dims, VoxelType::U16, data).unwrap()
+}
+
+fn inputs() -> Vec<(String, Volume)> {
+    let mut v: Vec<(String, Volume)> = nifti::shared_volumes()
+        .into_iter()
+        .filter_map(|p| {
+            let name = p
+                .file_name()?
+                .to_string_lossy()
+                .split('_')
+                .take(3)
+                .collect::<Vec<_>>()
+                .join("_");
+            nifti::read_nifti(&p).ok().map(|vol| (name, vol))
+        })
+        .collect();
+    v.push(("synthetic_u16_128".into(), synthetic()));
+    v
+}
+
+fn scalar_band(vol: &Volume) -> Vec<i32> {
+    match vol.voxel() {
+        VoxelType::U8 => vol.data().iter().map(|&b| i32::from(b)).collect(),
+        VoxelType::I16 => vol
+            .data()
+            .chunks_exact(2)
+            .map(|c| i32::from(i16::from_le_bytes([c[0], c[1]])))
+            .collect(),
+        _ => vol
+            .data()
+            .chunks_exact(2)
+            .map(|c| i32::from(u16::from_le_bytes([c[0], c[1]])))
+            .collect(),
+    }
+}
+
+fn packets_of(vol: &Volume, zstd_level: i32) -> Vec<Vec<u8>> {
+    let out = Mutex::new(Vec::new());
+    let opts = EncodeOptions {
+        zstd_level,
+        ..EncodeOptions::default()
+    };
+    encode(
+        vol,
+        &opts,
+        &|p| {
+            out.lock().unwrap().push(p.bytes);
+            Ok(())
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    out.into_inner().unwrap()
+}
+
+fn benches(c: &mut Criterion) {
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    for (name, vol) in inputs() {
+        let bytes = vol.data().len() as u64;
+        let n = vol.dims().to_array();
+        let levels = volstream_codec::default_levels(vol.dims());
+        let mut g = c.benchmark_group(name.clone());
+        g.throughput(Throughput::Bytes(bytes));
+        g.sample_size(10);
+        g.warm_up_time(Duration::from_millis(500));
+        g.measurement_time(Duration::from_secs(2));
+
+        g.bench_function("memcpy", |b| {
+            let mut dst = vec![0u8; vol.data().len()];
+            b.iter(|| dst.copy_from_slice(black_box(vol.data())))
+        });
+        let band = scalar_band(&vol);
+        g.bench_function("forward_transform", |b| {
+            b.iter(|| Pyramid::forward(black_box(&band), n, levels))
+        });
+        let pyr = Pyramid::forward(&band, n, levels);
+        g.bench_function("inverse_transform", |b| {
+            b.iter(|| pyr.inverse(black_box(0)))
+        });
+        g.bench_with_input(
+            BenchmarkId::new("packet_encode_1thread", "zstd3"),
+            &vol,
+            |b, vol| b.iter(|| one.install(|| packets_of(vol, 3))),
+        );
+        let packets = packets_of(&vol, volstream_codec::DEFAULT_ZSTD_LEVEL);
+        let compressed: usize = packets.iter().map(Vec::len).sum();
+        println!(
+            "{name}: {} packets, {compressed} bytes, ratio {:.3}",
+            packets.len(),
+            bytes as f64 / compressed as f64
+        );
+        g.bench_function("packet_decode", |b| {
+            b.iter(|| {
+                for p in &packets {
+                    black_box(decode_packet(p).unwrap());
+                }
+            })
+        });
+        g.bench_function("packet_decode_ruzstd", |b| {
+            b.iter(|| {
+                for p in &packets {
+                    let h = volstream_codec::PacketHeader::parse(p).unwrap();
+                    black_box(volstream_codec::packet::decode_payload_pure(&h, p).unwrap());
+                }
+            })
+        });
+        let g0 = volstream_codec::Geometry::new(vol.dims(), vol.voxel(), None, 32).unwrap();
+        let mut rec = Reconstructor::from_geometry(g0, vol.voxel());
+        for p in &packets {
+            rec.push_packet(p).unwrap();
+        }
+        let full = vol.dims().full_box();
+        g.bench_function("extract_level0", |b| {
+            b.iter(|| rec.extract(black_box(&full), 0).unwrap())
+        });
+        g.finish();
+    }
+}
+
+criterion_group!(codec, benches);
+criterion_main!(codec);

@@ -1,0 +1,538 @@
+//! The block-by-block encoder.
+//!
+//! The Haar pyramid is a tree: the level-`k` band of a region aligned to
+//! `B·2^k` voxels depends on that region alone. The encoder walks that tree
+//! depth first:
+//!
+//! * a **leaf** is a level-0 block of `S = B·2^m` voxels per axis (`m =
+//!   min(L, M)`, the largest `M` with `B·2^M <= max_block_edge`, at least
+//!   0). It is read from the [`VoxelSource`], transformed through `m`
+//!   cycles in memory, its detail bricks of levels `1..=m` are packed and
+//!   handed to the sink at once, and it returns its level-`m` low band
+//!   (at most `B³` positions);
+//! * a **node** at level `k > m` gathers the level-`k-1` low bands of its
+//!   (up to) eight children into a `(2B)³` buffer, runs one cycle, emits
+//!   its one detail brick of level `k` and returns its `B³` low band;
+//! * the nodes of level `L` give the coarse band: one packet per node when
+//!   the coarse band is split, else copied into the (at most 64³) coarse
+//!   band and emitted as one packet at the end.
+//!
+//! Rayon runs the leaves of one node (or all leaves when `L = m`) in
+//! parallel; nodes above are sequential and cheap. So at most `W` leaves
+//! are in flight (`W` = rayon threads, and at most 8 when `L > m`), and the
+//! peak memory is about
+//!
+//! `W · (S³ · (bpv + 8c) + Z) + (L - m) · 12 · (2B)³ · c + 64³ · 4c`
+//!
+//! bytes (`bpv` bytes per voxel, `c` components, `Z` one thread's zstd
+//! context and packet buffers), whatever the volume size;
+//! [`memory_bound`] computes it. With the defaults (`B = 32`,
+//! `max_block_edge = 128`, `c = 1`, 16-bit voxels) that is about
+//! `W · 30 MiB + (L - 2) · 3 MiB`.
+
+use crate::geometry::{subband_extent, Geometry, PacketKey, PacketKind};
+use crate::manifest::{Histogram, HistogramSource};
+use crate::packet::encode_packet;
+use crate::transform::{forward_cycle, half_dims};
+use crate::voxels::{histogram_offset, to_planar, Stats};
+use crate::CodecError;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+use volstream_volume::{Box3, SourceError, VoxelSource, VoxelType};
+
+/// Options of an encode.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct EncodeOptions {
+    /// Number of levels `L`; `None` for the default (every axis of the
+    /// coarse band at most 64).
+    pub levels: Option<u32>,
+    /// Brick edge `B` (4 to 256).
+    pub brick: u32,
+    /// zstd level of the packets (1 to 22).
+    pub zstd_level: i32,
+    /// Largest edge, in voxels, of a block read from the source at once
+    /// (at least `B`; rounded down to `B·2^m`).
+    pub max_block_edge: usize,
+}
+
+impl Default for EncodeOptions {
+    fn default() -> Self {
+        EncodeOptions {
+            levels: None,
+            brick: crate::geometry::DEFAULT_BRICK,
+            zstd_level: DEFAULT_ZSTD_LEVEL,
+            max_block_edge: 128,
+        }
+    }
+}
+
+/// The default zstd level of packets.
+pub const DEFAULT_ZSTD_LEVEL: i32 = 19;
+
+/// One packet handed to the sink.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct EncodedPacket {
+    /// Which packet.
+    pub key: PacketKey,
+    /// Its bytes (header, payload, CRC).
+    pub bytes: Vec<u8>,
+}
+
+/// What an encode learned besides the packets.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EncodeSummary {
+    /// The geometry used.
+    pub geometry: Geometry,
+    /// The voxel type.
+    pub voxel: VoxelType,
+    /// The source's spacing.
+    pub spacing: Option<[f64; 3]>,
+    /// Smallest and largest component value.
+    pub value_range: [f64; 2],
+    /// The histogram of the manifest.
+    pub histogram: Histogram,
+    /// Packets emitted (always `geometry.packet_count()`).
+    pub packets: usize,
+    /// Levels done inside each leaf block (`m`).
+    pub leaf_levels: u32,
+    /// Edge of a leaf block in voxels (`S = B·2^m`).
+    pub block_edge: usize,
+}
+
+/// Errors of a sink.
+pub type SinkError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Errors of an encode.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EncodeError {
+    /// Options or geometry rejected.
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    /// The source failed.
+    #[error("reading block {roi} from the source failed: {source}")]
+    Source {
+        /// The block.
+        roi: Box3,
+        /// The source's error.
+        source: SourceError,
+    },
+    /// The source returned something else than asked for.
+    #[error("the source returned a wrong block for {roi}: {detail}")]
+    SourceShape {
+        /// The block.
+        roi: Box3,
+        /// What was wrong.
+        detail: String,
+    },
+    /// The sink refused a packet.
+    #[error("the packet sink failed on the {key}: {source}")]
+    Sink {
+        /// The packet.
+        key: PacketKey,
+        /// The sink's error.
+        source: SinkError,
+    },
+}
+
+/// Levels done inside a leaf block: `min(L, M)`.
+pub fn leaf_levels(geom: &Geometry, max_block_edge: usize) -> u32 {
+    let mut m = 0;
+    while m < geom.levels && (geom.b() << (m + 1)) <= max_block_edge {
+        m += 1;
+    }
+    m
+}
+
+/// The documented peak-memory bound of [`encode`] in bytes, for `threads`
+/// rayon threads (see the module docs). A thread's zstd context and
+/// buffers are counted at 2 MiB for levels up to 3 and 8 MiB above, more
+/// than they use on packets of at most `7·256³` coefficients' planes
+/// (zstd sizes its tables to the input).
+pub fn memory_bound(
+    geom: &Geometry,
+    voxel: VoxelType,
+    opts: &EncodeOptions,
+    threads: usize,
+) -> u64 {
+    let m = leaf_levels(geom, opts.max_block_edge);
+    let s = (geom.b() << m) as u64;
+    let c = geom.components as u64;
+    let b = geom.b() as u64;
+    let w = if geom.levels > m {
+        threads.clamp(1, 8)
+    } else {
+        threads.max(1)
+    } as u64;
+    let brick_bufs = 2 * 7 * b * b * b * 4 * c;
+    let zstd: u64 = if opts.zstd_level <= 3 {
+        2 << 20
+    } else {
+        8 << 20
+    };
+    let leaf = s * s * s * (voxel.bytes_per_voxel() as u64 + 8 * c) + brick_bufs + zstd;
+    let nodes = u64::from(geom.levels - m) * 12 * (2 * b).pow(3) * c;
+    let coarse = (crate::geometry::COARSE_SINGLE_MAX as u64) * 4 * c;
+    w * leaf + nodes + coarse
+}
+
+type Sink<'a> = &'a (dyn Fn(EncodedPacket) -> Result<(), SinkError> + Sync);
+type Progress<'a> = &'a (dyn Fn(u64, u64) + Sync);
+
+/// A low band piece returned up the tree: per component, `dims` samples.
+struct Piece {
+    dims: [usize; 3],
+    planes: Vec<Vec<i32>>,
+}
+
+struct Ctx<'a> {
+    source: &'a dyn VoxelSource,
+    voxel: VoxelType,
+    geom: Geometry,
+    m: u32,
+    zstd_level: i32,
+    sink: Sink<'a>,
+    progress: Progress<'a>,
+    done: AtomicU64,
+    total: u64,
+    stats: Mutex<Stats>,
+    coarse: Option<Mutex<Vec<Vec<i32>>>>,
+}
+
+/// Encodes a source block by block, handing every packet to `sink` (from
+/// several threads, in no particular order) and reporting level-0 voxels
+/// done to `progress`.
+///
+/// # Errors
+/// [`EncodeError`] from the options, the source or the sink; the first
+/// error stops the encode.
+pub fn encode(
+    source: &dyn VoxelSource,
+    opts: &EncodeOptions,
+    sink: Sink<'_>,
+    progress: Progress<'_>,
+) -> Result<EncodeSummary, EncodeError> {
+    let voxel = source.voxel();
+    let geom = Geometry::new(source.dims(), voxel, opts.levels, opts.brick)?;
+    if opts.max_block_edge < geom.b() {
+        return Err(CodecError::BlockEdge {
+            max_block_edge: opts.max_block_edge,
+            brick: opts.brick,
+        }
+        .into());
+    }
+    let m = leaf_levels(&geom, opts.max_block_edge.min(1024));
+    let c = geom.components;
+    let coarse_dims = geom.coarse_dims();
+    let ctx = Ctx {
+        source,
+        voxel,
+        geom,
+        m,
+        zstd_level: opts.zstd_level,
+        sink,
+        progress,
+        done: AtomicU64::new(0),
+        total: geom.dims.voxel_count().unwrap_or(0) as u64,
+        stats: Mutex::new(Stats::new(voxel)),
+        coarse: (!geom.coarse_split())
+            .then(|| Mutex::new(vec![vec![0i32; volume(coarse_dims)]; c])),
+    };
+    let l = geom.levels;
+    // Nodes of level L cover B³ level-L positions: the grid of level-L
+    // detail bricks, which is also the coarse grid when it is split.
+    let grid = geom.grid(PacketKind::Detail, l);
+    let tops: Vec<[usize; 3]> = raster(grid);
+    if l == m {
+        for_each_maybe_parallel(&tops, |b| {
+            let p = ctx.leaf(*b)?;
+            ctx.top(*b, p)
+        })?;
+    } else {
+        for b in &tops {
+            let p = ctx.node(l, *b)?;
+            ctx.top(*b, p)?;
+        }
+    }
+    if let Some(coarse) = &ctx.coarse {
+        let planes = std::mem::take(&mut *coarse.lock().unwrap_or_else(|e| e.into_inner()));
+        let key = PacketKey {
+            kind: PacketKind::Coarse,
+            level: l,
+            brick: [0; 3],
+        };
+        let flat: Vec<i32> = planes.concat();
+        ctx.emit(key, &flat)?;
+    }
+    let stats = ctx.stats.into_inner().unwrap_or_else(|e| e.into_inner());
+    let source_kind = if voxel.components() > 1 {
+        HistogramSource::Luma
+    } else {
+        HistogramSource::Value
+    };
+    let histogram = Histogram::from_table(source_kind, &stats.table, histogram_offset(voxel));
+    let value_range = if stats.min > stats.max {
+        [0.0, 0.0]
+    } else {
+        [stats.min as f64, stats.max as f64]
+    };
+    Ok(EncodeSummary {
+        geometry: geom,
+        voxel,
+        spacing: source.spacing(),
+        value_range,
+        histogram,
+        packets: geom.packet_count(),
+        leaf_levels: m,
+        block_edge: geom.b() << m,
+    })
+}
+
+fn for_each_maybe_parallel<T: Sync>(
+    items: &[T],
+    f: impl Fn(&T) -> Result<(), EncodeError> + Sync + Send,
+) -> Result<(), EncodeError> {
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        items.par_iter().try_for_each(f)
+    }
+    #[cfg(not(feature = "parallel"))]
+    items.iter().try_for_each(f)
+}
+
+fn raster(g: [usize; 3]) -> Vec<[usize; 3]> {
+    let mut out = Vec::with_capacity(g.iter().product());
+    for z in 0..g[2] {
+        for y in 0..g[1] {
+            for x in 0..g[0] {
+                out.push([x, y, z]);
+            }
+        }
+    }
+    out
+}
+
+fn volume(n: [usize; 3]) -> usize {
+    n[0] * n[1] * n[2]
+}
+
+impl Ctx<'_> {
+    fn emit(&self, key: PacketKey, coeffs: &[i32]) -> Result<(), EncodeError> {
+        let e = self
+            .geom
+            .brick_box(&key)
+            .dims()
+            .to_array()
+            .map(|v| v as u32);
+        let odd = self.geom.odd_mask(&key);
+        let bytes = encode_packet(
+            key,
+            self.geom.components as u8,
+            odd,
+            e,
+            coeffs,
+            self.zstd_level,
+        );
+        (self.sink)(EncodedPacket { key, bytes })
+            .map_err(|source| EncodeError::Sink { key, source })
+    }
+
+    /// Emits the detail brick `key` from cycle outputs laid over `h`
+    /// positions, the brick starting at local position `at`.
+    fn emit_detail(
+        &self,
+        key: PacketKey,
+        outs: &[Vec<i32>],
+        h: [usize; 3],
+        at: [usize; 3],
+    ) -> Result<(), EncodeError> {
+        let e = self.geom.brick_box(&key).dims().to_array();
+        let odd = self.geom.odd_mask(&key);
+        let hn = volume(h);
+        let mut coeffs = Vec::with_capacity(self.geom.coefficient_count(&key));
+        for out in outs {
+            for s in 1..8 {
+                let es = subband_extent(e, odd, s);
+                let sub = &out[s * hn..(s + 1) * hn];
+                for z in 0..es[2] {
+                    for y in 0..es[1] {
+                        let i = ((at[2] + z) * h[1] + at[1] + y) * h[0] + at[0];
+                        coeffs.extend_from_slice(&sub[i..i + es[0]]);
+                    }
+                }
+            }
+        }
+        self.emit(key, &coeffs)
+    }
+
+    fn top(&self, b: [usize; 3], p: Piece) -> Result<(), EncodeError> {
+        let l = self.geom.levels;
+        match &self.coarse {
+            None => {
+                let key = PacketKey {
+                    kind: PacketKind::Coarse,
+                    level: l,
+                    brick: b.map(|v| v as u32),
+                };
+                self.emit(key, &p.planes.concat())
+            }
+            Some(coarse) => {
+                let cd = self.geom.coarse_dims();
+                let at = b.map(|v| v * self.geom.b());
+                let mut coarse = coarse.lock().unwrap_or_else(|e| e.into_inner());
+                for (dst, src) in coarse.iter_mut().zip(&p.planes) {
+                    place(dst, cd, at, src, p.dims);
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// A leaf: level-0 block `b` (in level-`m` brick coordinates).
+    fn leaf(&self, b: [usize; 3]) -> Result<Piece, EncodeError> {
+        let s = self.geom.b() << self.m;
+        let n = self.geom.dims.to_array();
+        let roi = Box3::new(
+            b.map(|v| v * s),
+            std::array::from_fn(|a| ((b[a] + 1) * s).min(n[a])),
+        );
+        let vol = self
+            .source
+            .read_box(&roi)
+            .map_err(|source| EncodeError::Source { roi, source })?;
+        if vol.dims() != roi.dims() || vol.voxel() != self.voxel {
+            return Err(EncodeError::SourceShape {
+                roi,
+                detail: format!(
+                    "got {} {}, expected {} {}",
+                    vol.dims(),
+                    vol.voxel(),
+                    roi.dims(),
+                    self.voxel
+                ),
+            });
+        }
+        let mut planes = to_planar(vol.data(), self.voxel);
+        {
+            let mut local = Stats::new(self.voxel);
+            local.add(self.voxel, vol.data(), &planes);
+            drop(vol);
+            self.stats
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .merge(&local);
+        }
+        let mut dims = roi.dims().to_array();
+        for k in 1..=self.m {
+            let h = half_dims(dims);
+            let hn = volume(h);
+            let outs: Vec<Vec<i32>> = planes
+                .iter()
+                .map(|p| {
+                    let mut out = vec![0i32; 8 * hn];
+                    forward_cycle(p, dims, &mut out);
+                    out
+                })
+                .collect();
+            drop(planes);
+            let bb = self.geom.b();
+            let local_grid = h.map(|v| v.div_ceil(bb));
+            let scale = 1usize << (self.m - k);
+            for j in raster(local_grid) {
+                let key = PacketKey {
+                    kind: PacketKind::Detail,
+                    level: k,
+                    brick: std::array::from_fn(|a| (b[a] * scale + j[a]) as u32),
+                };
+                self.emit_detail(key, &outs, h, j.map(|v| v * bb))?;
+            }
+            planes = outs
+                .into_iter()
+                .map(|mut o| {
+                    o.truncate(hn);
+                    o.shrink_to_fit();
+                    o
+                })
+                .collect();
+            dims = h;
+        }
+        let voxels = volume(roi.dims().to_array()) as u64;
+        let done = self.done.fetch_add(voxels, Ordering::Relaxed) + voxels;
+        (self.progress)(done, self.total);
+        Ok(Piece { dims, planes })
+    }
+
+    /// A node of level `k > m` at brick coordinates `b`.
+    fn node(&self, k: u32, b: [usize; 3]) -> Result<Piece, EncodeError> {
+        let bb = self.geom.b();
+        let parent = self.geom.band_dims(k - 1);
+        let min = b.map(|v| 2 * v * bb);
+        let n: [usize; 3] = std::array::from_fn(|a| (min[a] + 2 * bb).min(parent[a]) - min[a]);
+        let c = self.geom.components;
+        let mut buf = vec![vec![0i32; volume(n)]; c];
+        let children: Vec<[usize; 3]> = (0..8)
+            .map(|i| std::array::from_fn(|a| 2 * b[a] + (i >> a & 1)))
+            .filter(|ch: &[usize; 3]| (0..3).all(|a| ch[a] * bb < parent[a]))
+            .collect();
+        let mut put = |ch: &[usize; 3], p: Piece| {
+            let at = std::array::from_fn(|a| (ch[a] - 2 * b[a]) * bb);
+            for (dst, src) in buf.iter_mut().zip(&p.planes) {
+                place(dst, n, at, src, p.dims);
+            }
+        };
+        if k - 1 == self.m {
+            #[cfg(feature = "parallel")]
+            let pieces: Vec<Piece> = {
+                use rayon::prelude::*;
+                children
+                    .par_iter()
+                    .map(|ch| self.leaf(*ch))
+                    .collect::<Result<_, _>>()?
+            };
+            #[cfg(not(feature = "parallel"))]
+            let pieces: Vec<Piece> = children
+                .iter()
+                .map(|ch| self.leaf(*ch))
+                .collect::<Result<_, _>>()?;
+            for (ch, p) in children.iter().zip(pieces) {
+                put(ch, p);
+            }
+        } else {
+            for ch in &children {
+                let p = self.node(k - 1, *ch)?;
+                put(ch, p);
+            }
+        }
+        let h = half_dims(n);
+        let hn = volume(h);
+        let outs: Vec<Vec<i32>> = buf
+            .iter()
+            .map(|p| {
+                let mut out = vec![0i32; 8 * hn];
+                forward_cycle(p, n, &mut out);
+                out
+            })
+            .collect();
+        drop(buf);
+        let key = PacketKey {
+            kind: PacketKind::Detail,
+            level: k,
+            brick: b.map(|v| v as u32),
+        };
+        self.emit_detail(key, &outs, h, [0; 3])?;
+        let planes = outs.into_iter().map(|o| o[..hn].to_vec()).collect();
+        Ok(Piece { dims: h, planes })
+    }
+}
+
+/// Copies `src` (extent `sd`) into `dst` (extent `dd`) at `at`.
+fn place(dst: &mut [i32], dd: [usize; 3], at: [usize; 3], src: &[i32], sd: [usize; 3]) {
+    for z in 0..sd[2] {
+        for y in 0..sd[1] {
+            let d = ((at[2] + z) * dd[1] + at[1] + y) * dd[0] + at[0];
+            let s = (z * sd[1] + y) * sd[0];
+            dst[d..d + sd[0]].copy_from_slice(&src[s..s + sd[0]]);
+        }
+    }
+}

@@ -1,0 +1,328 @@
+//! The manifest: everything a reader needs besides the packet bytes.
+//!
+//! Serde types only; `volstream-store` writes them as `manifest.json`.
+//! [`Manifest::validate`] checks that a manifest (perhaps from a damaged
+//! or foreign file) is self-consistent before anything trusts it.
+
+use crate::geometry::{Geometry, PacketKey, PacketKind};
+use crate::packet::{Codec, HEADER_LEN, TRAILER_LEN};
+use volstream_volume::{Dims, VoxelType};
+
+/// The value of [`Manifest::format`].
+pub const FORMAT_NAME: &str = "volstream";
+/// The manifest version this crate writes and reads.
+pub const MANIFEST_VERSION: u32 = 1;
+/// Histogram bins.
+pub const HISTOGRAM_BINS: usize = 256;
+
+/// What the histogram counts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HistogramSource {
+    /// The voxel value (scalar types).
+    Value,
+    /// BT.601 luma of R, G, B (colour types; see
+    /// [`crate::voxels::histogram_value`]).
+    Luma,
+}
+
+/// A 256-bin histogram for transfer-function editing.
+///
+/// Bin of a value `v`: `floor((v - min) * 256 / (max - min + 1))`, so an
+/// 8-bit volume spanning 0..=255 has one bin per value.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Histogram {
+    /// What is counted.
+    pub source: HistogramSource,
+    /// Smallest counted value.
+    pub min: f64,
+    /// Largest counted value.
+    pub max: f64,
+    /// 256 counts; they add up to the voxel count.
+    pub counts: Vec<u64>,
+}
+
+impl Histogram {
+    /// The bin of value `v` (clamped to the range).
+    pub fn bin(&self, v: f64) -> usize {
+        let width = self.max - self.min + 1.0;
+        (((v - self.min) * HISTOGRAM_BINS as f64 / width)
+            .floor()
+            .max(0.0) as usize)
+            .min(HISTOGRAM_BINS - 1)
+    }
+
+    /// Rebins a table of counts indexed by `value - offset`.
+    #[cfg(feature = "encode")]
+    pub(crate) fn from_table(source: HistogramSource, table: &[u64], offset: i64) -> Histogram {
+        let first = table.iter().position(|&c| c > 0);
+        let last = table.iter().rposition(|&c| c > 0);
+        let (Some(lo), Some(hi)) = (first, last) else {
+            return Histogram {
+                source,
+                min: 0.0,
+                max: 0.0,
+                counts: vec![0; HISTOGRAM_BINS],
+            };
+        };
+        let width = (hi - lo + 1) as u64;
+        let mut counts = vec![0u64; HISTOGRAM_BINS];
+        for (i, &c) in table.iter().enumerate().take(hi + 1).skip(lo) {
+            counts[((i - lo) as u64 * HISTOGRAM_BINS as u64 / width) as usize] += c;
+        }
+        Histogram {
+            source,
+            min: (lo as i64 + offset) as f64,
+            max: (hi as i64 + offset) as f64,
+            counts,
+        }
+    }
+}
+
+/// One packet of the index.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PacketEntry {
+    /// Level (`L` for coarse packets).
+    pub level: u32,
+    /// Coarse or detail.
+    pub kind: PacketKind,
+    /// Brick coordinates.
+    pub brick: [u32; 3],
+    /// Byte offset in `packets.bin`.
+    pub offset: u64,
+    /// Byte length (header, payload and CRC).
+    pub length: u32,
+}
+
+impl PacketEntry {
+    /// Its key.
+    pub fn key(&self) -> PacketKey {
+        PacketKey {
+            kind: self.kind,
+            level: self.level,
+            brick: self.brick,
+        }
+    }
+}
+
+/// The manifest of a coded volume (see `docs/codec.md` for every field).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Always `"volstream"`.
+    pub format: String,
+    /// Manifest version, 1.
+    pub version: u32,
+    /// Level-0 dimensions.
+    pub dims: Dims,
+    /// Voxel type.
+    pub voxel: VoxelType,
+    /// Voxel spacing at level 0, where known.
+    pub spacing: Option<[f64; 3]>,
+    /// Position of voxel (0, 0, 0), where known.
+    pub origin: Option<[f64; 3]>,
+    /// Number of levels `L`.
+    pub levels: u32,
+    /// Brick edge `B`.
+    pub brick: u32,
+    /// True when the coarse band is cut into bricks (more than 64³
+    /// positions).
+    pub coarse_split: bool,
+    /// Codec id of every packet (1).
+    pub codec: u8,
+    /// Name of that codec.
+    pub codec_name: String,
+    /// Smallest and largest component value (all components together).
+    pub value_range: [f64; 2],
+    /// Histogram of values (scalar) or luma (colour).
+    pub histogram: Histogram,
+    /// `bytes_per_level[k]`: bytes of the packets that produce level `k`
+    /// from level `k + 1` (the detail packets of level `k + 1`), and for
+    /// `k = L` the coarse packets. Level `T` in full needs
+    /// `sum(bytes_per_level[T..=L])`.
+    pub bytes_per_level: Vec<u64>,
+    /// Bytes of the voxels in memory (`x * y * z * bytes_per_voxel`).
+    pub original_bytes: u64,
+    /// Bytes of all packets (the length of `packets.bin`).
+    pub compressed_bytes: u64,
+    /// Every packet, in the canonical order (coarse, then level `L` down
+    /// to 1, bricks in raster order), laid back to back from offset 0.
+    pub packets: Vec<PacketEntry>,
+    /// CRC32C (8 hex digits) of the compact JSON of this manifest with
+    /// this field empty; written and checked by `volstream-store`.
+    #[serde(default)]
+    pub checksum: String,
+}
+
+/// Errors of a manifest that does not describe a valid coded volume.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ManifestError {
+    /// Not a volstream manifest or another version.
+    #[error("manifest format {format:?} version {version} is not supported (expected \"volstream\" version 1)")]
+    Format {
+        /// The format field.
+        format: String,
+        /// The version field.
+        version: u32,
+    },
+    /// Geometry fields rejected.
+    #[error("manifest geometry is invalid: {0}")]
+    Geometry(#[from] crate::CodecError),
+    /// A field that contradicts the others.
+    #[error("manifest field {field} is inconsistent: {detail}")]
+    Field {
+        /// The field.
+        field: &'static str,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A packet entry that is not where the canonical order puts it.
+    #[error("manifest packet {index} at offset {offset} is wrong: {detail}")]
+    Packet {
+        /// Index in the packet list.
+        index: usize,
+        /// Its offset.
+        offset: u64,
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+impl Manifest {
+    /// The geometry the manifest describes (without full validation).
+    ///
+    /// # Errors
+    /// [`crate::CodecError`] for impossible fields.
+    pub fn geometry(&self) -> Result<Geometry, crate::CodecError> {
+        Geometry::new(self.dims, self.voxel, Some(self.levels), self.brick)
+    }
+
+    /// Checks every field against the others: format, geometry, codec,
+    /// bytes per level, totals, and that the packet index lists exactly
+    /// the packets of the geometry in the canonical order, back to back.
+    ///
+    /// # Errors
+    /// The first [`ManifestError`] found.
+    pub fn validate(&self) -> Result<Geometry, ManifestError> {
+        if self.format != FORMAT_NAME || self.version != MANIFEST_VERSION {
+            return Err(ManifestError::Format {
+                format: self.format.clone(),
+                version: self.version,
+            });
+        }
+        let g = self.geometry()?;
+        let field = |field, detail: String| Err(ManifestError::Field { field, detail });
+        if self.coarse_split != g.coarse_split() {
+            return field(
+                "coarse_split",
+                format!(
+                    "{} for a coarse band of {:?}",
+                    self.coarse_split,
+                    g.coarse_dims()
+                ),
+            );
+        }
+        let Some(codec) = Codec::from_id(self.codec) else {
+            return field("codec", format!("unknown codec id {}", self.codec));
+        };
+        if self.codec_name != codec.name() {
+            return field(
+                "codec_name",
+                format!("{:?} for codec {}", self.codec_name, self.codec),
+            );
+        }
+        let expected_bytes = self.dims.byte_len(self.voxel).map(|b| b as u64);
+        if expected_bytes != Some(self.original_bytes) {
+            return field(
+                "original_bytes",
+                format!("{} for {} {}", self.original_bytes, self.dims, self.voxel),
+            );
+        }
+        if self.histogram.counts.len() != HISTOGRAM_BINS {
+            return field(
+                "histogram",
+                format!("{} bins, expected 256", self.histogram.counts.len()),
+            );
+        }
+        if self.bytes_per_level.len() != g.levels as usize + 1 {
+            return field(
+                "bytes_per_level",
+                format!(
+                    "{} entries for {} levels",
+                    self.bytes_per_level.len(),
+                    g.levels
+                ),
+            );
+        }
+        let keys = g.keys();
+        if keys.len() != self.packets.len() {
+            return field(
+                "packets",
+                format!(
+                    "{} entries, the geometry has {} packets",
+                    self.packets.len(),
+                    keys.len()
+                ),
+            );
+        }
+        let mut offset = 0u64;
+        let mut per_level = vec![0u64; g.levels as usize + 1];
+        for (index, (e, k)) in self.packets.iter().zip(&keys).enumerate() {
+            let bad = |detail: String| {
+                Err(ManifestError::Packet {
+                    index,
+                    offset: e.offset,
+                    detail,
+                })
+            };
+            if e.key() != *k {
+                return bad(format!("it names the {}, expected the {k}", e.key()));
+            }
+            if e.offset != offset {
+                return bad(format!("expected offset {offset}"));
+            }
+            if (e.length as usize) < HEADER_LEN + TRAILER_LEN {
+                return bad(format!(
+                    "length {} is shorter than a packet header",
+                    e.length
+                ));
+            }
+            offset += u64::from(e.length);
+            let slot = match e.kind {
+                PacketKind::Coarse => g.levels,
+                PacketKind::Detail => e.level - 1,
+            };
+            per_level[slot as usize] += u64::from(e.length);
+        }
+        if offset != self.compressed_bytes {
+            return field(
+                "compressed_bytes",
+                format!(
+                    "{} but the packets add up to {offset}",
+                    self.compressed_bytes
+                ),
+            );
+        }
+        if per_level != self.bytes_per_level {
+            return field(
+                "bytes_per_level",
+                format!(
+                    "{:?} but the packets give {per_level:?}",
+                    self.bytes_per_level
+                ),
+            );
+        }
+        Ok(g)
+    }
+
+    /// Index of the packet `key` (the canonical position; the manifest is
+    /// assumed validated).
+    pub fn index_of(&self, key: &PacketKey) -> Option<usize> {
+        let g = self.geometry().ok()?;
+        g.key_index(key)
+            .filter(|&i| self.packets.get(i).map(PacketEntry::key) == Some(*key))
+    }
+}

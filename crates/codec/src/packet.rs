@@ -1,0 +1,544 @@
+//! The packet: one independently decodable unit of a coded volume.
+//!
+//! Byte layout (all integers little-endian; see `docs/codec.md`):
+//!
+//! | offset | size | field |
+//! | --- | --- | --- |
+//! | 0 | 4 | magic `VSPK` |
+//! | 4 | 1 | format version, 1 |
+//! | 5 | 1 | kind: 0 coarse, 1 detail |
+//! | 6 | 1 | codec id: 1 zigzag + byte planes + zstd (2 is reserved for the context coder) |
+//! | 7 | 1 | components, 1 to 5 |
+//! | 8 | 1 | level |
+//! | 9 | 1 | odd mask (bit `a`: the last position along axis `a` has no high coefficient) |
+//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; 0 means every coefficient is 0) |
+//! | 11 | 1 | reserved, 0 |
+//! | 12 | 12 | brick coordinates x, y, z (`u32` each) |
+//! | 24 | 12 | brick extent x, y, z in positions (`u32` each) |
+//! | 36 | 4 | coefficient count (all components, all subbands) |
+//! | 40 | 4 | payload length `P` |
+//! | 44 | `P` | payload |
+//! | 44 + `P` | 4 | CRC32C of bytes `0 .. 44 + P` |
+//!
+//! Parsing checks every field against the others and against the actual
+//! length before anything is allocated, so arbitrary bytes give a
+//! [`PacketError`], never a panic, and never an allocation larger than the
+//! zstd format allows for the payload at hand.
+
+use crate::geometry::{
+    subband_extent, subband_total, PacketKey, PacketKind, MAX_BRICK, MAX_LEVELS,
+};
+
+/// The four magic bytes that open every packet.
+pub const MAGIC: [u8; 4] = *b"VSPK";
+/// The packet format version.
+pub const VERSION: u8 = 1;
+/// Bytes before the payload.
+pub const HEADER_LEN: usize = 44;
+/// Bytes after the payload (the CRC32C).
+pub const TRAILER_LEN: usize = 4;
+/// The largest number of positions one packet may cover (256³).
+pub const MAX_POSITIONS: usize = (MAX_BRICK as usize).pow(3);
+/// zstd cannot expand a payload by more than this factor (a 128 KiB RLE
+/// block costs 4 bytes); a header claiming more is rejected before any
+/// allocation.
+pub const ZSTD_MAX_RATIO: usize = 1 << 15;
+
+/// The entropy coders a packet may use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum Codec {
+    /// Zigzag, byte-plane split, one zstd frame (id 1).
+    ZstdPlanes,
+}
+
+impl Codec {
+    /// The id in packet headers and manifests.
+    pub const fn id(self) -> u8 {
+        match self {
+            Codec::ZstdPlanes => 1,
+        }
+    }
+    /// The codec of an id.
+    pub const fn from_id(id: u8) -> Option<Codec> {
+        match id {
+            1 => Some(Codec::ZstdPlanes),
+            _ => None,
+        }
+    }
+    /// The name used in manifests and reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Codec::ZstdPlanes => "zstd-planes",
+        }
+    }
+}
+
+/// Errors of parsing or decoding a packet.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum PacketError {
+    /// Fewer bytes than a header and trailer.
+    #[error("packet is {0} bytes, shorter than the {min} bytes of header and crc", min = HEADER_LEN + TRAILER_LEN)]
+    TooShort(usize),
+    /// The magic bytes are wrong.
+    #[error("packet magic is {0:02x?}, expected \"VSPK\"")]
+    Magic([u8; 4]),
+    /// Another format version.
+    #[error("packet format version {0} is not supported (expected 1)")]
+    Version(u8),
+    /// A header field out of range.
+    #[error("packet header field {field} at offset {offset} is invalid: {value}")]
+    Field {
+        /// The field name.
+        field: &'static str,
+        /// Its byte offset in the packet.
+        offset: usize,
+        /// The value found.
+        value: u64,
+    },
+    /// Codec 2 (the context coder) or an unknown id.
+    #[error("packet codec {0} is not supported by this decoder (known: 1)")]
+    UnsupportedCodec(u8),
+    /// The header's coefficient count does not match its geometry.
+    #[error("packet of level {level} brick {brick:?} claims {claimed} coefficients, its geometry has {expected}")]
+    Count {
+        /// Level.
+        level: u32,
+        /// Brick coordinates.
+        brick: [u32; 3],
+        /// Count in the header.
+        claimed: u64,
+        /// Count implied by extent, odd mask and components.
+        expected: u64,
+    },
+    /// The payload length does not match the bytes given.
+    #[error("packet payload length {claimed} does not match the {actual} bytes after the header")]
+    Length {
+        /// Length in the header.
+        claimed: u64,
+        /// Bytes actually present between header and CRC.
+        actual: u64,
+    },
+    /// The CRC does not match.
+    #[error("packet of level {level} brick {brick:?} fails its crc32c: stored {stored:08x}, computed {computed:08x}")]
+    Crc {
+        /// Level.
+        level: u32,
+        /// Brick coordinates.
+        brick: [u32; 3],
+        /// CRC in the packet.
+        stored: u32,
+        /// CRC of the bytes.
+        computed: u32,
+    },
+    /// The payload is not a valid zstd frame of the expected size.
+    #[error("packet of level {level} brick {brick:?}: payload does not decompress to {expected} bytes: {reason}")]
+    Payload {
+        /// Level.
+        level: u32,
+        /// Brick coordinates.
+        brick: [u32; 3],
+        /// Decompressed bytes expected.
+        expected: u64,
+        /// What went wrong.
+        reason: String,
+    },
+}
+
+/// A parsed, self-consistent packet header.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PacketHeader {
+    /// Kind, level and brick.
+    pub key: PacketKey,
+    /// The entropy coder.
+    pub codec: Codec,
+    /// Components per voxel.
+    pub components: u8,
+    /// Odd mask (see the module docs).
+    pub odd_mask: u8,
+    /// Codec parameter (codec 1: byte planes).
+    pub param: u8,
+    /// Positions covered per axis.
+    pub extent: [u32; 3],
+    /// Coefficients in the payload.
+    pub count: u32,
+    /// Payload length in bytes.
+    pub payload_len: u32,
+}
+
+fn u32_at(b: &[u8], o: usize) -> u32 {
+    u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
+}
+
+impl PacketHeader {
+    /// Parses and checks a whole packet (header, length and CRC). The
+    /// payload is not decompressed.
+    ///
+    /// # Errors
+    /// Any [`PacketError`] but [`PacketError::Payload`].
+    pub fn parse(bytes: &[u8]) -> Result<PacketHeader, PacketError> {
+        if bytes.len() < HEADER_LEN + TRAILER_LEN {
+            return Err(PacketError::TooShort(bytes.len()));
+        }
+        let magic = [bytes[0], bytes[1], bytes[2], bytes[3]];
+        if magic != MAGIC {
+            return Err(PacketError::Magic(magic));
+        }
+        if bytes[4] != VERSION {
+            return Err(PacketError::Version(bytes[4]));
+        }
+        let field = |field, offset: usize, value: u64| PacketError::Field {
+            field,
+            offset,
+            value,
+        };
+        let kind = match bytes[5] {
+            0 => PacketKind::Coarse,
+            1 => PacketKind::Detail,
+            v => return Err(field("kind", 5, v.into())),
+        };
+        let codec = Codec::from_id(bytes[6]).ok_or(PacketError::UnsupportedCodec(bytes[6]))?;
+        let components = bytes[7];
+        if !(1..=5).contains(&components) {
+            return Err(field("components", 7, components.into()));
+        }
+        let level = u32::from(bytes[8]);
+        if !(1..=MAX_LEVELS).contains(&level) {
+            return Err(field("level", 8, level.into()));
+        }
+        let odd_mask = bytes[9];
+        if odd_mask > 7 || (kind == PacketKind::Coarse && odd_mask != 0) {
+            return Err(field("odd mask", 9, odd_mask.into()));
+        }
+        let param = bytes[10];
+        if param > 4 {
+            return Err(field("byte planes", 10, param.into()));
+        }
+        if bytes[11] != 0 {
+            return Err(field("reserved", 11, bytes[11].into()));
+        }
+        let brick = [u32_at(bytes, 12), u32_at(bytes, 16), u32_at(bytes, 20)];
+        let extent = [u32_at(bytes, 24), u32_at(bytes, 28), u32_at(bytes, 32)];
+        let mut positions: u64 = 1;
+        for (a, &e) in extent.iter().enumerate() {
+            if e == 0 || (kind == PacketKind::Detail && e > MAX_BRICK) {
+                return Err(field("extent", 24 + 4 * a, e.into()));
+            }
+            positions = positions.saturating_mul(e.into());
+        }
+        if positions > MAX_POSITIONS as u64 {
+            return Err(field("extent", 24, positions));
+        }
+        let e = extent.map(|v| v as usize);
+        let expected = components as u64 * subband_total(kind, e, odd_mask) as u64;
+        let count = u32_at(bytes, 36);
+        let key = PacketKey { kind, level, brick };
+        if u64::from(count) != expected {
+            return Err(PacketError::Count {
+                level,
+                brick,
+                claimed: count.into(),
+                expected,
+            });
+        }
+        let payload_len = u32_at(bytes, 40);
+        let actual = (bytes.len() - HEADER_LEN - TRAILER_LEN) as u64;
+        if u64::from(payload_len) != actual {
+            return Err(PacketError::Length {
+                claimed: payload_len.into(),
+                actual,
+            });
+        }
+        let body = bytes.len() - TRAILER_LEN;
+        let stored = u32_at(bytes, body);
+        let computed = crc32c::crc32c(&bytes[..body]);
+        if stored != computed {
+            return Err(PacketError::Crc {
+                level,
+                brick,
+                stored,
+                computed,
+            });
+        }
+        // Codec 1 consistency: no planes iff no payload iff all zero.
+        if (param == 0) != (payload_len == 0) || (count == 0 && param != 0) {
+            return Err(field("byte planes", 10, param.into()));
+        }
+        Ok(PacketHeader {
+            key,
+            codec,
+            components,
+            odd_mask,
+            param,
+            extent,
+            count,
+            payload_len,
+        })
+    }
+
+    /// The subband extents of this packet, in payload order (one entry for
+    /// a coarse packet, seven for a detail packet).
+    pub fn subbands(&self) -> Vec<(usize, [usize; 3])> {
+        let e = self.extent.map(|v| v as usize);
+        match self.key.kind {
+            PacketKind::Coarse => vec![(0, e)],
+            PacketKind::Detail => (1..8)
+                .map(|s| (s, subband_extent(e, self.odd_mask, s)))
+                .collect(),
+        }
+    }
+}
+
+/// Decoded coefficients of one packet, in payload order: component by
+/// component, subband by subband, each subband in x-fastest order over its
+/// extent.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Coeffs {
+    /// Every coefficient is zero (nothing is stored).
+    Zero(usize),
+    /// Coefficients that fit 16 bits (at most two byte planes).
+    I16(Vec<i16>),
+    /// Full 32-bit coefficients.
+    I32(Vec<i32>),
+}
+
+impl Coeffs {
+    /// Number of coefficients.
+    pub fn len(&self) -> usize {
+        match self {
+            Coeffs::Zero(n) => *n,
+            Coeffs::I16(v) => v.len(),
+            Coeffs::I32(v) => v.len(),
+        }
+    }
+    /// True when there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Coefficient `i` (0 beyond the end).
+    pub fn get(&self, i: usize) -> i32 {
+        match self {
+            Coeffs::Zero(_) => 0,
+            Coeffs::I16(v) => v.get(i).map_or(0, |&c| c.into()),
+            Coeffs::I32(v) => v.get(i).copied().unwrap_or(0),
+        }
+    }
+    /// Bytes of memory the coefficients take.
+    pub fn heap_bytes(&self) -> usize {
+        match self {
+            Coeffs::Zero(_) => 0,
+            Coeffs::I16(v) => v.len() * 2,
+            Coeffs::I32(v) => v.len() * 4,
+        }
+    }
+    /// Copies coefficients `start .. start + dst.len()` into `dst`.
+    pub fn copy_to(&self, start: usize, dst: &mut [i32]) {
+        let end = start + dst.len();
+        match self {
+            Coeffs::Zero(_) => dst.fill(0),
+            Coeffs::I16(v) => dst
+                .iter_mut()
+                .zip(&v[start..end])
+                .for_each(|(d, &s)| *d = s.into()),
+            Coeffs::I32(v) => dst.copy_from_slice(&v[start..end]),
+        }
+    }
+    /// All coefficients as `i32`.
+    pub fn to_vec(&self) -> Vec<i32> {
+        let mut out = vec![0; self.len()];
+        self.copy_to(0, &mut out);
+        out
+    }
+}
+
+/// A decoded packet.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DecodedPacket {
+    /// Its header.
+    pub header: PacketHeader,
+    /// Its coefficients.
+    pub coeffs: Coeffs,
+}
+
+/// Parses, checks and decodes a packet.
+///
+/// # Errors
+/// Any [`PacketError`].
+pub fn decode_packet(bytes: &[u8]) -> Result<DecodedPacket, PacketError> {
+    let header = PacketHeader::parse(bytes)?;
+    decode_payload(&header, bytes)
+}
+
+/// Decodes the payload of a packet whose header [`PacketHeader::parse`]
+/// accepted (`bytes` is the whole packet).
+///
+/// # Errors
+/// [`PacketError::Payload`] when the payload is not a zstd frame of
+/// `planes * count` bytes; [`PacketError::Length`] when `bytes` is not the
+/// packet the header came from.
+pub fn decode_payload(header: &PacketHeader, bytes: &[u8]) -> Result<DecodedPacket, PacketError> {
+    decode_payload_with(header, bytes, crate::entropy::decompress)
+}
+
+/// As [`decode_payload`] but always with the pure-Rust zstd decoder (the one
+/// the WASM build uses), so native tests can check it.
+///
+/// # Errors
+/// As [`decode_payload`].
+pub fn decode_payload_pure(
+    header: &PacketHeader,
+    bytes: &[u8],
+) -> Result<DecodedPacket, PacketError> {
+    decode_payload_with(header, bytes, crate::entropy::decompress_pure)
+}
+
+fn decode_payload_with(
+    header: &PacketHeader,
+    bytes: &[u8],
+    decompress: fn(&[u8], usize) -> Result<Vec<u8>, String>,
+) -> Result<DecodedPacket, PacketError> {
+    let count = header.count as usize;
+    let planes = header.param as usize;
+    let payload_len = header.payload_len as usize;
+    if bytes.len() != HEADER_LEN + payload_len + TRAILER_LEN {
+        return Err(PacketError::Length {
+            claimed: header.payload_len.into(),
+            actual: bytes.len().saturating_sub(HEADER_LEN + TRAILER_LEN) as u64,
+        });
+    }
+    if planes == 0 {
+        return Ok(DecodedPacket {
+            header: *header,
+            coeffs: Coeffs::Zero(count),
+        });
+    }
+    let expected = count * planes;
+    let fail = |reason: String| PacketError::Payload {
+        level: header.key.level,
+        brick: header.key.brick,
+        expected: expected as u64,
+        reason,
+    };
+    if expected > payload_len.saturating_mul(ZSTD_MAX_RATIO) {
+        return Err(fail(format!(
+            "{payload_len} payload bytes cannot hold that much (zstd expands at most {ZSTD_MAX_RATIO} times)"
+        )));
+    }
+    let payload = &bytes[HEADER_LEN..HEADER_LEN + payload_len];
+    let raw = decompress(payload, expected).map_err(fail)?;
+    let coeffs = crate::entropy::join_planes(&raw, count, planes);
+    Ok(DecodedPacket {
+        header: *header,
+        coeffs,
+    })
+}
+
+/// Builds a packet from its coefficients in payload order.
+///
+/// # Panics
+/// When `coeffs.len()` does not match the geometry (`extent`, `odd_mask`,
+/// `components`): the encoder's own bug, never input data.
+#[cfg(feature = "encode")]
+pub fn encode_packet(
+    key: PacketKey,
+    components: u8,
+    odd_mask: u8,
+    extent: [u32; 3],
+    coeffs: &[i32],
+    zstd_level: i32,
+) -> Vec<u8> {
+    let e = extent.map(|v| v as usize);
+    assert_eq!(
+        coeffs.len(),
+        components as usize * subband_total(key.kind, e, odd_mask),
+        "encode_packet: coefficient count for {key}"
+    );
+    let (planes, payload) = crate::entropy::compress_planes(coeffs, zstd_level);
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len() + TRAILER_LEN);
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&[
+        VERSION,
+        key.kind.code(),
+        Codec::ZstdPlanes.id(),
+        components,
+        key.level as u8,
+        odd_mask,
+        planes,
+        0,
+    ]);
+    for v in key.brick.iter().chain(extent.iter()) {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&(coeffs.len() as u32).to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.extend_from_slice(&payload);
+    let crc = crc32c::crc32c(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+#[cfg(all(test, feature = "encode"))]
+mod tests {
+    use super::*;
+
+    fn sample() -> Vec<u8> {
+        let key = PacketKey {
+            kind: PacketKind::Detail,
+            level: 2,
+            brick: [1, 0, 3],
+        };
+        let n = subband_total(PacketKind::Detail, [3, 2, 2], 0b001);
+        let coeffs: Vec<i32> = (0..n as i32).map(|i| (i * 7919 % 601) - 300).collect();
+        encode_packet(key, 1, 0b001, [3, 2, 2], &coeffs, 3)
+    }
+
+    #[test]
+    fn round_trip_both_decoders() {
+        let p = sample();
+        let h = PacketHeader::parse(&p).unwrap();
+        let a = decode_payload(&h, &p).unwrap();
+        let b = decode_payload_pure(&h, &p).unwrap();
+        assert_eq!(a, b);
+        let n = a.coeffs.len() as i32;
+        assert_eq!(
+            a.coeffs.to_vec(),
+            (0..n).map(|i| (i * 7919 % 601) - 300).collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn zero_packets_have_no_payload() {
+        let key = PacketKey {
+            kind: PacketKind::Coarse,
+            level: 1,
+            brick: [0; 3],
+        };
+        let p = encode_packet(key, 2, 0, [2, 2, 2], &[0; 16], 3);
+        assert_eq!(p.len(), HEADER_LEN + TRAILER_LEN);
+        let d = decode_packet(&p).unwrap();
+        assert_eq!(d.coeffs, Coeffs::Zero(16));
+    }
+
+    #[test]
+    fn every_flipped_byte_is_an_error() {
+        let p = sample();
+        for i in 0..p.len() {
+            for bit in [1u8, 0x80] {
+                let mut q = p.clone();
+                q[i] ^= bit;
+                assert!(decode_packet(&q).is_err(), "byte {i} bit {bit}");
+            }
+        }
+        for cut in 0..p.len() {
+            assert!(decode_packet(&p[..cut]).is_err());
+        }
+    }
+
+    #[test]
+    fn codec_two_is_named() {
+        let mut p = sample();
+        p[6] = 2;
+        assert_eq!(decode_packet(&p), Err(PacketError::UnsupportedCodec(2)));
+    }
+}

@@ -1,0 +1,513 @@
+//! Progressive reconstruction from packets received in any order.
+
+use crate::geometry::{subband_extent, subband_total, Geometry, PacketKey, PacketKind};
+use crate::manifest::{Manifest, ManifestError};
+use crate::packet::{decode_payload, Coeffs, DecodedPacket, PacketError, PacketHeader};
+use crate::transform::{half_dims, inverse_cycle};
+use crate::voxels::write_row;
+use crate::CodecError;
+use volstream_volume::{Box3, RoiError, Volume, VolumeError, VoxelType};
+
+/// Output tiles of [`Reconstructor::extract`], in level-`T` positions per
+/// axis: each tile is reconstructed on its own, so the scratch memory of an
+/// extraction is a few tiles, whatever the ROI.
+pub const TILE: usize = 64;
+
+/// Errors of reconstruction.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
+pub enum ReconstructError {
+    /// The packet bytes are damaged or not a packet.
+    #[error(transparent)]
+    Packet(#[from] PacketError),
+    /// A valid packet that does not fit this volume's geometry.
+    #[error("{key} does not belong to this volume: {detail}")]
+    Foreign {
+        /// The packet.
+        key: PacketKey,
+        /// What does not fit.
+        detail: String,
+    },
+    /// A packet the request needs has not been received.
+    #[error("level {level} of roi {roi} needs the {key}, which has not been received")]
+    Missing {
+        /// The first missing packet.
+        key: PacketKey,
+        /// Level asked for.
+        level: u32,
+        /// ROI asked for (level-0 voxels).
+        roi: Box3,
+    },
+    /// The ROI is empty or leaves the volume.
+    #[error("roi {roi} does not fit the volume: {source}")]
+    Roi {
+        /// The ROI asked for.
+        roi: Box3,
+        /// Why.
+        source: RoiError,
+    },
+    /// The level is beyond the coarsest level.
+    #[error("level {level} is beyond the coarsest level {levels}")]
+    Level {
+        /// Level asked for.
+        level: u32,
+        /// Levels of the volume.
+        levels: u32,
+    },
+    /// The manifest cannot be used.
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    /// The geometry cannot be used.
+    #[error(transparent)]
+    Geometry(#[from] CodecError),
+    /// The output volume could not be built.
+    #[error("output volume: {0}")]
+    Volume(#[from] VolumeError),
+}
+
+/// Receives packets one at a time, in any order, and reconstructs boxes.
+///
+/// Memory: the decoded coefficients of the packets received (2 bytes per
+/// coefficient where they fit 16 bits, 4 otherwise, none for all-zero
+/// packets) plus one slot per packet of the geometry. Extraction works tile
+/// by tile ([`TILE`]) and needs a few MiB of scratch besides its output.
+#[derive(Clone, Debug)]
+pub struct Reconstructor {
+    geom: Geometry,
+    voxel: VoxelType,
+    spacing: Option<[f64; 3]>,
+    origin: Option<[f64; 3]>,
+    coarse: Vec<Option<Coeffs>>,
+    details: Vec<Vec<Option<Coeffs>>>,
+    /// Received packets per slot: `0..L` detail levels `1..=L`, `L` coarse.
+    received: Vec<usize>,
+    heap: usize,
+}
+
+impl Reconstructor {
+    /// A reconstructor for the volume a manifest describes (validated
+    /// first).
+    ///
+    /// # Errors
+    /// [`ReconstructError::Manifest`] when the manifest is inconsistent.
+    pub fn new(manifest: &Manifest) -> Result<Self, ReconstructError> {
+        let g = manifest.validate()?;
+        Ok(Self::from_geometry(g, manifest.voxel)
+            .with_spacing(manifest.spacing)
+            .with_origin(manifest.origin))
+    }
+
+    /// A reconstructor from a bare geometry.
+    pub fn from_geometry(geom: Geometry, voxel: VoxelType) -> Self {
+        let coarse = vec![None; geom.packets_in(PacketKind::Coarse, geom.levels)];
+        let details = (1..=geom.levels)
+            .map(|k| vec![None; geom.packets_in(PacketKind::Detail, k)])
+            .collect();
+        Reconstructor {
+            geom,
+            voxel,
+            spacing: None,
+            origin: None,
+            coarse,
+            details,
+            received: vec![0; geom.levels as usize + 1],
+            heap: 0,
+        }
+    }
+
+    /// Sets the level-0 spacing given to extracted volumes.
+    #[must_use]
+    pub fn with_spacing(mut self, spacing: Option<[f64; 3]>) -> Self {
+        self.spacing = spacing;
+        self
+    }
+
+    /// Sets the level-0 origin given to extracted volumes.
+    #[must_use]
+    pub fn with_origin(mut self, origin: Option<[f64; 3]>) -> Self {
+        self.origin = origin;
+        self
+    }
+
+    /// The geometry.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geom
+    }
+
+    /// The voxel type of extracted volumes.
+    pub fn voxel(&self) -> VoxelType {
+        self.voxel
+    }
+
+    /// Packets received so far.
+    pub fn received(&self) -> usize {
+        self.received.iter().sum()
+    }
+
+    /// Heap bytes held by decoded coefficients.
+    pub fn coefficient_bytes(&self) -> usize {
+        self.heap
+    }
+
+    fn slot(&self, key: &PacketKey) -> Option<&Option<Coeffs>> {
+        let g = self.geom.grid(key.kind, key.level);
+        let i =
+            (key.brick[2] as usize * g[1] + key.brick[1] as usize) * g[0] + key.brick[0] as usize;
+        match key.kind {
+            PacketKind::Coarse => self.coarse.get(i),
+            PacketKind::Detail => self.details.get(key.level as usize - 1)?.get(i),
+        }
+    }
+
+    /// True when `key` has been received.
+    pub fn has(&self, key: &PacketKey) -> bool {
+        self.geom.contains(key) && matches!(self.slot(key), Some(Some(_)))
+    }
+
+    /// Checks a parsed header against the geometry.
+    ///
+    /// # Errors
+    /// [`ReconstructError::Foreign`] naming what does not fit.
+    pub fn check_header(&self, h: &PacketHeader) -> Result<(), ReconstructError> {
+        let key = h.key;
+        let foreign = |detail: String| Err(ReconstructError::Foreign { key, detail });
+        if !self.geom.contains(&key) {
+            return foreign(format!(
+                "the volume has {} levels and a brick grid of {:?} there",
+                self.geom.levels,
+                if (1..=self.geom.levels).contains(&key.level) {
+                    self.geom.grid(key.kind, key.level)
+                } else {
+                    [0; 3]
+                }
+            ));
+        }
+        if usize::from(h.components) != self.geom.components {
+            return foreign(format!(
+                "{} components, the volume has {}",
+                h.components, self.geom.components
+            ));
+        }
+        let e = self
+            .geom
+            .brick_box(&key)
+            .dims()
+            .to_array()
+            .map(|v| v as u32);
+        if h.extent != e {
+            return foreign(format!("extent {:?}, the brick has {e:?}", h.extent));
+        }
+        let odd = self.geom.odd_mask(&key);
+        if h.odd_mask != odd {
+            return foreign(format!("odd mask {}, the brick has {odd}", h.odd_mask));
+        }
+        Ok(())
+    }
+
+    /// Parses, checks, decodes and keeps one packet. A packet received
+    /// before is ignored (and not decoded again).
+    ///
+    /// # Errors
+    /// [`ReconstructError::Packet`] for damaged bytes,
+    /// [`ReconstructError::Foreign`] for a packet of another volume.
+    pub fn push_packet(&mut self, bytes: &[u8]) -> Result<PacketKey, ReconstructError> {
+        let h = PacketHeader::parse(bytes)?;
+        self.check_header(&h)?;
+        if self.has(&h.key) {
+            return Ok(h.key);
+        }
+        let p = decode_payload(&h, bytes)?;
+        self.insert(p)
+    }
+
+    /// Keeps a packet decoded elsewhere (e.g. on another thread).
+    ///
+    /// # Errors
+    /// As [`Reconstructor::check_header`].
+    pub fn insert(&mut self, p: DecodedPacket) -> Result<PacketKey, ReconstructError> {
+        self.check_header(&p.header)?;
+        let key = p.header.key;
+        let g = self.geom.grid(key.kind, key.level);
+        let i =
+            (key.brick[2] as usize * g[1] + key.brick[1] as usize) * g[0] + key.brick[0] as usize;
+        let (slot, counter) = match key.kind {
+            PacketKind::Coarse => (&mut self.coarse[i], self.geom.levels as usize),
+            PacketKind::Detail => (
+                &mut self.details[key.level as usize - 1][i],
+                key.level as usize - 1,
+            ),
+        };
+        if slot.is_none() {
+            self.heap += p.coeffs.heap_bytes();
+            *slot = Some(p.coeffs);
+            self.received[counter] += 1;
+        }
+        Ok(key)
+    }
+
+    fn level_complete(&self, kind: PacketKind, level: u32, region: &Box3) -> Result<(), PacketKey> {
+        let slot = match kind {
+            PacketKind::Coarse => self.geom.levels as usize,
+            PacketKind::Detail => level as usize - 1,
+        };
+        if self.received[slot] == self.geom.packets_in(kind, level) {
+            return Ok(());
+        }
+        for k in self.geom.bricks_intersecting(kind, level, region) {
+            if !matches!(self.slot(&k), Some(Some(_))) {
+                return Err(k);
+            }
+        }
+        Ok(())
+    }
+
+    /// The first packet missing for `roi` (level-0 voxels) at `level`.
+    fn first_missing(&self, roi: &Box3, level: u32) -> Option<PacketKey> {
+        let l = self.geom.levels;
+        if let Err(k) = self.level_complete(PacketKind::Coarse, l, &roi.at_level(l)) {
+            return Some(k);
+        }
+        for k in ((level + 1)..=l).rev() {
+            if let Err(key) = self.level_complete(PacketKind::Detail, k, &roi.at_level(k)) {
+                return Some(key);
+            }
+        }
+        None
+    }
+
+    /// The finest level at which `roi` (level-0 voxels) can be extracted
+    /// from the packets received so far, or `None` before the coarse
+    /// packets it needs (or for an ROI outside the volume). Costs a lookup
+    /// per brick the ROI touches, or one comparison per level when a
+    /// level is complete.
+    pub fn available_level(&self, roi: &Box3) -> Option<u32> {
+        roi.check_within(self.geom.dims).ok()?;
+        let l = self.geom.levels;
+        self.level_complete(PacketKind::Coarse, l, &roi.at_level(l))
+            .ok()?;
+        let mut best = l;
+        for k in (1..=l).rev() {
+            if self
+                .level_complete(PacketKind::Detail, k, &roi.at_level(k))
+                .is_err()
+            {
+                break;
+            }
+            best = k - 1;
+        }
+        Some(best)
+    }
+
+    /// The packets still missing to extract `roi` at `level`, in plan
+    /// order.
+    ///
+    /// # Errors
+    /// As [`crate::plan_keys`].
+    pub fn missing(&self, roi: &Box3, level: u32) -> Result<Vec<PacketKey>, crate::PlanError> {
+        Ok(crate::plan_keys(&self.geom, roi, level, None)?
+            .into_iter()
+            .filter(|k| !self.has(k))
+            .collect())
+    }
+
+    /// The best level available for `roi` and the volume there.
+    ///
+    /// # Errors
+    /// [`ReconstructError::Missing`] before the coarse band arrived, and as
+    /// [`Reconstructor::extract`].
+    pub fn extract_best(&self, roi: &Box3) -> Result<(u32, Volume), ReconstructError> {
+        self.check_roi(roi)?;
+        match self.available_level(roi) {
+            Some(t) => Ok((t, self.extract(roi, t)?)),
+            None => Err(self.missing_error(roi, self.geom.levels)),
+        }
+    }
+
+    fn check_roi(&self, roi: &Box3) -> Result<(), ReconstructError> {
+        roi.check_within(self.geom.dims)
+            .map_err(|source| ReconstructError::Roi { roi: *roi, source })
+    }
+
+    fn missing_error(&self, roi: &Box3, level: u32) -> ReconstructError {
+        let key = self.first_missing(roi, level).unwrap_or(PacketKey {
+            kind: PacketKind::Coarse,
+            level: self.geom.levels,
+            brick: [0; 3],
+        });
+        ReconstructError::Missing {
+            key,
+            level,
+            roi: *roi,
+        }
+    }
+
+    /// The exact level-`level` low band on `roi.at_level(level)` (`roi` in
+    /// level-0 voxels; at level 0 the original voxels), as a volume of the
+    /// voxel type. Spacing is multiplied by `2^level`; the origin moves to
+    /// the centre of the first level-`level` voxel.
+    ///
+    /// # Errors
+    /// [`ReconstructError::Roi`], [`ReconstructError::Level`], or
+    /// [`ReconstructError::Missing`] naming the first packet not received.
+    pub fn extract(&self, roi: &Box3, level: u32) -> Result<Volume, ReconstructError> {
+        self.check_roi(roi)?;
+        if level > self.geom.levels {
+            return Err(ReconstructError::Level {
+                level,
+                levels: self.geom.levels,
+            });
+        }
+        if self.first_missing(roi, level).is_some() {
+            return Err(self.missing_error(roi, level));
+        }
+        let region = roi.at_level(level);
+        let od = region.dims();
+        let bpv = self.voxel.bytes_per_voxel();
+        let plane = od.x * od.y * bpv;
+        let mut data = vec![0u8; plane * od.z];
+        let slab = |(i, chunk): (usize, &mut [u8])| {
+            let z0 = region.min[2] + i * TILE;
+            let z1 = (z0 + TILE).min(region.max[2]);
+            let mut y0 = region.min[1];
+            while y0 < region.max[1] {
+                let y1 = (y0 + TILE).min(region.max[1]);
+                let mut x0 = region.min[0];
+                while x0 < region.max[0] {
+                    let x1 = (x0 + TILE).min(region.max[0]);
+                    let tile = Box3::new([x0, y0, z0], [x1, y1, z1]);
+                    self.write_tile(&tile, level, &region, z0, chunk);
+                    x0 = x1;
+                }
+                y0 = y1;
+            }
+        };
+        #[cfg(feature = "parallel")]
+        {
+            use rayon::prelude::*;
+            data.par_chunks_mut(plane * TILE).enumerate().for_each(slab);
+        }
+        #[cfg(not(feature = "parallel"))]
+        data.chunks_mut(plane * TILE).enumerate().for_each(slab);
+
+        let scale = f64::from(1u32 << level.min(31));
+        let spacing = self.spacing.map(|s| s.map(|v| v * scale));
+        let origin = match (self.origin, self.spacing) {
+            (Some(o), Some(s)) => Some(std::array::from_fn(|a| {
+                o[a] + s[a] * ((region.min[a] as f64) * scale + (scale - 1.0) / 2.0)
+            })),
+            (o, _) => o,
+        };
+        Ok(Volume::new(od, self.voxel, data)?
+            .with_spacing(spacing)
+            .with_origin(origin))
+    }
+
+    /// Reconstructs one tile (level-`t` coordinates) and writes it into the
+    /// output slab that starts at level-`t` plane `slab_z0`.
+    fn write_tile(&self, tile: &Box3, t: u32, region: &Box3, slab_z0: usize, out: &mut [u8]) {
+        let od = region.dims();
+        let bpv = self.voxel.bytes_per_voxel();
+        let q = tile.dims();
+        for c in 0..self.geom.components {
+            let vals = self.reconstruct(c, tile, t);
+            for z in 0..q.z {
+                for y in 0..q.y {
+                    let oz = tile.min[2] + z - slab_z0;
+                    let oy = tile.min[1] + y - region.min[1];
+                    let ox = tile.min[0] - region.min[0];
+                    let start = ((oz * od.y + oy) * od.x + ox) * bpv;
+                    let src = &vals[(z * q.y + y) * q.x..][..q.x];
+                    write_row(self.voxel, c, src, &mut out[start..start + q.x * bpv]);
+                }
+            }
+        }
+    }
+
+    /// The level-`t` low band of component `c` on `tile` (level-`t`
+    /// coordinates). All needed packets are present (checked by the caller).
+    fn reconstruct(&self, c: usize, tile: &Box3, t: u32) -> Vec<i32> {
+        let l = self.geom.levels;
+        let region_at = |k: u32| tile.at_level(k - t);
+        let top = region_at(l);
+        let mut low = vec![0i32; volume(top.dims().to_array())];
+        for key in self.geom.bricks_intersecting(PacketKind::Coarse, l, &top) {
+            self.copy_subband(&key, c, 0, &top, &mut low);
+        }
+        for k in ((t + 1)..=l).rev() {
+            let r = region_at(k);
+            let h = r.dims().to_array();
+            let hn = volume(h);
+            let parent = self.geom.band_dims(k - 1);
+            let omin = r.min.map(|v| 2 * v);
+            let omax: [usize; 3] = std::array::from_fn(|a| (2 * r.max[a]).min(parent[a]));
+            let n: [usize; 3] = std::array::from_fn(|a| omax[a] - omin[a]);
+            debug_assert_eq!(half_dims(n), h);
+            let mut bands = vec![0i32; 8 * hn];
+            bands[..hn].copy_from_slice(&low);
+            for key in self.geom.bricks_intersecting(PacketKind::Detail, k, &r) {
+                for s in 1..8 {
+                    self.copy_subband(&key, c, s, &r, &mut bands[s * hn..(s + 1) * hn]);
+                }
+            }
+            let mut out = vec![0i32; volume(n)];
+            inverse_cycle(&mut bands, n, &mut out);
+            let next = region_at(k - 1);
+            low = crop(&out, n, omin, &next);
+        }
+        low
+    }
+
+    /// Copies subband `s` of component `c` of a received packet, where it
+    /// meets `r`, into `dst` (laid out over `r`).
+    fn copy_subband(&self, key: &PacketKey, c: usize, s: usize, r: &Box3, dst: &mut [i32]) {
+        let Some(Some(coeffs)) = self.slot(key) else {
+            return;
+        };
+        let bb = self.geom.brick_box(key);
+        let e = bb.dims().to_array();
+        let odd = self.geom.odd_mask(key);
+        let es = subband_extent(e, odd, s);
+        let mut base = c * subband_total(key.kind, e, odd);
+        if key.kind == PacketKind::Detail {
+            base += (1..s)
+                .map(|p| volume(subband_extent(e, odd, p)))
+                .sum::<usize>();
+        }
+        let sub = Box3::new(bb.min, std::array::from_fn(|a| bb.min[a] + es[a]));
+        let i = sub.intersect(r);
+        if i.is_empty() {
+            return;
+        }
+        let h = r.dims().to_array();
+        let len = i.max[0] - i.min[0];
+        for z in i.min[2]..i.max[2] {
+            for y in i.min[1]..i.max[1] {
+                let src = base
+                    + ((z - sub.min[2]) * es[1] + (y - sub.min[1])) * es[0]
+                    + (i.min[0] - sub.min[0]);
+                let d = ((z - r.min[2]) * h[1] + (y - r.min[1])) * h[0] + (i.min[0] - r.min[0]);
+                coeffs.copy_to(src, &mut dst[d..d + len]);
+            }
+        }
+    }
+}
+
+fn volume(n: [usize; 3]) -> usize {
+    n[0] * n[1] * n[2]
+}
+
+/// The part `to` of a band laid over `[min, min + n)`.
+fn crop(src: &[i32], n: [usize; 3], min: [usize; 3], to: &Box3) -> Vec<i32> {
+    let d = to.dims().to_array();
+    if d == n && to.min == min {
+        return src.to_vec();
+    }
+    let mut out = Vec::with_capacity(volume(d));
+    for z in to.min[2]..to.max[2] {
+        for y in to.min[1]..to.max[1] {
+            let s = ((z - min[2]) * n[1] + (y - min[1])) * n[0] + (to.min[0] - min[0]);
+            out.extend_from_slice(&src[s..s + d[0]]);
+        }
+    }
+    out
+}

@@ -1,0 +1,333 @@
+//! The 3-D integer Haar S-transform, one cycle at a time.
+//!
+//! One cycle maps a band of `n = (nx, ny, nz)` samples to eight subbands of
+//! `h = ceil(n / 2)` positions each, stored one after the other in one
+//! buffer (`8 * h` values). Subband `s` (bit 0: x-high, bit 1: y-high,
+//! bit 2: z-high) sits at `s * |h|`, in x-fastest order, indexed by the
+//! position `(i, j, k)` of its 2×2×2 cell. Subband 0 (`LLL`) is the low
+//! band of the next level. Where a cell has a single sample along an axis
+//! (the last cell of an odd extent) the subbands that are high along that
+//! axis hold 0 there and are not coded.
+//!
+//! The 1-D rule on a pair `(a, b)`: `d = b - a`, `s = a + floor(d / 2)`
+//! (`>> 1`), inverse `a = s - floor(d / 2)`, `b = a + d`. A cycle applies it
+//! along x, then y, then z. The kernels work on one row of cells at a time:
+//! the x step writes straight into the eight subband rows, and the y and z
+//! steps then run in place on those rows while they are in L1 cache, so each
+//! sample is read once from memory and each coefficient written once.
+//! All arithmetic wraps, so hostile coefficients cannot panic the inverse.
+
+/// `ceil(n / 2)` per axis: the extents of the subbands of one cycle.
+pub fn half_dims(n: [usize; 3]) -> [usize; 3] {
+    n.map(|v| v.div_ceil(2))
+}
+
+fn volume(n: [usize; 3]) -> usize {
+    n[0] * n[1] * n[2]
+}
+
+#[inline(always)]
+fn fwd_pair(lo: &mut [i32], hi: &mut [i32]) {
+    for (a, b) in lo.iter_mut().zip(hi.iter_mut()) {
+        let d = b.wrapping_sub(*a);
+        *a = a.wrapping_add(d >> 1);
+        *b = d;
+    }
+}
+
+#[inline(always)]
+fn inv_pair(lo: &mut [i32], hi: &mut [i32]) {
+    for (s, d) in lo.iter_mut().zip(hi.iter_mut()) {
+        let a = s.wrapping_sub(*d >> 1);
+        *s = a;
+        *d = a.wrapping_add(*d);
+    }
+}
+
+/// The x step of one row: low half to `l`, high half to `h`.
+#[inline(always)]
+fn fwd_x(row: &[i32], l: &mut [i32], h: &mut [i32]) {
+    let fx = row.len() / 2;
+    for ((p, lo), hi) in row
+        .chunks_exact(2)
+        .zip(l[..fx].iter_mut())
+        .zip(h[..fx].iter_mut())
+    {
+        let d = p[1].wrapping_sub(p[0]);
+        *lo = p[0].wrapping_add(d >> 1);
+        *hi = d;
+    }
+    if row.len() % 2 == 1 {
+        l[fx] = row[2 * fx];
+        h[fx] = 0;
+    }
+}
+
+/// The inverse x step of one row.
+#[inline(always)]
+fn inv_x(l: &[i32], h: &[i32], row: &mut [i32]) {
+    let fx = row.len() / 2;
+    for ((p, lo), hi) in row
+        .chunks_exact_mut(2)
+        .zip(l[..fx].iter())
+        .zip(h[..fx].iter())
+    {
+        let a = lo.wrapping_sub(hi >> 1);
+        p[0] = a;
+        p[1] = a.wrapping_add(*hi);
+    }
+    if row.len() % 2 == 1 {
+        row[2 * fx] = l[fx];
+    }
+}
+
+fn split8(buf: &mut [i32], h: usize) -> [&mut [i32]; 8] {
+    let mut it = buf.chunks_exact_mut(h.max(1));
+    std::array::from_fn(|_| it.next().unwrap_or(&mut []))
+}
+
+/// One forward cycle: `src` holds `n` samples (x fastest), `out` receives
+/// the eight subbands (`8 * |ceil(n / 2)|` values, see the module docs).
+///
+/// # Panics
+/// When the buffer lengths do not match `n`.
+pub fn forward_cycle(src: &[i32], n: [usize; 3], out: &mut [i32]) {
+    let h = half_dims(n);
+    let hn = volume(h);
+    assert_eq!(src.len(), volume(n), "forward_cycle: source length");
+    assert_eq!(out.len(), 8 * hn, "forward_cycle: output length");
+    if hn == 0 {
+        return;
+    }
+    let [nx, ny, nz] = n;
+    let hx = h[0];
+    let [s0, s1, s2, s3, s4, s5, s6, s7] = split8(out, hn);
+    let row = |y: usize, z: usize| &src[(z * ny + y) * nx..(z * ny + y + 1) * nx];
+    for kz in 0..h[2] {
+        let z1 = 2 * kz + 1 < nz;
+        for ky in 0..h[1] {
+            let y1 = 2 * ky + 1 < ny;
+            let o = (kz * h[1] + ky) * hx;
+            let r = o..o + hx;
+            let (o0, o1, o2, o3) = (
+                &mut s0[r.clone()],
+                &mut s1[r.clone()],
+                &mut s2[r.clone()],
+                &mut s3[r.clone()],
+            );
+            let (o4, o5, o6, o7) = (
+                &mut s4[r.clone()],
+                &mut s5[r.clone()],
+                &mut s6[r.clone()],
+                &mut s7[r],
+            );
+            // Slots before the y and z steps: bit 0 x band, bit 1 y position,
+            // bit 2 z position; each step turns a position bit into a band bit.
+            fwd_x(row(2 * ky, 2 * kz), o0, o1);
+            if y1 {
+                fwd_x(row(2 * ky + 1, 2 * kz), o2, o3);
+                fwd_pair(o0, o2);
+                fwd_pair(o1, o3);
+            } else {
+                o2.fill(0);
+                o3.fill(0);
+            }
+            if z1 {
+                fwd_x(row(2 * ky, 2 * kz + 1), o4, o5);
+                if y1 {
+                    fwd_x(row(2 * ky + 1, 2 * kz + 1), o6, o7);
+                    fwd_pair(o4, o6);
+                    fwd_pair(o5, o7);
+                } else {
+                    o6.fill(0);
+                    o7.fill(0);
+                }
+                fwd_pair(o0, o4);
+                fwd_pair(o1, o5);
+                fwd_pair(o2, o6);
+                fwd_pair(o3, o7);
+            } else {
+                o4.fill(0);
+                o5.fill(0);
+                o6.fill(0);
+                o7.fill(0);
+            }
+        }
+    }
+}
+
+/// One inverse cycle: `bands` holds the eight subbands of a band of `n`
+/// samples (as produced by [`forward_cycle`]); `out` receives the `n`
+/// samples. `bands` is used as scratch space and left undefined.
+///
+/// Values of high subbands at positions where they do not exist are
+/// ignored.
+///
+/// # Panics
+/// When the buffer lengths do not match `n`.
+pub fn inverse_cycle(bands: &mut [i32], n: [usize; 3], out: &mut [i32]) {
+    let h = half_dims(n);
+    let hn = volume(h);
+    assert_eq!(out.len(), volume(n), "inverse_cycle: output length");
+    assert_eq!(bands.len(), 8 * hn, "inverse_cycle: band length");
+    if hn == 0 {
+        return;
+    }
+    let [nx, ny, nz] = n;
+    let hx = h[0];
+    let [s0, s1, s2, s3, s4, s5, s6, s7] = split8(bands, hn);
+    for kz in 0..h[2] {
+        let z1 = 2 * kz + 1 < nz;
+        for ky in 0..h[1] {
+            let y1 = 2 * ky + 1 < ny;
+            let o = (kz * h[1] + ky) * hx;
+            let r = o..o + hx;
+            let (o0, o1, o2, o3) = (
+                &mut s0[r.clone()],
+                &mut s1[r.clone()],
+                &mut s2[r.clone()],
+                &mut s3[r.clone()],
+            );
+            let (o4, o5, o6, o7) = (
+                &mut s4[r.clone()],
+                &mut s5[r.clone()],
+                &mut s6[r.clone()],
+                &mut s7[r],
+            );
+            if z1 {
+                inv_pair(o0, o4);
+                inv_pair(o1, o5);
+                inv_pair(o2, o6);
+                inv_pair(o3, o7);
+            }
+            if y1 {
+                inv_pair(o0, o2);
+                inv_pair(o1, o3);
+                if z1 {
+                    inv_pair(o4, o6);
+                    inv_pair(o5, o7);
+                }
+            }
+            let mut put = |y: usize, z: usize, l: &[i32], hh: &[i32]| {
+                let start = (z * ny + y) * nx;
+                inv_x(l, hh, &mut out[start..start + nx]);
+            };
+            put(2 * ky, 2 * kz, o0, o1);
+            if y1 {
+                put(2 * ky + 1, 2 * kz, o2, o3);
+            }
+            if z1 {
+                put(2 * ky, 2 * kz + 1, o4, o5);
+                if y1 {
+                    put(2 * ky + 1, 2 * kz + 1, o6, o7);
+                }
+            }
+        }
+    }
+}
+
+/// The whole pyramid of one component held in memory: used by tests,
+/// benchmarks and callers that have the volume at hand. The block encoder
+/// and the [`crate::Reconstructor`] use the cycles directly.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Pyramid {
+    /// Level-0 extents.
+    pub dims: [usize; 3],
+    /// `cycles[k - 1]` holds the eight subbands of cycle `k` (level `k-1`
+    /// to level `k`); subband 0 of the last one is the coarse band.
+    pub cycles: Vec<Vec<i32>>,
+}
+
+impl Pyramid {
+    /// Transforms one component of `n` samples through `levels` cycles.
+    ///
+    /// # Panics
+    /// When `band.len()` is not the product of `n`.
+    pub fn forward(band: &[i32], n: [usize; 3], levels: u32) -> Pyramid {
+        let mut cycles: Vec<Vec<i32>> = Vec::with_capacity(levels as usize);
+        let mut dims = n;
+        for k in 0..levels {
+            let h = half_dims(dims);
+            let mut out = vec![0i32; 8 * volume(h)];
+            match k {
+                0 => forward_cycle(band, dims, &mut out),
+                _ => {
+                    let prev = &cycles[k as usize - 1];
+                    forward_cycle(&prev[..volume(dims)], dims, &mut out);
+                }
+            }
+            cycles.push(out);
+            dims = h;
+        }
+        Pyramid { dims: n, cycles }
+    }
+
+    /// Extents of the level-`k` band.
+    pub fn band_dims(&self, level: u32) -> [usize; 3] {
+        self.dims.map(|n| crate::geometry::div_ceil_pow2(n, level))
+    }
+
+    /// The level-`k` low band (`k >= 1`), a view into the pyramid.
+    pub fn low_band(&self, level: u32) -> &[i32] {
+        let k = level as usize;
+        &self.cycles[k - 1][..volume(self.band_dims(level))]
+    }
+
+    /// Reconstructs the level-`target` band (level 0: the original
+    /// samples) by inverse cycles from the coarsest level.
+    pub fn inverse(&self, target: u32) -> Vec<i32> {
+        let levels = self.cycles.len() as u32;
+        let mut low = self.low_band(levels).to_vec();
+        for k in ((target + 1)..=levels).rev() {
+            let n = self.band_dims(k - 1);
+            let mut bands = self.cycles[k as usize - 1].clone();
+            bands[..low.len()].copy_from_slice(&low);
+            let mut out = vec![0i32; volume(n)];
+            inverse_cycle(&mut bands, n, &mut out);
+            low = out;
+        }
+        low
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn worked_example_of_the_docs() {
+        // A 2x2x2 cube, x fastest: v(x, y, z).
+        let v = [10, 14, 3, 8, 7, 7, 0, 255];
+        let mut out = vec![0; 8];
+        forward_cycle(&v, [2, 2, 2], &mut out);
+        // x step: rows (y,z)=(0,0): (10,14) -> L 12 H 4; (1,0): (3,8) -> 5, 5;
+        // (0,1): (7,7) -> 7, 0; (1,1): (0,255) -> 127, 255.
+        // y step: z0: L (12,5) -> 8,-7; H (4,5) -> 4,1; z1: L (7,127) -> 67,120; H (0,255) -> 127,255.
+        // z step: LLL (8,67) -> 37,59; HLL (4,127) -> 65,123; LHL (-7,120) -> 56,127; HHL (1,255) -> 128,254.
+        assert_eq!(out, vec![37, 65, 56, 128, 59, 123, 127, 254]);
+        let mut back = vec![0; 8];
+        inverse_cycle(&mut out, [2, 2, 2], &mut back);
+        assert_eq!(back, v);
+    }
+
+    #[test]
+    fn odd_lines_pass_the_last_sample() {
+        let v = [5, 9, 100];
+        let mut out = vec![0; 16];
+        forward_cycle(&v, [3, 1, 1], &mut out);
+        // Low band (7, 100), x-high (4, 0), other subbands 0.
+        assert_eq!(&out[..4], &[7, 100, 4, 0]);
+        assert!(out[4..].iter().all(|&c| c == 0));
+        let mut back = vec![0; 3];
+        inverse_cycle(&mut out, [3, 1, 1], &mut back);
+        assert_eq!(back, v);
+    }
+
+    #[test]
+    fn pyramid_round_trips() {
+        let n = [7, 5, 9];
+        let band: Vec<i32> = (0..315).map(|i| (i * 37 % 101) - 50).collect();
+        let p = Pyramid::forward(&band, n, 3);
+        assert_eq!(p.inverse(0), band);
+    }
+}

@@ -1,0 +1,298 @@
+//! Property tests against a plain reference implementation of the low band.
+
+use proptest::prelude::*;
+use std::sync::Mutex;
+use volstream_codec::{
+    decode_packet, encode, plan_keys, EncodeOptions, EncodedPacket, Geometry, PacketKind,
+    Reconstructor,
+};
+use volstream_volume::{Box3, Dims, Volume, VoxelType};
+
+/// The level-`k` low band of one component by the definition, with naive
+/// loops: halve along x, then y, then z, `k` times; a pair `(a, b)` gives
+/// `floor((a + b) / 2)`, an odd last sample passes unchanged.
+fn reference_low_band(mut v: Vec<i64>, mut n: [usize; 3], k: u32) -> (Vec<i64>, [usize; 3]) {
+    for _ in 0..k {
+        for axis in 0..3 {
+            let mut m = n;
+            m[axis] = n[axis].div_ceil(2);
+            let mut out = vec![0i64; m[0] * m[1] * m[2]];
+            for z in 0..m[2] {
+                for y in 0..m[1] {
+                    for x in 0..m[0] {
+                        let p = [x, y, z];
+                        let mut a = p;
+                        a[axis] = 2 * p[axis];
+                        let mut b = a;
+                        b[axis] += 1;
+                        let at = |q: [usize; 3]| v[(q[2] * n[1] + q[1]) * n[0] + q[0]];
+                        let val = if b[axis] < n[axis] {
+                            (at(a) + at(b)).div_euclid(2)
+                        } else {
+                            at(a)
+                        };
+                        out[(z * m[1] + y) * m[0] + x] = val;
+                    }
+                }
+            }
+            v = out;
+            n = m;
+        }
+    }
+    (v, n)
+}
+
+fn components(vol: &Volume) -> Vec<Vec<i64>> {
+    let voxel = vol.voxel();
+    let c = voxel.components();
+    let cb = voxel.component_bytes();
+    let n = vol.dims().voxel_count().unwrap();
+    (0..c)
+        .map(|k| {
+            (0..n)
+                .map(|i| {
+                    let o = (i * c + k) * cb;
+                    let d = vol.data();
+                    match voxel {
+                        VoxelType::U8 | VoxelType::Rgba8 => i64::from(d[o]),
+                        VoxelType::I16 => i64::from(i16::from_le_bytes([d[o], d[o + 1]])),
+                        _ => i64::from(u16::from_le_bytes([d[o], d[o + 1]])),
+                    }
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The expected volume: reference low band of every component, cropped.
+fn expected(vol: &Volume, level: u32, roi: &Box3) -> Vec<Vec<i64>> {
+    let r = roi.at_level(level);
+    components(vol)
+        .into_iter()
+        .map(|c| {
+            let (band, n) = reference_low_band(c, vol.dims().to_array(), level);
+            let mut out = Vec::new();
+            for z in r.min[2]..r.max[2] {
+                for y in r.min[1]..r.max[1] {
+                    for x in r.min[0]..r.max[0] {
+                        out.push(band[(z * n[1] + y) * n[0] + x]);
+                    }
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+fn make_volume(dims: Dims, voxel: VoxelType, seed: u64, smooth: bool) -> Volume {
+    let n = dims.voxel_count().unwrap();
+    let mut s = seed | 1;
+    let mut rnd = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        s
+    };
+    let mut data = Vec::with_capacity(n * voxel.bytes_per_voxel());
+    for i in 0..n {
+        let (x, y, z) = (i % dims.x, (i / dims.x) % dims.y, i / (dims.x * dims.y));
+        for c in 0..voxel.components() {
+            let r = rnd();
+            let base = if smooth {
+                (x * 3 + y * 5 + z * 7 + c * 11) as u64 + (r % 5)
+            } else {
+                r
+            };
+            match voxel {
+                VoxelType::U8 | VoxelType::Rgba8 => data.push(base as u8),
+                VoxelType::I16 => data.extend_from_slice(&(base as i16).to_le_bytes()),
+                VoxelType::U16 => data.extend_from_slice(&(base as u16).to_le_bytes()),
+                _ => {
+                    let bits = voxel.component_bits(c);
+                    let v = (base as u16) & ((1u32 << bits) - 1) as u16;
+                    data.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+        }
+    }
+    Volume::new(dims, voxel, data).unwrap()
+}
+
+fn encode_all(vol: &Volume, opts: &EncodeOptions) -> (Geometry, Vec<EncodedPacket>) {
+    let packets = Mutex::new(Vec::new());
+    let summary = encode(
+        vol,
+        opts,
+        &|p| {
+            packets.lock().unwrap().push(p);
+            Ok(())
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let mut packets = packets.into_inner().unwrap();
+    packets.sort_by_key(|p| summary.geometry.key_index(&p.key).unwrap());
+    (summary.geometry, packets)
+}
+
+fn as_i64(vol: &Volume) -> Vec<Vec<i64>> {
+    components(vol)
+}
+
+fn voxel_strategy() -> impl Strategy<Value = VoxelType> {
+    prop_oneof![
+        4 => Just(VoxelType::U8),
+        2 => Just(VoxelType::I16),
+        2 => Just(VoxelType::U16),
+        1 => Just(VoxelType::Rgba8),
+        1 => Just(VoxelType::Rgbab64),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 40, .. ProptestConfig::default() })]
+
+    #[test]
+    fn roi_decodes_equal_the_reference_low_band(
+        nx in 1usize..70, ny in 1usize..70, nz in 1usize..70,
+        voxel in voxel_strategy(),
+        smooth in any::<bool>(),
+        seed in any::<u64>(),
+        brick in prop_oneof![Just(4u32), Just(8), Just(16), Just(32)],
+        block_shift in 0u32..4,
+        level_pick in any::<u32>(), target_pick in any::<u32>(),
+        roi_pick in any::<[usize; 6]>(),
+        shuffle in any::<u64>(),
+    ) {
+        let dims = Dims::new(nx, ny, nz);
+        let vol = make_volume(dims, voxel, seed, smooth);
+        let max_levels = volstream_codec::geometry::max_useful_levels(dims);
+        let levels = 1 + level_pick % max_levels;
+        let opts = EncodeOptions {
+            levels: Some(levels),
+            brick,
+            zstd_level: 1,
+            max_block_edge: (brick as usize) << block_shift,
+        };
+        let (g, packets) = encode_all(&vol, &opts);
+        prop_assert_eq!(packets.len(), g.packet_count());
+        let target = target_pick % (levels + 1);
+        let d = dims.to_array();
+        let mut roi = Box3::new([0; 3], [0; 3]);
+        for a in 0..3 {
+            let p = roi_pick[a] % d[a];
+            let q = roi_pick[a + 3] % d[a];
+            roi.min[a] = p.min(q);
+            roi.max[a] = p.max(q) + 1;
+        }
+
+        // Only the planned packets, in a scrambled order.
+        let keys = plan_keys(&g, &roi, target, None).unwrap();
+        let mut order: Vec<usize> = keys.iter().map(|k| g.key_index(k).unwrap()).collect();
+        let mut s = shuffle | 1;
+        for i in (1..order.len()).rev() {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            order.swap(i, (s >> 33) as usize % (i + 1));
+        }
+        let mut rec = Reconstructor::from_geometry(g, voxel);
+        prop_assert_eq!(rec.available_level(&roi), None);
+        for &i in &order {
+            rec.push_packet(&packets[i].bytes).unwrap();
+        }
+        let avail = rec.available_level(&roi).unwrap();
+        prop_assert!(avail <= target);
+        let got = rec.extract(&roi, target).unwrap();
+        prop_assert_eq!(got.dims(), roi.at_level(target).dims());
+        prop_assert_eq!(as_i64(&got), expected(&vol, target, &roi));
+
+        // Everything: level 0 of the whole volume is the original.
+        for p in &packets {
+            rec.push_packet(&p.bytes).unwrap();
+        }
+        prop_assert_eq!(rec.available_level(&dims.full_box()), Some(0));
+        let full = rec.extract(&dims.full_box(), 0).unwrap();
+        prop_assert_eq!(full.data(), vol.data());
+        prop_assert_eq!(rec.extract(&roi, 0).unwrap(), vol.crop(&roi).unwrap());
+    }
+
+    #[test]
+    fn context_plans_give_the_whole_volume_at_the_context_level(
+        nx in 1usize..50, ny in 1usize..50, nz in 1usize..50,
+        seed in any::<u64>(), pick in any::<[u32; 2]>(), roi_pick in any::<[usize; 6]>(),
+    ) {
+        let dims = Dims::new(nx, ny, nz);
+        let vol = make_volume(dims, VoxelType::U8, seed, true);
+        let levels = 1 + pick[0] % volstream_codec::geometry::max_useful_levels(dims);
+        let opts = EncodeOptions { levels: Some(levels), brick: 4, zstd_level: 1, max_block_edge: 16 };
+        let (g, packets) = encode_all(&vol, &opts);
+        let target = pick[1] % (levels + 1);
+        let context = target + (pick[1] / 7) % (levels - target + 1);
+        let d = dims.to_array();
+        let mut roi = Box3::new([0; 3], [0; 3]);
+        for a in 0..3 {
+            roi.min[a] = roi_pick[a] % d[a];
+            roi.max[a] = roi.min[a] + 1 + roi_pick[a + 3] % (d[a] - roi.min[a]);
+        }
+        let keys = plan_keys(&g, &roi, target, Some(context)).unwrap();
+        let mut seen = std::collections::HashSet::new();
+        prop_assert!(keys.iter().all(|k| seen.insert(*k)));
+        let mut rec = Reconstructor::from_geometry(g, VoxelType::U8);
+        for k in &keys {
+            rec.push_packet(&packets[g.key_index(k).unwrap()].bytes).unwrap();
+        }
+        prop_assert!(rec.available_level(&dims.full_box()).unwrap() <= context);
+        let whole = rec.extract(&dims.full_box(), context).unwrap();
+        prop_assert_eq!(as_i64(&whole), expected(&vol, context, &dims.full_box()));
+        prop_assert_eq!(as_i64(&rec.extract(&roi, target).unwrap()), expected(&vol, target, &roi));
+    }
+
+    #[test]
+    fn packet_parsing_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
+        let _ = decode_packet(&bytes);
+    }
+}
+
+#[test]
+fn missing_packets_are_named_and_levels_degrade() {
+    let dims = Dims::new(40, 33, 20);
+    let vol = make_volume(dims, VoxelType::U16, 7, true);
+    let opts = EncodeOptions {
+        levels: Some(2),
+        brick: 8,
+        zstd_level: 1,
+        max_block_edge: 32,
+    };
+    let (g, packets) = encode_all(&vol, &opts);
+    let mut rec = Reconstructor::from_geometry(g, VoxelType::U16);
+    let full = dims.full_box();
+    assert!(matches!(
+        rec.extract(&full, 2),
+        Err(volstream_codec::ReconstructError::Missing { .. })
+    ));
+    for p in packets
+        .iter()
+        .filter(|p| p.key.kind == PacketKind::Coarse || p.key.level == 2)
+    {
+        rec.push_packet(&p.bytes).unwrap();
+    }
+    assert_eq!(rec.available_level(&full), Some(1));
+    let (t, v) = rec.extract_best(&full).unwrap();
+    assert_eq!(t, 1);
+    assert_eq!(v.dims(), Dims::new(20, 17, 10));
+    let err = rec.extract(&full, 0).unwrap_err();
+    assert!(
+        err.to_string().contains("detail packet of level 1"),
+        "{err}"
+    );
+    // Packets of another geometry are refused.
+    let other = Geometry::with_components(Dims::new(8, 8, 8), 1, Some(1), 8).unwrap();
+    let mut r2 = Reconstructor::from_geometry(other, VoxelType::U16);
+    assert!(r2.push_packet(&packets[1].bytes).is_err());
+}
+
+#[test]
+fn f32_is_refused() {
+    let vol = Volume::zeros(Dims::new(4, 4, 4), VoxelType::F32).unwrap();
+    let err = encode(&vol, &EncodeOptions::default(), &|_| Ok(()), &|_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("f32"), "{err}");
+}

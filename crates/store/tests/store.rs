@@ -1,0 +1,262 @@
+//! Store round trips, corruption and atomicity.
+
+mod common;
+
+use common::nifti;
+use volstream_codec::{EncodeOptions, Reconstructor};
+use volstream_store::{encode_to_store, Store, StoreError, MANIFEST_FILE, PACKETS_FILE};
+use volstream_volume::{Box3, Dims, SourceError, Volume, VoxelSource, VoxelType};
+
+fn synthetic(dims: Dims, voxel: VoxelType) -> Volume {
+    let n = dims.voxel_count().unwrap();
+    let bpv = voxel.bytes_per_voxel();
+    let mut data = Vec::with_capacity(n * bpv);
+    for i in 0..n {
+        let (x, y, z) = (i % dims.x, (i / dims.x) % dims.y, i / (dims.x * dims.y));
+        let v = ((x * x + 3 * y + z * 7) / 5 + (i * 2654435761) % 7) as u16;
+        for c in 0..bpv {
+            data.push((v >> (8 * (c % 2))) as u8 ^ (c as u8 * 3));
+        }
+    }
+    Volume::new(dims, voxel, data)
+        .unwrap()
+        .with_spacing(Some([0.5, 0.75, 2.0]))
+}
+
+fn small_opts() -> EncodeOptions {
+    EncodeOptions {
+        levels: Some(3),
+        brick: 8,
+        zstd_level: 3,
+        max_block_edge: 32,
+    }
+}
+
+#[test]
+fn encode_open_decode_verify() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("store");
+    let vol = synthetic(Dims::new(45, 30, 19), VoxelType::I16);
+    let seen = std::sync::atomic::AtomicU64::new(0);
+    let m = encode_to_store(&vol, &dir, &small_opts(), &|done, total| {
+        assert!(done <= total);
+        seen.fetch_max(done, std::sync::atomic::Ordering::Relaxed);
+    })
+    .unwrap();
+    assert_eq!(seen.into_inner(), 45 * 30 * 19);
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, vec![MANIFEST_FILE, PACKETS_FILE]);
+    let store = Store::open(&dir).unwrap();
+    assert_eq!(store.manifest(), &m);
+    assert_eq!(m.spacing, Some([0.5, 0.75, 2.0]));
+    assert_eq!(m.original_bytes, 45 * 30 * 19 * 2);
+    assert_eq!(m.histogram.counts.iter().sum::<u64>(), 45 * 30 * 19);
+    assert_eq!(m.bytes_per_level.iter().sum::<u64>(), m.compressed_bytes);
+    assert!(store.verify().unwrap().is_ok());
+    assert_eq!(store.decode(0, None).unwrap().data(), vol.data());
+    let roi = Box3::new([3, 4, 5], [40, 29, 11]);
+    assert_eq!(store.decode(0, Some(roi)).unwrap(), vol.crop(&roi).unwrap());
+    let l2 = store.decode(2, Some(roi)).unwrap();
+    assert_eq!(l2.dims(), roi.at_level(2).dims());
+    assert_eq!(l2.spacing(), Some([2.0, 3.0, 8.0]));
+    // The plan reads only what the ROI needs, and agrees with a reconstructor
+    // fed the same packets by hand.
+    let plan = store.plan(Some(roi), 1, None).unwrap();
+    assert!(plan.len() < m.packets.len());
+    let mut rec = store.reconstructor();
+    for &i in &plan {
+        rec.push_packet(&store.read_packet(i).unwrap()).unwrap();
+    }
+    assert_eq!(
+        rec.extract(&roi, 1).unwrap(),
+        store.decode(1, Some(roi)).unwrap()
+    );
+    assert!(matches!(
+        store.read_packet(m.packets.len()),
+        Err(StoreError::PacketIndex { .. })
+    ));
+    assert!(matches!(store.decode(4, None), Err(StoreError::Plan(_))));
+    // A manifest-built reconstructor agrees too.
+    let r2 = Reconstructor::new(store.manifest()).unwrap();
+    assert_eq!(r2.geometry(), store.geometry());
+}
+
+#[test]
+fn every_voxel_type_round_trips() {
+    for voxel in [
+        VoxelType::U8,
+        VoxelType::U16,
+        VoxelType::Rgba8,
+        VoxelType::Rgbab64,
+    ] {
+        let tmp = tempfile::tempdir().unwrap();
+        let vol = synthetic(Dims::new(17, 9, 12), voxel);
+        encode_to_store(&vol, tmp.path(), &small_opts(), &|_, _| {}).unwrap();
+        let store = Store::open(tmp.path()).unwrap();
+        assert_eq!(store.decode(0, None).unwrap().data(), vol.data(), "{voxel}");
+    }
+}
+
+#[test]
+fn reencoding_replaces_a_store() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = synthetic(Dims::new(20, 20, 20), VoxelType::U8);
+    let b = synthetic(Dims::new(11, 7, 5), VoxelType::U16);
+    encode_to_store(&a, tmp.path(), &small_opts(), &|_, _| {}).unwrap();
+    encode_to_store(&b, tmp.path(), &EncodeOptions::default(), &|_, _| {}).unwrap();
+    let store = Store::open(tmp.path()).unwrap();
+    assert_eq!(store.decode(0, None).unwrap().data(), b.data());
+    assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 2);
+}
+
+/// A source that fails half way.
+struct Failing(Volume);
+
+impl VoxelSource for Failing {
+    fn dims(&self) -> Dims {
+        self.0.dims()
+    }
+    fn voxel(&self) -> VoxelType {
+        self.0.voxel()
+    }
+    fn read_box(&self, roi: &Box3) -> Result<Volume, SourceError> {
+        if roi.min[2] > 0 {
+            return Err("disk on fire".into());
+        }
+        Ok(self.0.crop(roi)?)
+    }
+}
+
+#[test]
+fn a_failed_encode_leaves_no_partial_store() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fresh = tmp.path().join("fresh");
+    let src = Failing(synthetic(Dims::new(40, 40, 40), VoxelType::U8));
+    let err = encode_to_store(&src, &fresh, &small_opts(), &|_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("disk on fire"), "{err}");
+    assert!(!fresh.exists(), "the directory it created is gone");
+    // Over an existing store: the old one survives intact.
+    let old = synthetic(Dims::new(9, 9, 9), VoxelType::U8);
+    encode_to_store(&old, tmp.path(), &small_opts(), &|_, _| {}).unwrap();
+    assert!(encode_to_store(&src, tmp.path(), &small_opts(), &|_, _| {}).is_err());
+    let names = std::fs::read_dir(tmp.path()).unwrap().count();
+    assert_eq!(names, 2);
+    assert_eq!(
+        Store::open(tmp.path())
+            .unwrap()
+            .decode(0, None)
+            .unwrap()
+            .data(),
+        old.data()
+    );
+}
+
+#[test]
+fn every_corrupted_byte_is_found() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("s");
+    let vol = synthetic(Dims::new(24, 20, 10), VoxelType::U16);
+    encode_to_store(&vol, &dir, &small_opts(), &|_, _| {}).unwrap();
+    let mpath = dir.join(MANIFEST_FILE);
+    let ppath = dir.join(PACKETS_FILE);
+    let manifest = std::fs::read(&mpath).unwrap();
+    let packets = std::fs::read(&ppath).unwrap();
+
+    // Every byte of the manifest, two different flips each: open refuses.
+    for i in 0..manifest.len() {
+        for flip in [0x01u8, 0x20] {
+            let mut m = manifest.clone();
+            m[i] ^= flip;
+            std::fs::write(&mpath, &m).unwrap();
+            assert!(
+                Store::open(&dir).is_err(),
+                "manifest byte {i} flip {flip:#x} went unnoticed"
+            );
+        }
+    }
+    std::fs::write(&mpath, &manifest).unwrap();
+
+    // Every byte of the packets (every 3rd byte, all bits in turn): verify
+    // names the damaged packet, and a full decode is a crc error, never a panic.
+    let store_len = packets.len();
+    for i in (0..store_len).step_by(3) {
+        let mut p = packets.clone();
+        p[i] ^= 1 << (i % 8);
+        std::fs::write(&ppath, &p).unwrap();
+        let store = Store::open(&dir).unwrap();
+        let report = store.verify().unwrap();
+        let d = report
+            .first_damaged()
+            .unwrap_or_else(|| panic!("packet byte {i} went unnoticed"));
+        let e = store.manifest().packets[d.index];
+        assert!(e.offset <= i as u64 && (i as u64) < e.offset + u64::from(e.length));
+        match store.decode(0, None) {
+            Err(StoreError::Packet { index, .. }) => assert_eq!(index, d.index),
+            other => panic!("byte {i}: decode gave {other:?}"),
+        }
+    }
+    // Truncated or extended packet files are refused at open.
+    std::fs::write(&ppath, &packets[..store_len - 1]).unwrap();
+    assert!(matches!(Store::open(&dir), Err(StoreError::Length { .. })));
+    let mut longer = packets.clone();
+    longer.push(0);
+    std::fs::write(&ppath, &longer).unwrap();
+    assert!(matches!(Store::open(&dir), Err(StoreError::Length { .. })));
+}
+
+#[test]
+fn real_volumes_round_trip_and_beat_raw() {
+    let files = nifti::shared_volumes();
+    if files.is_empty() {
+        eprintln!("note: no real volumes found; skipping");
+        return;
+    }
+    println!(
+        "{:<55} {:>9} {:>9} {:>9}",
+        "volume", "raw", "store", "zstd-19"
+    );
+    for f in files {
+        let vol = match nifti::read_nifti(&f) {
+            Ok(v) => v,
+            Err(e) => {
+                eprintln!("note: skipping {}: {e}", f.display());
+                continue;
+            }
+        };
+        let tmp = tempfile::tempdir().unwrap();
+        let m = encode_to_store(&vol, tmp.path(), &EncodeOptions::default(), &|_, _| {}).unwrap();
+        let store = Store::open(tmp.path()).unwrap();
+        assert!(store.verify().unwrap().is_ok());
+        let back = store.decode(0, None).unwrap();
+        assert_eq!(back.data(), vol.data(), "{}", f.display());
+        let d = vol.dims();
+        let roi = Box3::new(
+            [d.x / 5, d.y / 3, d.z / 4],
+            [d.x - d.x / 7, d.y / 3 + d.y / 2, d.z - 1],
+        );
+        assert_eq!(
+            store.decode(0, Some(roi)).unwrap(),
+            vol.crop(&roi).unwrap().with_origin(None)
+        );
+        for t in 1..=m.levels {
+            assert_eq!(
+                store.decode(t, None).unwrap().dims(),
+                d.full_box().at_level(t).dims()
+            );
+        }
+        let z19 = zstd::bulk::compress(vol.data(), 19).unwrap().len() as u64;
+        println!(
+            "{:<55} {:>9} {:>9} {:>9}  store/zstd-19 = {:.3}",
+            f.file_name().unwrap().to_string_lossy(),
+            vol.data().len(),
+            m.compressed_bytes,
+            z19,
+            m.compressed_bytes as f64 / z19 as f64
+        );
+        assert!(m.compressed_bytes < vol.data().len() as u64);
+    }
+}

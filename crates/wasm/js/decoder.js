@@ -1,0 +1,180 @@
+// volstream WASM decoder: a hand-written ES module around the plain C-ABI
+// exports of crates/wasm (no wasm-bindgen). Works in a Web Worker, a page
+// or Node >= 18; it touches no DOM.
+//
+//   import { loadVolstream } from "./decoder.js";
+//   const vs = await loadVolstream(fetch("volstream_wasm.wasm"));
+//   const dec = vs.decoder(await (await fetch("store/manifest.json")).text());
+//   for (const i of dec.plan(roi, 0)) dec.pushPacket(await fetchRange(dec.packets[i]));
+//   const { dims, voxel, data } = dec.extract(roi, 0);
+
+/** Error raised for every failure the module reports. */
+export class VolstreamError extends Error {
+  constructor(message) {
+    super(message);
+    this.name = "VolstreamError";
+  }
+}
+
+const encoder = new TextEncoder();
+const decoder = new TextDecoder();
+
+/**
+ * Instantiates the module. `source` is a `Response` or a promise of one, an
+ * `ArrayBuffer` / typed array of the .wasm bytes, or a `WebAssembly.Module`.
+ */
+export async function loadVolstream(source) {
+  source = await source;
+  let instance;
+  if (source instanceof WebAssembly.Module) {
+    instance = await WebAssembly.instantiate(source, {});
+  } else if (typeof Response !== "undefined" && source instanceof Response) {
+    const bytes = await source.arrayBuffer();
+    ({ instance } = await WebAssembly.instantiate(bytes, {}));
+  } else {
+    ({ instance } = await WebAssembly.instantiate(source, {}));
+  }
+  return new Volstream(instance);
+}
+
+/** An instantiated module: makes decoders. */
+export class Volstream {
+  constructor(instance) {
+    this.exports = instance.exports;
+    this.memory = instance.exports.memory;
+  }
+
+  /** The text of the last error. */
+  lastError() {
+    const e = this.exports;
+    const ptr = e.vs_error_ptr();
+    const len = e.vs_error_len();
+    return decoder.decode(new Uint8Array(this.memory.buffer, ptr, len).slice());
+  }
+
+  fail(what) {
+    throw new VolstreamError(`${what}: ${this.lastError()}`);
+  }
+
+  /** Copies bytes into a fresh module buffer; returns its address. */
+  copyIn(bytes) {
+    const ptr = this.exports.vs_alloc(bytes.length);
+    new Uint8Array(this.memory.buffer, ptr, bytes.length).set(bytes);
+    return ptr;
+  }
+
+  withBuffer(bytes, f) {
+    const ptr = this.copyIn(bytes);
+    try {
+      return f(ptr, bytes.length);
+    } finally {
+      this.exports.vs_free(ptr);
+    }
+  }
+
+  /**
+   * A decoder for a store's manifest: JSON text, its UTF-8 bytes, or the
+   * parsed object as read from manifest.json (it is re-serialised
+   * unchanged only if given as text or bytes, which keeps the checksum;
+   * pass the original text when you have it).
+   */
+  decoder(manifest) {
+    let text;
+    if (typeof manifest === "string") text = manifest;
+    else if (manifest instanceof Uint8Array) text = decoder.decode(manifest);
+    else text = JSON.stringify(manifest);
+    const bytes = encoder.encode(text);
+    const handle = this.withBuffer(bytes, (p, n) => this.exports.vs_decoder_new(p, n));
+    if (handle === 0) this.fail("manifest refused");
+    return new Decoder(this, handle, JSON.parse(text));
+  }
+}
+
+function box(roi, manifest) {
+  if (roi == null) {
+    const d = manifest.dims;
+    return [0, 0, 0, d.x, d.y, d.z];
+  }
+  return [roi.min[0], roi.min[1], roi.min[2], roi.max[0], roi.max[1], roi.max[2]];
+}
+
+/** Receives packets in any order and reconstructs boxes. */
+export class Decoder {
+  constructor(vs, handle, manifest) {
+    this.vs = vs;
+    this.handle = handle;
+    /** The parsed manifest. */
+    this.manifest = manifest;
+    /** The packet index: `{ level, kind, brick, offset, length }` each. */
+    this.packets = manifest.packets;
+  }
+
+  check() {
+    if (this.handle === 0) throw new VolstreamError("decoder was freed");
+  }
+
+  /** Checks, decodes and keeps a packet; returns its manifest index. */
+  pushPacket(bytes) {
+    this.check();
+    const i = this.vs.withBuffer(bytes, (p, n) => this.vs.exports.vs_push_packet(this.handle, p, n));
+    if (i < 0) this.vs.fail("packet refused");
+    return i;
+  }
+
+  /** Packet indices, in priority order, for `roi` at `target` level. */
+  plan(roi, target = 0, context = null) {
+    this.check();
+    const e = this.vs.exports;
+    const n = e.vs_plan(this.handle, ...box(roi, this.manifest), target, context == null ? -1 : context);
+    if (n < 0) this.vs.fail("plan refused");
+    const ptr = e.vs_plan_ptr(this.handle);
+    return Array.from(new Uint32Array(this.vs.memory.buffer, ptr, n));
+  }
+
+  /** The finest level available for `roi`, or null. */
+  availableLevel(roi = null) {
+    this.check();
+    const l = this.vs.exports.vs_available_level(this.handle, ...box(roi, this.manifest));
+    return l < 0 ? null : l;
+  }
+
+  /**
+   * The exact level-`level` band on `roi` (level-0 voxels; null for the
+   * whole volume): `{ dims: [x, y, z], voxel, level, data }`, `data` the
+   * voxel bytes (x fastest, components interleaved, little-endian).
+   */
+  extract(roi = null, level = 0) {
+    this.check();
+    const e = this.vs.exports;
+    if (e.vs_extract(this.handle, level, ...box(roi, this.manifest)) !== 0) this.vs.fail("extract failed");
+    const ptr = e.vs_output_ptr(this.handle);
+    const len = e.vs_output_len(this.handle);
+    const dims = [0, 1, 2].map((a) => e.vs_output_dim(this.handle, a));
+    const data = new Uint8Array(this.vs.memory.buffer, ptr, len).slice();
+    return { dims, voxel: this.manifest.voxel, level, data };
+  }
+
+  /** The best level available for `roi` and the volume there, or null. */
+  extractBest(roi = null) {
+    const level = this.availableLevel(roi);
+    return level == null ? null : this.extract(roi, level);
+  }
+
+  /** Packets received so far. */
+  get received() {
+    return this.vs.exports.vs_received(this.handle);
+  }
+
+  /** Bytes of decoded coefficients held in module memory. */
+  get coefficientBytes() {
+    return this.vs.exports.vs_coefficient_bytes(this.handle);
+  }
+
+  /** Releases the decoder's memory. */
+  free() {
+    if (this.handle !== 0) {
+      this.vs.exports.vs_decoder_free(this.handle);
+      this.handle = 0;
+    }
+  }
+}

@@ -1,0 +1,326 @@
+//! The volstream decoder for `wasm32-unknown-unknown`.
+//!
+//! Plain C-ABI exports (no wasm-bindgen), wrapped by the hand-written ES
+//! module `js/decoder.js` (types in `js/decoder.d.ts`), usable from a Web
+//! Worker or Node:
+//!
+//! | export | does |
+//! | --- | --- |
+//! | `vs_alloc(len) -> ptr` / `vs_free(ptr) -> 0 \| -1` | a buffer in module memory for the caller to fill |
+//! | `vs_decoder_new(ptr, len) -> handle` (0: error) | a decoder from manifest JSON (checked) |
+//! | `vs_decoder_free(handle)` | drops it |
+//! | `vs_push_packet(handle, ptr, len) -> index` (-1: error) | checks, decodes and keeps one packet; returns its manifest index |
+//! | `vs_available_level(handle, x0, y0, z0, x1, y1, z1) -> level` (-1: none) | finest level extractable for a box |
+//! | `vs_extract(handle, level, x0, y0, z0, x1, y1, z1) -> 0 \| -1` | reconstructs the box into the output buffer |
+//! | `vs_output_ptr(handle)`, `vs_output_len(handle)`, `vs_output_dim(handle, axis)` | the last extraction |
+//! | `vs_plan(handle, x0, y0, z0, x1, y1, z1, target, context) -> count` (-1: error) | packet indices, context -1 for none |
+//! | `vs_plan_ptr(handle) -> *u32` | the last plan |
+//! | `vs_received(handle)`, `vs_coefficient_bytes(handle)` | progress and memory |
+//! | `vs_error_ptr()`, `vs_error_len()` | UTF-8 text of the last error |
+//!
+//! Buffers passed in are looked up by address among those `vs_alloc`
+//! handed out, so a wrong pointer or length is an error, never undefined
+//! behaviour: the crate has no `unsafe` block, only the `#[no_mangle]`
+//! attributes of the exports.
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+use volstream_codec::{Manifest, PacketKey, Reconstructor};
+use volstream_volume::Box3;
+
+struct Decoder {
+    manifest: Manifest,
+    rec: Reconstructor,
+    output: Vec<u8>,
+    output_dims: [u32; 3],
+    plan: Vec<u32>,
+}
+
+#[derive(Default)]
+struct State {
+    buffers: HashMap<usize, Box<[u8]>>,
+    decoders: Vec<Option<Decoder>>,
+    error: String,
+}
+
+thread_local! {
+    static STATE: RefCell<State> = RefCell::new(State::default());
+}
+
+/// The CRC32C (8 hex digits) of a manifest's compact JSON with its
+/// `checksum` field empty: the same rule as `volstream-store`.
+fn manifest_checksum(m: &Manifest) -> String {
+    let mut m = m.clone();
+    m.checksum.clear();
+    let json = serde_json::to_vec(&m).unwrap_or_default();
+    format!("{:08x}", crc32c::crc32c(&json))
+}
+
+/// Parses and checks manifest JSON, then builds a reconstructor.
+fn new_decoder(json: &[u8]) -> Result<Decoder, String> {
+    let manifest: Manifest =
+        serde_json::from_slice(json).map_err(|e| format!("manifest JSON: {e}"))?;
+    let computed = manifest_checksum(&manifest);
+    if manifest.checksum != computed {
+        return Err(format!(
+            "manifest checksum {:?} does not match its content ({computed})",
+            manifest.checksum
+        ));
+    }
+    let rec = Reconstructor::new(&manifest).map_err(|e| e.to_string())?;
+    Ok(Decoder {
+        manifest,
+        rec,
+        output: Vec::new(),
+        output_dims: [0; 3],
+        plan: Vec::new(),
+    })
+}
+
+impl State {
+    fn buffer(&self, ptr: usize, len: usize) -> Result<&[u8], String> {
+        let b = self
+            .buffers
+            .get(&ptr)
+            .ok_or_else(|| format!("pointer {ptr:#x} is not a buffer from vs_alloc"))?;
+        b.get(..len)
+            .ok_or_else(|| format!("length {len} exceeds the buffer's {} bytes", b.len()))
+    }
+
+    fn decoder(&mut self, h: u32) -> Result<&mut Decoder, String> {
+        self.decoders
+            .get_mut((h as usize).wrapping_sub(1))
+            .and_then(Option::as_mut)
+            .ok_or_else(|| format!("decoder handle {h} is not open"))
+    }
+}
+
+/// Runs `f` on the state; on error records the message and returns `fail`.
+fn with_state<T>(fail: T, f: impl FnOnce(&mut State) -> Result<T, String>) -> T {
+    STATE.with(|s| {
+        let mut s = s.borrow_mut();
+        match f(&mut s) {
+            Ok(v) => v,
+            Err(e) => {
+                s.error = e;
+                fail
+            }
+        }
+    })
+}
+
+fn roi(x0: u32, y0: u32, z0: u32, x1: u32, y1: u32, z1: u32) -> Box3 {
+    Box3::new(
+        [x0 as usize, y0 as usize, z0 as usize],
+        [x1 as usize, y1 as usize, z1 as usize],
+    )
+}
+
+/// The index of a packet in the manifest.
+fn index_of(m: &Manifest, key: &PacketKey) -> i32 {
+    m.index_of(key).map_or(-1, |i| i as i32)
+}
+
+/// The C-ABI exports. `#[no_mangle]` is what the `unsafe_code` lint flags
+/// here: each name is unique in this crate and prefixed `vs_`, so no
+/// symbol clashes; no export dereferences a pointer.
+#[allow(unsafe_code)]
+mod exports {
+    use super::*;
+
+    /// A buffer of `len` bytes in module memory (at least one byte, so
+    /// that every buffer has its own address).
+    #[no_mangle]
+    pub extern "C" fn vs_alloc(len: usize) -> *mut u8 {
+        let mut b = vec![0u8; len.max(1)].into_boxed_slice();
+        let p = b.as_mut_ptr();
+        STATE.with(|s| s.borrow_mut().buffers.insert(p as usize, b));
+        p
+    }
+
+    /// Frees a buffer from [`vs_alloc`]: 0, or -1 for an unknown pointer.
+    #[no_mangle]
+    pub extern "C" fn vs_free(ptr: *mut u8) -> i32 {
+        with_state(-1, |s| {
+            s.buffers
+                .remove(&(ptr as usize))
+                .map(|_| 0)
+                .ok_or_else(|| format!("pointer {:#x} is not a buffer from vs_alloc", ptr as usize))
+        })
+    }
+
+    /// A decoder for the manifest JSON in `ptr[..len]`: a handle, or 0.
+    #[no_mangle]
+    pub extern "C" fn vs_decoder_new(ptr: *const u8, len: usize) -> u32 {
+        with_state(0, |s| {
+            let d = new_decoder(s.buffer(ptr as usize, len)?)?;
+            s.decoders.push(Some(d));
+            Ok(s.decoders.len() as u32)
+        })
+    }
+
+    /// Drops a decoder: 0, or -1 for an unknown handle.
+    #[no_mangle]
+    pub extern "C" fn vs_decoder_free(h: u32) -> i32 {
+        with_state(-1, |s| {
+            s.decoder(h)?;
+            s.decoders[h as usize - 1] = None;
+            Ok(0)
+        })
+    }
+
+    /// Pushes the packet in `ptr[..len]`: its manifest index, or -1.
+    #[no_mangle]
+    pub extern "C" fn vs_push_packet(h: u32, ptr: *const u8, len: usize) -> i32 {
+        with_state(-1, |s| {
+            let bytes = s.buffer(ptr as usize, len)?.to_vec();
+            let d = s.decoder(h)?;
+            let key = d.rec.push_packet(&bytes).map_err(|e| e.to_string())?;
+            Ok(index_of(&d.manifest, &key))
+        })
+    }
+
+    /// The finest level available for the box, or -1.
+    #[no_mangle]
+    pub extern "C" fn vs_available_level(
+        h: u32,
+        x0: u32,
+        y0: u32,
+        z0: u32,
+        x1: u32,
+        y1: u32,
+        z1: u32,
+    ) -> i32 {
+        with_state(-1, |s| {
+            let d = s.decoder(h)?;
+            Ok(d.rec
+                .available_level(&roi(x0, y0, z0, x1, y1, z1))
+                .map_or(-1, |l| l as i32))
+        })
+    }
+
+    /// Reconstructs the box at `level` into the output buffer: 0, or -1.
+    #[no_mangle]
+    #[allow(clippy::too_many_arguments)]
+    pub extern "C" fn vs_extract(
+        h: u32,
+        level: u32,
+        x0: u32,
+        y0: u32,
+        z0: u32,
+        x1: u32,
+        y1: u32,
+        z1: u32,
+    ) -> i32 {
+        with_state(-1, |s| {
+            let d = s.decoder(h)?;
+            let v = d
+                .rec
+                .extract(&roi(x0, y0, z0, x1, y1, z1), level)
+                .map_err(|e| e.to_string())?;
+            d.output_dims = v.dims().to_array().map(|n| n as u32);
+            d.output = v.into_data();
+            Ok(0)
+        })
+    }
+
+    /// Address of the last extraction's bytes.
+    #[no_mangle]
+    pub extern "C" fn vs_output_ptr(h: u32) -> *const u8 {
+        with_state(std::ptr::null(), |s| Ok(s.decoder(h)?.output.as_ptr()))
+    }
+
+    /// Length of the last extraction's bytes.
+    #[no_mangle]
+    pub extern "C" fn vs_output_len(h: u32) -> usize {
+        with_state(0, |s| Ok(s.decoder(h)?.output.len()))
+    }
+
+    /// Extent of the last extraction along `axis` (0 x, 1 y, 2 z).
+    #[no_mangle]
+    pub extern "C" fn vs_output_dim(h: u32, axis: u32) -> u32 {
+        with_state(0, |s| {
+            let d = s.decoder(h)?;
+            d.output_dims
+                .get(axis as usize)
+                .copied()
+                .ok_or_else(|| format!("axis {axis} is not 0, 1 or 2"))
+        })
+    }
+
+    /// Plans the packets for a box at `target` (context -1 for none): the
+    /// number of indices at [`vs_plan_ptr`], or -1.
+    #[no_mangle]
+    #[allow(clippy::too_many_arguments)]
+    pub extern "C" fn vs_plan(
+        h: u32,
+        x0: u32,
+        y0: u32,
+        z0: u32,
+        x1: u32,
+        y1: u32,
+        z1: u32,
+        target: u32,
+        context: i32,
+    ) -> i32 {
+        with_state(-1, |s| {
+            let d = s.decoder(h)?;
+            let ctx = u32::try_from(context).ok();
+            let plan =
+                volstream_codec::plan(&d.manifest, &roi(x0, y0, z0, x1, y1, z1), target, ctx)
+                    .map_err(|e| e.to_string())?;
+            d.plan = plan.into_iter().map(|i| i as u32).collect();
+            Ok(d.plan.len() as i32)
+        })
+    }
+
+    /// Address of the last plan's indices (`u32` each).
+    #[no_mangle]
+    pub extern "C" fn vs_plan_ptr(h: u32) -> *const u32 {
+        with_state(std::ptr::null(), |s| Ok(s.decoder(h)?.plan.as_ptr()))
+    }
+
+    /// Packets received.
+    #[no_mangle]
+    pub extern "C" fn vs_received(h: u32) -> u32 {
+        with_state(0, |s| Ok(s.decoder(h)?.rec.received() as u32))
+    }
+
+    /// Bytes of decoded coefficients held.
+    #[no_mangle]
+    pub extern "C" fn vs_coefficient_bytes(h: u32) -> usize {
+        with_state(0, |s| Ok(s.decoder(h)?.rec.coefficient_bytes()))
+    }
+
+    /// Address of the last error's UTF-8 text.
+    #[no_mangle]
+    pub extern "C" fn vs_error_ptr() -> *const u8 {
+        STATE.with(|s| s.borrow().error.as_ptr())
+    }
+
+    /// Length of the last error's text.
+    #[no_mangle]
+    pub extern "C" fn vs_error_len() -> usize {
+        STATE.with(|s| s.borrow().error.len())
+    }
+}
+
+pub use exports::*;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buffers_are_checked_by_address() {
+        let p = vs_alloc(8);
+        assert_eq!(vs_decoder_new(p.wrapping_add(1), 4), 0);
+        let err = STATE.with(|s| s.borrow().error.clone());
+        assert!(err.contains("not a buffer"), "{err}");
+        assert_eq!(vs_decoder_new(p, 9), 0);
+        assert_eq!(vs_decoder_new(p, 8), 0, "zeros are not a manifest");
+        assert_eq!(vs_free(p), 0);
+        assert_eq!(vs_free(p), -1);
+        assert_eq!(vs_push_packet(7, p, 0), -1);
+    }
+}
