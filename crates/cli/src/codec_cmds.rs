@@ -1,7 +1,7 @@
 //! `encode`, `decode`, `verify` and `info STORE`.
 
-use crate::commands::{prepare_for_output, raw_spec, Progress};
 use crate::args::RawArgs;
+use crate::commands::{prepare_for_output, raw_spec, Progress};
 use crate::failure::{Failure, WithPath};
 use serde_json::json;
 use std::path::Path;
@@ -18,16 +18,28 @@ fn store_failure(path: &Path, e: volstream_store::StoreError) -> Failure {
     use volstream_store::StoreError;
     let msg = format!("{}: {e}", path.display());
     match &e {
-        StoreError::Io { source, .. } if source.kind() != std::io::ErrorKind::NotFound => Failure::runtime(msg),
+        StoreError::Io { source, .. } if source.kind() != std::io::ErrorKind::NotFound => {
+            Failure::runtime(msg)
+        }
         _ => Failure::usage(msg),
     }
 }
 
 /// `volstream encode`.
-pub fn encode(input: &Path, output: &Path, levels: Option<u32>, brick: u32, raw: &RawArgs) -> Result<(), Failure> {
+pub fn encode(
+    input: &Path,
+    output: &Path,
+    levels: Option<u32>,
+    brick: u32,
+    raw: &RawArgs,
+) -> Result<(), Failure> {
     let spec = raw_spec(raw)?;
     let source = volstream_format::open_source(input, spec.as_ref()).at(input)?;
-    let options = EncodeOptions { levels, brick, ..EncodeOptions::default() };
+    let options = EncodeOptions {
+        levels,
+        brick,
+        ..EncodeOptions::default()
+    };
     let bar = Progress::bar(format!("encoding {}", input.display()));
     let progress = |done: u64, total: u64| bar.update(done, total);
     let manifest = volstream_store::encode_to_store(source.as_ref(), output, &options, &progress)
@@ -63,9 +75,12 @@ pub fn decode(
         )));
     }
     if let Some(r) = roi {
-        r.check_within(m.dims).map_err(|e| Failure::usage(format!("{}: roi: {e}", store_path.display())))?;
+        r.check_within(m.dims)
+            .map_err(|e| Failure::usage(format!("{}: roi: {e}", store_path.display())))?;
     }
-    let vol = store.decode(level, roi).map_err(|e| store_failure(store_path, e))?;
+    let vol = store
+        .decode(level, roi)
+        .map_err(|e| store_failure(store_path, e))?;
     let vol = prepare_for_output(vol, store_path, output, window)?;
     volstream_format::write_path(&vol, output, None).at(output)
 }
@@ -85,7 +100,12 @@ pub fn verify(store_path: &Path) -> Result<(), Failure> {
             report.damaged.len()
         )));
     }
-    println!("{}: ok, {} packets, {} bytes checked", store_path.display(), report.packets, report.bytes);
+    println!(
+        "{}: ok, {} packets, {} bytes checked",
+        store_path.display(),
+        report.packets,
+        report.bytes
+    );
     Ok(())
 }
 
@@ -112,12 +132,18 @@ pub fn info(store_path: &Path, as_json: bool) -> Result<(), Failure> {
             "original_bytes": m.original_bytes,
             "packets": m.packets.len(),
         });
-        println!("{}", serde_json::to_string_pretty(&v).map_err(Failure::runtime)?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&v).map_err(Failure::runtime)?
+        );
     } else {
         println!("store    {}", store_path.display());
         println!("dims     {} x {} x {}", m.dims.x, m.dims.y, m.dims.z);
         println!("voxel    {}", m.voxel);
-        println!("levels   {} (brick {}, codec {})", m.levels, m.brick, m.codec_name);
+        println!(
+            "levels   {} (brick {}, codec {})",
+            m.levels, m.brick, m.codec_name
+        );
         println!("packets  {}", m.packets.len());
         println!(
             "bytes    {} original, {} compressed ({:.2}:1)",

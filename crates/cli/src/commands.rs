@@ -18,19 +18,46 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
                 info(&file, json, &raw)
             }
         }
-        Command::Encode { input, output, levels, brick, raw } => {
-            crate::codec_cmds::encode(&input, &output, levels, brick, &raw)
-        }
-        Command::Decode { store, output, level, roi, window } => {
-            crate::codec_cmds::decode(&store, &output, level, roi, window)
-        }
+        Command::Encode {
+            input,
+            output,
+            levels,
+            brick,
+            raw,
+        } => crate::codec_cmds::encode(&input, &output, levels, brick, &raw),
+        Command::Decode {
+            store,
+            output,
+            level,
+            roi,
+            window,
+        } => crate::codec_cmds::decode(&store, &output, level, roi, window),
         Command::Verify { store } => crate::codec_cmds::verify(&store),
-        Command::Serve { repo, addr, cache, max_rate, web, max_streams, max_subvolume_bytes } => {
-            crate::net::serve(crate::net::ServeArgs { repo, addr, cache, max_rate, web, max_streams, max_subvolume_bytes })
-        }
-        Command::Fetch { url, dataset, roi, level, context, output } => {
-            crate::net::fetch(&url, &dataset, roi, level, context, &output)
-        }
+        Command::Serve {
+            repo,
+            addr,
+            cache,
+            max_rate,
+            web,
+            max_streams,
+            max_subvolume_bytes,
+        } => crate::net::serve(crate::net::ServeArgs {
+            repo,
+            addr,
+            cache,
+            max_rate,
+            web,
+            max_streams,
+            max_subvolume_bytes,
+        }),
+        Command::Fetch {
+            url,
+            dataset,
+            roi,
+            level,
+            context,
+            output,
+        } => crate::net::fetch(&url, &dataset, roi, level, context, &output),
         Command::Convert {
             input,
             output,
@@ -222,9 +249,11 @@ impl Progress {
     pub fn bar(msg: String) -> Self {
         let bar = indicatif::ProgressBar::new(0);
         bar.set_style(
-            indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {percent:>3}% {elapsed_precise} eta {eta}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-                .progress_chars("=> "),
+            indicatif::ProgressStyle::with_template(
+                "{msg} [{bar:40}] {percent:>3}% {elapsed_precise} eta {eta}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
         );
         bar.set_message(msg);
         Self(bar)

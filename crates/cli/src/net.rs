@@ -35,7 +35,9 @@ fn default_web_dir() -> Option<PathBuf> {
             candidates.push(root.join("web/dist"));
         }
     }
-    candidates.into_iter().find(|p| p.join("index.html").is_file())
+    candidates
+        .into_iter()
+        .find(|p| p.join("index.html").is_file())
 }
 
 /// `volstream serve`.
@@ -61,7 +63,8 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
         },
         encode: volstream_store::EncodeOptions::default(),
     };
-    let server = volstream_server::Server::new(config).map_err(|e| Failure::usage(e.to_string()))?;
+    let server =
+        volstream_server::Server::new(config).map_err(|e| Failure::usage(e.to_string()))?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -76,11 +79,17 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
 }
 
 fn agent() -> ureq::Agent {
-    ureq::Agent::config_builder().http_status_as_error(false).build().into()
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .build()
+        .into()
 }
 
 fn get(agent: &ureq::Agent, url: &str) -> Result<ureq::http::Response<ureq::Body>, Failure> {
-    let resp = agent.get(url).call().map_err(|e| Failure::runtime(format!("{url}: {e}")))?;
+    let resp = agent
+        .get(url)
+        .call()
+        .map_err(|e| Failure::runtime(format!("{url}: {e}")))?;
     let status = resp.status();
     if !status.is_success() {
         let mut resp = resp;
@@ -90,7 +99,11 @@ fn get(agent: &ureq::Agent, url: &str) -> Result<ureq::http::Response<ureq::Body
             .and_then(|v| v["error"].as_str().map(str::to_owned))
             .unwrap_or(body);
         let text = format!("{url}: HTTP {}: {}", status.as_u16(), msg.trim());
-        return Err(if status.is_client_error() { Failure::usage(text) } else { Failure::runtime(text) });
+        return Err(if status.is_client_error() {
+            Failure::usage(text)
+        } else {
+            Failure::runtime(text)
+        });
     }
     Ok(resp)
 }
@@ -117,10 +130,14 @@ pub fn fetch(
         .map_err(|e| Failure::runtime(format!("{manifest_url}: {e}")))?;
     let manifest: Manifest = serde_json::from_str(&text)
         .map_err(|e| Failure::runtime(format!("{manifest_url}: not a volstream manifest: {e}")))?;
-    manifest.validate().map_err(|e| Failure::runtime(format!("{manifest_url}: {e}")))?;
+    manifest
+        .validate()
+        .map_err(|e| Failure::runtime(format!("{manifest_url}: {e}")))?;
     let roi = roi.unwrap_or_else(|| manifest.dims.full_box());
-    roi.check_within(manifest.dims).map_err(|e| Failure::usage(format!("{dataset}: roi: {e}")))?;
-    let mut rec = Reconstructor::new(&manifest).map_err(|e| Failure::runtime(format!("{manifest_url}: {e}")))?;
+    roi.check_within(manifest.dims)
+        .map_err(|e| Failure::usage(format!("{dataset}: roi: {e}")))?;
+    let mut rec = Reconstructor::new(&manifest)
+        .map_err(|e| Failure::runtime(format!("{manifest_url}: {e}")))?;
     let mut query = format!("roi={roi}&level={level}");
     if let Some(c) = context {
         query.push_str(&format!("&context={c}"));
@@ -145,27 +162,46 @@ pub fn fetch(
         );
     };
     loop {
-        let n = reader.read(&mut buf).map_err(|e| Failure::runtime(format!("{stream_url}: {e}")))?;
+        let n = reader
+            .read(&mut buf)
+            .map_err(|e| Failure::runtime(format!("{stream_url}: {e}")))?;
         if n == 0 {
             break;
         }
-        for ev in parser.push(&buf[..n]).map_err(|e| Failure::runtime(format!("{stream_url}: {e}")))? {
+        for ev in parser
+            .push(&buf[..n])
+            .map_err(|e| Failure::runtime(format!("{stream_url}: {e}")))?
+        {
             match ev {
                 Event::Header(h) => {
-                    eprintln!("stream: {} packets, {} bytes", h.packets.len(), h.total_bytes);
+                    eprintln!(
+                        "stream: {} packets, {} bytes",
+                        h.packets.len(),
+                        h.total_bytes
+                    );
                 }
                 Event::Packet { index, bytes } => {
                     let entry = manifest.packets.get(index as usize).ok_or_else(|| {
-                        Failure::runtime(format!("{stream_url}: packet index {index} is not in the manifest"))
+                        Failure::runtime(format!(
+                            "{stream_url}: packet index {index} is not in the manifest"
+                        ))
                     })?;
-                    let label = (entry.level, if entry.kind == PacketKind::Coarse { "coarse" } else { "detail" });
+                    let label = (
+                        entry.level,
+                        if entry.kind == PacketKind::Coarse {
+                            "coarse"
+                        } else {
+                            "detail"
+                        },
+                    );
                     if current.is_some_and(|c| c != label) {
                         report(current.expect("set"), level_bytes, total);
                         level_bytes = 0;
                     }
                     current = Some(label);
-                    rec.push_packet(&bytes)
-                        .map_err(|e| Failure::runtime(format!("{stream_url}: packet {index}: {e}")))?;
+                    rec.push_packet(&bytes).map_err(|e| {
+                        Failure::runtime(format!("{stream_url}: packet {index}: {e}"))
+                    })?;
                     level_bytes += bytes.len() as u64 + 8;
                     total += bytes.len() as u64 + 8;
                 }
@@ -177,13 +213,20 @@ pub fn fetch(
         report(c, level_bytes, total);
     }
     if !parser.is_complete() {
-        return Err(Failure::runtime(format!("{stream_url}: the stream was cut before its end frame")));
+        return Err(Failure::runtime(format!(
+            "{stream_url}: the stream was cut before its end frame"
+        )));
     }
     let vol = rec
         .extract(&roi, level)
         .map_err(|e| Failure::runtime(format!("{dataset}: reconstruction failed: {e}")))?;
     let vol = prepare_for_output(vol, Path::new(dataset), output, None)?;
     volstream_format::write_path(&vol, output, None).at(output)?;
-    println!("wrote {} ({} in {:.3} s)", output.display(), vol.dims(), started.elapsed().as_secs_f64());
+    println!(
+        "wrote {} ({} in {:.3} s)",
+        output.display(),
+        vol.dims(),
+        started.elapsed().as_secs_f64()
+    );
     Ok(())
 }

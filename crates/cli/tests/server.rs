@@ -25,7 +25,11 @@ fn run(args: &[&str]) -> Output {
 
 fn ok(args: &[&str]) -> String {
     let out = run(args);
-    assert!(out.status.success(), "volstream {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "volstream {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).unwrap()
 }
 
@@ -43,24 +47,45 @@ impl Drop for Server {
 
 fn start(repo: &Path, cache: &Path, extra: &[&str]) -> Server {
     let mut child = Command::new(bin())
-        .args(["serve", s(repo), "--addr", "127.0.0.1:0", "--cache", s(cache)])
+        .args([
+            "serve",
+            s(repo),
+            "--addr",
+            "127.0.0.1:0",
+            "--cache",
+            s(cache),
+        ])
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
     let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let url = line.trim().rsplit(' ').next().unwrap().trim_end_matches('/').to_owned();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let url = line
+        .trim()
+        .rsplit(' ')
+        .next()
+        .unwrap()
+        .trim_end_matches('/')
+        .to_owned();
     assert!(url.starts_with("http://127.0.0.1:"), "{line}");
     Server { child, url }
 }
 
 fn http(url: &str) -> (u16, Vec<u8>, Option<String>) {
-    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .build()
+        .into();
     let mut resp = agent.get(url).call().unwrap();
     let status = resp.status().as_u16();
-    let retry = resp.headers().get("retry-after").map(|v| v.to_str().unwrap().to_owned());
+    let retry = resp
+        .headers()
+        .get("retry-after")
+        .map(|v| v.to_str().unwrap().to_owned());
     let mut body = Vec::new();
     resp.body_mut().as_reader().read_to_end(&mut body).unwrap();
     (status, body, retry)
@@ -77,7 +102,11 @@ fn wait_ready(server: &Server, n: usize) -> serde_json::Value {
     loop {
         let list = json(&format!("{}/api/datasets", server.url));
         let arr = list.as_array().unwrap();
-        if arr.len() == n && arr.iter().all(|d| d["status"] == "ready" || d["status"] == "failed") {
+        if arr.len() == n
+            && arr
+                .iter()
+                .all(|d| d["status"] == "ready" || d["status"] == "failed")
+        {
             return list;
         }
         assert!(Instant::now() < deadline, "not ready: {list}");
@@ -93,7 +122,13 @@ fn make_repo(dir: &Path) -> PathBuf {
     let head = repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
     std::fs::copy(&head, repo.join("head.nii.gz")).unwrap();
     let chest = repo_root().join("data/samples/ct_chest_lidc2_vtkjs_256x256x133_uint8.nii.gz");
-    ok(&["convert", s(&chest), s(&repo.join("sub/chest.vols")), "--chunk", "32"]);
+    ok(&[
+        "convert",
+        s(&chest),
+        s(&repo.join("sub/chest.vols")),
+        "--chunk",
+        "32",
+    ]);
     std::fs::write(repo.join("broken.vols"), b"VOLS\n\0\0\0\x09").unwrap();
     repo
 }
@@ -107,11 +142,21 @@ fn fetch_slices_statuses_and_restart() {
     std::fs::create_dir_all(&work).unwrap();
     let server = start(&repo, &cache, &["--max-subvolume-bytes", "100000"]);
     let list = wait_ready(&server, 3);
-    let by_id = |id: &str| list.as_array().unwrap().iter().find(|d| d["id"] == id).cloned().unwrap();
+    let by_id = |id: &str| {
+        list.as_array()
+            .unwrap()
+            .iter()
+            .find(|d| d["id"] == id)
+            .cloned()
+            .unwrap()
+    };
     assert_eq!(by_id("head")["status"], "ready");
     assert_eq!(by_id("sub~chest")["status"], "ready");
     assert_eq!(by_id("broken")["status"], "failed");
-    assert!(by_id("broken")["error"].as_str().unwrap().contains("broken.vols"));
+    assert!(by_id("broken")["error"]
+        .as_str()
+        .unwrap()
+        .contains("broken.vols"));
     assert_eq!(by_id("head")["dims"], serde_json::json!([64, 64, 93]));
 
     // fetch reproduces the source voxels, whole and by ROI, at every level.
@@ -126,7 +171,16 @@ fn fetch_slices_statuses_and_restart() {
         (Some("16,16,16,48,48,48"), 0, Some("1")),
     ] {
         let out = work.join("fetched.raw");
-        let mut args = vec!["fetch", &server.url, "--dataset", "head", "--level", "0", "-o", s(&out)];
+        let mut args = vec![
+            "fetch",
+            &server.url,
+            "--dataset",
+            "head",
+            "--level",
+            "0",
+            "-o",
+            s(&out),
+        ];
         let level_s = level.to_string();
         args[5] = &level_s;
         if let Some(r) = roi {
@@ -143,26 +197,66 @@ fn fetch_slices_statuses_and_restart() {
             dargs.extend(["--roi", r]);
         }
         ok(&dargs);
-        assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&want).unwrap(), "{roi:?} level {level}");
+        assert_eq!(
+            std::fs::read(&out).unwrap(),
+            std::fs::read(&want).unwrap(),
+            "{roi:?} level {level}"
+        );
         if level == 0 {
             let crop = work.join("crop.raw");
-            ok(&["extract", s(&head_src), "--roi", roi.unwrap_or("0,0,0,64,64,93"), "-o", s(&crop)]);
-            assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&crop).unwrap(), "{roi:?} equals the source");
+            ok(&[
+                "extract",
+                s(&head_src),
+                "--roi",
+                roi.unwrap_or("0,0,0,64,64,93"),
+                "-o",
+                s(&crop),
+            ]);
+            assert_eq!(
+                std::fs::read(&out).unwrap(),
+                std::fs::read(&crop).unwrap(),
+                "{roi:?} equals the source"
+            );
         }
     }
 
     // The slice endpoint equals the local slice.
     let local = work.join("local.png");
-    ok(&["slice", s(&repo.join("sub/chest.vols")), "--axis", "y", "--index", "100", "-o", s(&local)]);
-    let (status, remote, _) = http(&format!("{}/api/datasets/sub~chest/slice?axis=y&index=100", server.url));
+    ok(&[
+        "slice",
+        s(&repo.join("sub/chest.vols")),
+        "--axis",
+        "y",
+        "--index",
+        "100",
+        "-o",
+        s(&local),
+    ]);
+    let (status, remote, _) = http(&format!(
+        "{}/api/datasets/sub~chest/slice?axis=y&index=100",
+        server.url
+    ));
     assert_eq!(status, 200);
-    assert_eq!(png_pixels(&remote), png_pixels(&std::fs::read(&local).unwrap()));
+    assert_eq!(
+        png_pixels(&remote),
+        png_pixels(&std::fs::read(&local).unwrap())
+    );
 
     // Sub-volume as raw equals extract.
-    let (status, body, _) = http(&format!("{}/api/datasets/head/subvolume?roi=1,2,3,20,21,22&format=raw", server.url));
+    let (status, body, _) = http(&format!(
+        "{}/api/datasets/head/subvolume?roi=1,2,3,20,21,22&format=raw",
+        server.url
+    ));
     assert_eq!(status, 200);
     let crop = work.join("sub.raw");
-    ok(&["extract", s(&head_src), "--roi", "1,2,3,20,21,22", "-o", s(&crop)]);
+    ok(&[
+        "extract",
+        s(&head_src),
+        "--roi",
+        "1,2,3,20,21,22",
+        "-o",
+        s(&crop),
+    ]);
     assert_eq!(body, std::fs::read(&crop).unwrap());
 
     // Bad requests.
@@ -207,7 +301,9 @@ fn fetch_slices_statuses_and_restart() {
 }
 
 fn png_pixels(bytes: &[u8]) -> (u32, u32, Vec<u8>) {
-    let mut r = png::Decoder::new(std::io::Cursor::new(bytes)).read_info().unwrap();
+    let mut r = png::Decoder::new(std::io::Cursor::new(bytes))
+        .read_info()
+        .unwrap();
     let mut buf = vec![0; r.output_buffer_size()];
     let info = r.next_frame(&mut buf).unwrap();
     buf.truncate(info.buffer_size());
@@ -216,7 +312,11 @@ fn png_pixels(bytes: &[u8]) -> (u32, u32, Vec<u8>) {
 
 fn raw_get(addr: &str, path: &str) -> TcpStream {
     let mut s = TcpStream::connect(addr).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
     s
 }
 
@@ -238,7 +338,11 @@ fn disconnect_frees_the_stream_and_concurrency_is_capped() {
     )
     .unwrap();
     // 20 kB/s: the whole head takes many seconds to stream.
-    let server = start(&repo, &dir.path().join("cache"), &["--max-rate", "20000", "--max-streams", "1"]);
+    let server = start(
+        &repo,
+        &dir.path().join("cache"),
+        &["--max-rate", "20000", "--max-streams", "1"],
+    );
     wait_ready(&server, 1);
     let addr = server.url.trim_start_matches("http://").to_owned();
     let mut first = raw_get(&addr, "/api/datasets/head/stream");
@@ -265,17 +369,42 @@ fn thirty_two_concurrent_fetches_are_exact() {
     let repo = dir.path().join("repo");
     std::fs::create_dir_all(&repo).unwrap();
     let src = repo.join("head.nii.gz");
-    std::fs::copy(repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz"), &src).unwrap();
+    std::fs::copy(
+        repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz"),
+        &src,
+    )
+    .unwrap();
     let server = start(&repo, &dir.path().join("cache"), &[]);
     wait_ready(&server, 1);
-    let rois: Vec<String> = (0..32).map(|i| format!("{},{},{},{},{},{}", i, i / 2, i * 2, 33 + i, 40 + i / 2, 60 + i)).collect();
+    let rois: Vec<String> = (0..32)
+        .map(|i| {
+            format!(
+                "{},{},{},{},{},{}",
+                i,
+                i / 2,
+                i * 2,
+                33 + i,
+                40 + i / 2,
+                60 + i
+            )
+        })
+        .collect();
     let children: Vec<(Child, PathBuf, &String)> = rois
         .iter()
         .enumerate()
         .map(|(i, roi)| {
             let out = dir.path().join(format!("f{i}.raw"));
             let child = Command::new(bin())
-                .args(["fetch", &server.url, "--dataset", "head", "--roi", roi, "-o", s(&out)])
+                .args([
+                    "fetch",
+                    &server.url,
+                    "--dataset",
+                    "head",
+                    "--roi",
+                    roi,
+                    "-o",
+                    s(&out),
+                ])
                 .stdout(Stdio::null())
                 .stderr(Stdio::piped())
                 .spawn()
@@ -285,9 +414,17 @@ fn thirty_two_concurrent_fetches_are_exact() {
         .collect();
     for (child, out, roi) in children {
         let o = child.wait_with_output().unwrap();
-        assert!(o.status.success(), "{roi}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{roi}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let want = dir.path().join("want.raw");
         ok(&["extract", s(&src), "--roi", roi, "-o", s(&want)]);
-        assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&want).unwrap(), "{roi}");
+        assert_eq!(
+            std::fs::read(&out).unwrap(),
+            std::fs::read(&want).unwrap(),
+            "{roi}"
+        );
     }
 }

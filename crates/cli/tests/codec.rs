@@ -1,0 +1,210 @@
+//! `encode`, `decode`, `verify` and `info STORE` through the real binary.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_volstream"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "volstream {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn sample(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/samples")
+        .join(name)
+}
+
+#[test]
+fn encode_decode_verify_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = sample("ct_chest_lidc2_vtkjs_256x256x133_uint8.nii.gz");
+    let store = dir.path().join("chest.store");
+    ok(&["encode", s(&src), "-o", s(&store)]);
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&["info", s(&store), "--json"])).unwrap();
+    assert_eq!(info["format"], "store");
+    assert_eq!(info["dims"], serde_json::json!([256, 256, 133]));
+    assert_eq!(info["levels"], 2, "256 -> 128 -> 64");
+    assert_eq!(info["brick"], 32);
+    let per_level: Vec<u64> = serde_json::from_value(info["bytes_per_level"].clone()).unwrap();
+    let compressed = info["compressed_bytes"].as_u64().unwrap();
+    assert_eq!(per_level.iter().sum::<u64>(), compressed);
+    assert_eq!(info["original_bytes"], 256 * 256 * 133);
+    assert!(compressed < 256 * 256 * 133 / 3, "compresses: {compressed}");
+
+    // Whole decode equals the source.
+    let raw = dir.path().join("orig.raw");
+    ok(&["convert", s(&src), s(&raw)]);
+    let out = dir.path().join("out.raw");
+    ok(&["decode", s(&store), "-o", s(&out)]);
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&raw).unwrap());
+
+    // Level-T decodes have ceil(n / 2^T) voxels per axis; an ROI at level T
+    // is the crop of the level-T volume (floor start, ceil end).
+    let l1 = dir.path().join("l1.nii");
+    ok(&["decode", s(&store), "-o", s(&l1), "--level", "1"]);
+    let i: serde_json::Value = serde_json::from_str(&ok(&["info", s(&l1), "--json"])).unwrap();
+    assert_eq!(i["dims"], serde_json::json!([128, 128, 67]));
+    let roi1 = dir.path().join("roi1.raw");
+    ok(&[
+        "decode",
+        s(&store),
+        "-o",
+        s(&roi1),
+        "--level",
+        "1",
+        "--roi",
+        "11,20,5,100,61,133",
+    ]);
+    let crop1 = dir.path().join("crop1.raw");
+    ok(&[
+        "extract",
+        s(&l1),
+        "--roi",
+        "5,10,2,50,31,67",
+        "-o",
+        s(&crop1),
+    ]);
+    assert_eq!(
+        std::fs::read(&roi1).unwrap(),
+        std::fs::read(&crop1).unwrap()
+    );
+    let roi0 = dir.path().join("roi0.raw");
+    ok(&[
+        "decode",
+        s(&store),
+        "-o",
+        s(&roi0),
+        "--roi",
+        "11,20,5,100,61,133",
+    ]);
+    let crop0 = dir.path().join("crop0.raw");
+    ok(&[
+        "extract",
+        s(&src),
+        "--roi",
+        "11,20,5,100,61,133",
+        "-o",
+        s(&crop0),
+    ]);
+    assert_eq!(
+        std::fs::read(&roi0).unwrap(),
+        std::fs::read(&crop0).unwrap()
+    );
+    assert_eq!(
+        run(&["decode", s(&store), "-o", s(&out), "--level", "3"])
+            .status
+            .code(),
+        Some(2)
+    );
+
+    // verify: clean store passes; any flipped byte is found and named.
+    assert!(ok(&["verify", s(&store)]).contains("ok"));
+    let packets = store.join("packets.bin");
+    let pristine = std::fs::read(&packets).unwrap();
+    for at in [
+        0usize,
+        7,
+        pristine.len() / 3,
+        pristine.len() / 2 + 5,
+        pristine.len() - 1,
+    ] {
+        let mut bad = pristine.clone();
+        bad[at] ^= 0x5a;
+        std::fs::write(&packets, &bad).unwrap();
+        let r = run(&["verify", s(&store)]);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "byte {at}: {err}");
+        assert!(err.contains("packet") && err.lines().count() == 1, "{err}");
+        let d = run(&["decode", s(&store), "-o", s(&dir.path().join("bad.raw"))]);
+        assert_eq!(
+            d.status.code(),
+            Some(2),
+            "decode of a damaged store fails cleanly"
+        );
+    }
+    std::fs::write(&packets, &pristine).unwrap();
+    // A damaged manifest is refused.
+    let manifest = store.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    std::fs::write(&manifest, text.replacen("\"levels\":2", "\"levels\":9", 1)).unwrap();
+    assert_eq!(run(&["verify", s(&store)]).status.code(), Some(2));
+    std::fs::write(&manifest, &text[..text.len() / 2]).unwrap();
+    assert_eq!(run(&["info", s(&store), "--json"]).status.code(), Some(2));
+}
+
+/// The overview of a 512x512x200 CT-like volume costs at most 1 % of its
+/// raw bytes (the chest CT upsampled, as 16-bit).
+#[test]
+fn overview_of_a_large_ct_is_under_one_percent() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = sample("ct_chest_lidc2_vtkjs_256x256x133_uint8.nii.gz");
+    let raw = dir.path().join("chest.raw");
+    ok(&["convert", s(&src), s(&raw)]);
+    let small = std::fs::read(&raw).unwrap();
+    let (nx, ny, nz) = (512usize, 512usize, 200usize);
+    let mut big = Vec::with_capacity(nx * ny * nz * 2);
+    for z in 0..nz {
+        let sz = (z * 133 / nz).min(132);
+        for y in 0..ny {
+            for x in 0..nx {
+                // Bilinear in-plane upsampling, plus sensor-like noise.
+                let fx = x as f64 / 2.0;
+                let fy = y as f64 / 2.0;
+                let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
+                let (x1, y1) = ((x0 + 1).min(255), (y0 + 1).min(255));
+                let (tx, ty) = (fx - x0 as f64, fy - y0 as f64);
+                let v = |xx: usize, yy: usize| f64::from(small[(sz * 256 + yy) * 256 + xx]);
+                let val = (1.0 - ty) * ((1.0 - tx) * v(x0, y0) + tx * v(x1, y0))
+                    + ty * ((1.0 - tx) * v(x0, y1) + tx * v(x1, y1));
+                let noise = ((x * 7919 + y * 104729 + z * 1299709) % 17) as f64 - 8.0;
+                let hu = (val * 8.0 - 1024.0 + noise) as i16;
+                big.extend_from_slice(&hu.to_le_bytes());
+            }
+        }
+    }
+    let big_path = dir.path().join("big.raw");
+    std::fs::write(&big_path, &big).unwrap();
+    let store = dir.path().join("big.store");
+    ok(&[
+        "encode",
+        s(&big_path),
+        "-o",
+        s(&store),
+        "--dims",
+        "512,512,200",
+        "--type",
+        "i16",
+    ]);
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&["info", s(&store), "--json"])).unwrap();
+    let levels = info["levels"].as_u64().unwrap() as usize;
+    let per_level: Vec<u64> = serde_json::from_value(info["bytes_per_level"].clone()).unwrap();
+    let overview = per_level[levels];
+    let original = info["original_bytes"].as_u64().unwrap();
+    assert_eq!(original, (nx * ny * nz * 2) as u64);
+    assert!(
+        overview * 100 <= original,
+        "overview {overview} bytes of {original}"
+    );
+    // And the store decodes back exactly.
+    let back = dir.path().join("back.raw");
+    ok(&["decode", s(&store), "-o", s(&back)]);
+    assert!(std::fs::read(&back).unwrap() == big, "lossless");
+}
