@@ -1,52 +1,91 @@
-# volstream: `make run` builds everything and runs the demo on the bundled
-# sample; `make test` runs every check CI runs. Both install what they need.
+# volstream: `make run` builds everything and serves the bundled samples;
+# `make test` runs every check CI runs. Both install what they need.
 
 SHELL := /bin/bash
 .SHELLFLAGS := -eu -o pipefail -c
 CARGO ?= cargo
-SAMPLE ?= data/samples/ct_chest_lidc2_vtkjs_256x256x133_uint8.nii.gz
 OUT ?= out
+ADDR ?= 127.0.0.1:8080
 VOLSTREAM := target/release/volstream
+WASM := target/wasm32-unknown-unknown/release/volstream_wasm.wasm
+WASM_FIXTURE := target/wasm-fixture
 FUZZ_SECONDS ?= 20
+APT_GET := $(shell command -v apt-get 2>/dev/null)
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test setup setup-rust build lint rust-test fuzz clean
+.PHONY: run test setup setup-rust setup-web build wasm web lint rust-test wasm-test web-test e2e \
+        fuzz loadtest bench demo-files clean
 
 ## Set-up -------------------------------------------------------------------
 
-setup: setup-rust
+setup: setup-rust setup-web
 
 setup-rust:
 	@command -v rustup >/dev/null || { echo "rustup is required (https://rustup.rs)"; exit 1; }
 	rustup component add rustfmt clippy >/dev/null
 	rustup target add wasm32-unknown-unknown >/dev/null
 
+# Node.js and npm packages for the web client; Debian's Chromium for the
+# browser tests (never a browser downloaded by a test tool).
+setup-web:
+	@command -v npm >/dev/null || { [ -n "$(APT_GET)" ] && $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq nodejs npm; }
+	@if [ ! -x /usr/bin/chromium ] && [ -n "$(APT_GET)" ]; then \
+	  echo "installing Debian chromium for the browser tests"; \
+	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq chromium >/dev/null; fi
+	cd web && if [ ! -d node_modules ] || [ package-lock.json -nt node_modules/.package-lock.json ]; then npm ci --no-audit --no-fund; fi
+
 ## Build and run ------------------------------------------------------------
 
 build: setup
 	$(CARGO) build --release --workspace
+	$(MAKE) --no-print-directory wasm web
+
+wasm:
+	$(CARGO) build -p volstream-wasm --target wasm32-unknown-unknown --release
+
+web: wasm
+	cd web && npm run build
 
 run: build
 	@mkdir -p $(OUT)
-	$(VOLSTREAM) convert $(SAMPLE) $(OUT)/sample.vols
-	$(VOLSTREAM) convert $(SAMPLE) $(OUT)/sample-c32.vols --chunk 32
+	@echo "open the URL below in a browser; Ctrl-C stops the server"
+	$(VOLSTREAM) serve data/samples --cache $(OUT)/cache --addr $(ADDR)
+
+# The issue-01 demo: VOL V1 and V2 files, their info and three cross-sections.
+demo-files:
+	$(CARGO) build --release -p volstream-cli
+	@mkdir -p $(OUT)
+	$(VOLSTREAM) convert data/samples/ct_chest_lidc2_vtkjs_256x256x133_uint8.nii.gz $(OUT)/sample.vols
+	$(VOLSTREAM) convert data/samples/ct_chest_lidc2_vtkjs_256x256x133_uint8.nii.gz $(OUT)/sample-c32.vols --chunk 32
 	$(VOLSTREAM) info $(OUT)/sample.vols
 	$(VOLSTREAM) info $(OUT)/sample-c32.vols --json
 	$(VOLSTREAM) slice $(OUT)/sample-c32.vols --axis x --index 128 -o $(OUT)/slice-x.png
 	$(VOLSTREAM) slice $(OUT)/sample-c32.vols --axis y --index 128 -o $(OUT)/slice-y.png
 	$(VOLSTREAM) slice $(OUT)/sample-c32.vols --axis z --index 66 -o $(OUT)/slice-z.png
-	@echo "wrote $(OUT)/sample.vols (V1), $(OUT)/sample-c32.vols (V2) and $(OUT)/slice-{x,y,z}.png"
 
 ## Tests --------------------------------------------------------------------
 
-test: setup lint rust-test
+test: setup lint rust-test wasm-test web-test e2e
 	@echo "make test: all checks passed"
 
 lint:
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	cd web && npm run lint
 
 rust-test:
 	$(CARGO) test --workspace
+
+wasm-test: wasm
+	$(CARGO) run -q -p volstream-store --example wasm_fixture -- $(WASM_FIXTURE)
+	node --test crates/wasm/js/
+
+web-test:
+	cd web && npm test
+
+e2e: wasm
+	$(CARGO) build --release -p volstream-cli
+	cd web && npm run build && npm run e2e
 
 ## Fuzzing (cargo-fuzz on nightly) -----------------------------------------
 
@@ -58,5 +97,12 @@ fuzz:
 	  $(CARGO) +nightly fuzz run $$t corpus/$$t ../tests/bad-input -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048 || exit 1; \
 	done
 
+## Measurements --------------------------------------------------------------
+
+loadtest:
+	$(CARGO) build --release -p volstream-cli
+	@command -v wrk >/dev/null || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq wrk; }
+	python3 bench/loadtest.py $(VOLSTREAM)
+
 clean:
-	rm -rf $(OUT)
+	rm -rf $(OUT) $(WASM_FIXTURE)

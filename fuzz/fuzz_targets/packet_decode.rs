@@ -10,6 +10,19 @@ use volstream_codec::{Geometry, Reconstructor};
 use volstream_volume::{Box3, Dims, VoxelType};
 
 fuzz_target!(|data: &[u8]| {
+    check(data);
+    // Most inputs fail the CRC; also try each with a correct CRC so that
+    // the fuzzer reaches the payload decoders.
+    if data.len() >= 48 {
+        let mut fixed = data.to_vec();
+        let body = fixed.len() - 4;
+        let crc = crc32c::crc32c(&fixed[..body]);
+        fixed[body..].copy_from_slice(&crc.to_le_bytes());
+        check(&fixed);
+    }
+});
+
+fn check(data: &[u8]) {
     let Ok(h) = PacketHeader::parse(data) else {
         return;
     };
@@ -35,4 +48,4 @@ fuzz_target!(|data: &[u8]| {
             let _ = rec.extract(&roi, level);
         }
     }
-});
+}
