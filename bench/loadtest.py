@@ -113,14 +113,17 @@ def main():
         proc.wait(timeout=30)
         shutil.rmtree(work, ignore_errors=True)
     cpu = next((l.split(":", 1)[1].strip() for l in Path("/proc/cpuinfo").read_text().splitlines() if l.startswith("model name")), "unknown")
-    wrk_version = subprocess.run(["wrk", "-v"], capture_output=True, text=True).stdout.splitlines()[0] if True else ""
+    wrk_version = (subprocess.run(["wrk", "-v"], capture_output=True, text=True).stdout.split() or ["wrk", "?"])[:2]
+    wrk_version = " ".join(wrk_version).replace("debian/", "")
+    d = manifest["dims"]
+    dims = f"{d['x']}x{d['y']}x{d['z']}" if isinstance(d, dict) else "x".join(map(str, d))
     lines = [
         BEGIN,
         "## Load test (`make loadtest`)",
         "",
         f"Machine: {os.cpu_count()} cores ({cpu}); {wrk_version.strip()}; {THREADS} threads, "
         f"{CONNECTIONS} connections, {DURATION} s per endpoint, against `volstream serve` on 127.0.0.1 "
-        f"with the bundled CT chest sample ({manifest['dims']}, {manifest['voxel']}, {manifest['compressed_bytes']} bytes stored). "
+        f"with the bundled CT chest sample ({dims}, {manifest['voxel']}, {manifest['compressed_bytes']} bytes stored). "
         f"Server RSS idle after ingest: {idle_rss / 1024:.1f} MiB. Written by `bench/loadtest.py`.",
         "",
         "| endpoint | requests/s | p50 ms | p99 ms | transfer/s | non-2xx | server peak RSS MiB |",

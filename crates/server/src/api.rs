@@ -33,10 +33,14 @@ fn ready(state: &AppState, id: &str) -> Result<(Arc<Dataset>, Arc<Store>), ApiEr
     }
     let status = d.status.read().map(|s| s.clone()).unwrap_or(Status::Queued);
     Err(match status {
-        Status::Failed { error } => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, format!("dataset {id:?} failed to load: {error}")),
-        Status::Ingesting { progress } => {
-            ApiError::unavailable(format!("dataset {id:?} is ingesting ({:.0} %)", progress * 100.0), 1)
-        }
+        Status::Failed { error } => ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!("dataset {id:?} failed to load: {error}"),
+        ),
+        Status::Ingesting { progress } => ApiError::unavailable(
+            format!("dataset {id:?} is ingesting ({:.0} %)", progress * 100.0),
+            1,
+        ),
         _ => ApiError::unavailable(format!("dataset {id:?} is queued for ingest"), 2),
     })
 }
@@ -70,14 +74,30 @@ pub fn dataset_json(d: &Dataset) -> serde_json::Value {
 
 /// `GET /api/datasets`.
 pub async fn list(State(state): State<AppState>) -> Json<serde_json::Value> {
-    Json(serde_json::Value::Array(state.order.iter().map(|id| dataset_json(&state.datasets[id])).collect()))
+    Json(serde_json::Value::Array(
+        state
+            .order
+            .iter()
+            .map(|id| dataset_json(&state.datasets[id]))
+            .collect(),
+    ))
 }
 
 /// `GET /api/datasets/{id}`: the manifest.
-pub async fn manifest(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+pub async fn manifest(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
     let (_, store) = ready(&state, &id)?;
     let body = serde_json::to_vec(store.manifest()).map_err(ApiError::internal)?;
-    Ok(([(header::CONTENT_TYPE, "application/json"), (header::CACHE_CONTROL, "no-cache")], body).into_response())
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/json"),
+            (header::CACHE_CONTROL, "no-cache"),
+        ],
+        body,
+    )
+        .into_response())
 }
 
 fn etag(store: &Store, what: &str) -> String {
@@ -86,7 +106,10 @@ fn etag(store: &Store, what: &str) -> String {
 
 fn immutable_headers(resp: &mut Response, tag: &str) {
     let h = resp.headers_mut();
-    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("public, max-age=31536000, immutable"));
+    h.insert(
+        header::CACHE_CONTROL,
+        HeaderValue::from_static("public, max-age=31536000, immutable"),
+    );
     if let Ok(v) = HeaderValue::from_str(tag) {
         h.insert(header::ETAG, v);
     }
@@ -107,11 +130,9 @@ pub async fn packet(
 ) -> Result<Response, ApiError> {
     let (_, store) = ready(&state, &id)?;
     let count = store.manifest().packets.len();
-    let n: usize = n
-        .parse()
-        .ok()
-        .filter(|&n| n < count)
-        .ok_or_else(|| ApiError::not_found(format!("dataset {id:?} has packets 0..{count}, not {n:?}")))?;
+    let n: usize = n.parse().ok().filter(|&n| n < count).ok_or_else(|| {
+        ApiError::not_found(format!("dataset {id:?} has packets 0..{count}, not {n:?}"))
+    })?;
     let tag = etag(&store, &format!("p{n}"));
     if not_modified(&headers, &tag) {
         let mut resp = StatusCode::NOT_MODIFIED.into_response();
@@ -142,23 +163,39 @@ pub async fn packet_file(
     let range = match headers.get(header::RANGE).and_then(|v| v.to_str().ok()) {
         None => None,
         Some(r) => Some(parse_range(r, total).ok_or_else(|| {
-            ApiError::new(StatusCode::RANGE_NOT_SATISFIABLE, format!("range {r:?} is not satisfiable for {total} bytes"))
+            ApiError::new(
+                StatusCode::RANGE_NOT_SATISFIABLE,
+                format!("range {r:?} is not satisfiable for {total} bytes"),
+            )
         })?),
     };
     let (start, end) = range.unwrap_or((0, total));
     if end - start > state.limits.max_range_bytes {
         return Err(ApiError::new(
             StatusCode::PAYLOAD_TOO_LARGE,
-            format!("range of {} bytes is above the limit of {} bytes; ask for less", end - start, state.limits.max_range_bytes),
+            format!(
+                "range of {} bytes is above the limit of {} bytes; ask for less",
+                end - start,
+                state.limits.max_range_bytes
+            ),
         ));
     }
     let s2 = store.clone();
-    let bytes = blocking(move || read_range(&s2, start, end - start).map_err(ApiError::internal)).await?;
-    let mut resp = ([(header::CONTENT_TYPE, "application/octet-stream"), (header::ACCEPT_RANGES, "bytes")], bytes)
+    let bytes =
+        blocking(move || read_range(&s2, start, end - start).map_err(ApiError::internal)).await?;
+    let mut resp = (
+        [
+            (header::CONTENT_TYPE, "application/octet-stream"),
+            (header::ACCEPT_RANGES, "bytes"),
+        ],
+        bytes,
+    )
         .into_response();
     if range.is_some() {
         *resp.status_mut() = StatusCode::PARTIAL_CONTENT;
-        if let Ok(v) = HeaderValue::from_str(&format!("bytes {start}-{}/{total}", end.saturating_sub(1))) {
+        if let Ok(v) =
+            HeaderValue::from_str(&format!("bytes {start}-{}/{total}", end.saturating_sub(1)))
+        {
             resp.headers_mut().insert(header::CONTENT_RANGE, v);
         }
     }
@@ -186,7 +223,11 @@ pub fn parse_range(spec: &str, total: u64) -> Option<(u64, u64)> {
         (total.saturating_sub(n), total)
     } else {
         let start: u64 = a.parse().ok()?;
-        let end = if b.is_empty() { total } else { b.parse::<u64>().ok()?.saturating_add(1).min(total) };
+        let end = if b.is_empty() {
+            total
+        } else {
+            b.parse::<u64>().ok()?.saturating_add(1).min(total)
+        };
         (start, end)
     };
     (start < end && end <= total).then_some((start, end))
@@ -197,23 +238,32 @@ fn parse_roi_param(p: &HashMap<String, String>, store: &Store) -> Result<Box3, A
     match p.get("roi") {
         None => Ok(dims.full_box()),
         Some(s) => {
-            let roi: Box3 = s.parse().map_err(|e| ApiError::bad_request(format!("roi: {e}")))?;
-            roi.check_within(dims).map_err(|e| ApiError::bad_request(format!("roi: {e}")))?;
+            let roi: Box3 = s
+                .parse()
+                .map_err(|e| ApiError::bad_request(format!("roi: {e}")))?;
+            roi.check_within(dims)
+                .map_err(|e| ApiError::bad_request(format!("roi: {e}")))?;
             Ok(roi)
         }
     }
 }
 
-fn parse_level_param(p: &HashMap<String, String>, name: &str, store: &Store) -> Result<Option<u32>, ApiError> {
+fn parse_level_param(
+    p: &HashMap<String, String>,
+    name: &str,
+    store: &Store,
+) -> Result<Option<u32>, ApiError> {
     let levels = store.manifest().levels;
     match p.get(name) {
         None => Ok(None),
         Some(s) => {
-            let v: u32 = s
-                .parse()
-                .map_err(|_| ApiError::bad_request(format!("{name}: {s:?} is not a level (0..={levels})")))?;
+            let v: u32 = s.parse().map_err(|_| {
+                ApiError::bad_request(format!("{name}: {s:?} is not a level (0..={levels})"))
+            })?;
             if v > levels {
-                return Err(ApiError::bad_request(format!("{name}: {v} is beyond the coarsest level {levels}")));
+                return Err(ApiError::bad_request(format!(
+                    "{name}: {v} is beyond the coarsest level {levels}"
+                )));
             }
             Ok(Some(v))
         }
@@ -221,20 +271,32 @@ fn parse_level_param(p: &HashMap<String, String>, name: &str, store: &Store) -> 
 }
 
 /// `GET /api/datasets/{id}/stream?roi=..&level=T[&context=C]`.
-pub async fn stream(State(state): State<AppState>, Path(id): Path<String>, Query(p): Params) -> Result<Response, ApiError> {
+pub async fn stream(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(p): Params,
+) -> Result<Response, ApiError> {
     let (_, store) = ready(&state, &id)?;
     let roi = parse_roi_param(&p, &store)?;
     let level = parse_level_param(&p, "level", &store)?.unwrap_or(0);
     let context = parse_level_param(&p, "context", &store)?;
     if let Some(c) = context {
         if c <= level {
-            return Err(ApiError::bad_request(format!("context: level {c} must be coarser than level {level}")));
+            return Err(ApiError::bad_request(format!(
+                "context: level {c} must be coarser than level {level}"
+            )));
         }
     }
     let order = volstream_codec::plan(store.manifest(), &roi, level, context)
         .map_err(|e| ApiError::bad_request(e.to_string()))?;
     let permit = state.streams.clone().try_acquire_owned().map_err(|_| {
-        ApiError::unavailable(format!("too many concurrent streams (limit {}); retry shortly", state.limits.max_streams), 1)
+        ApiError::unavailable(
+            format!(
+                "too many concurrent streams (limit {}); retry shortly",
+                state.limits.max_streams
+            ),
+            1,
+        )
     })?;
     let packets = &store.manifest().packets;
     let total_bytes = order.iter().map(|&i| u64::from(packets[i].length)).sum();
@@ -243,7 +305,9 @@ pub async fn stream(State(state): State<AppState>, Path(id): Path<String>, Query
         total_bytes,
         level,
         context,
-        roi: [roi.min[0], roi.min[1], roi.min[2], roi.max[0], roi.max[1], roi.max[2]],
+        roi: [
+            roi.min[0], roi.min[1], roi.min[2], roi.max[0], roi.max[1], roi.max[2],
+        ],
     };
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<Bytes, std::io::Error>>(4);
     let rate = state.limits.max_rate;
@@ -287,7 +351,10 @@ pub async fn stream(State(state): State<AppState>, Path(id): Path<String>, Query
     });
     let body = Body::from_stream(tokio_stream::wrappers::ReceiverStream::new(rx));
     Ok((
-        [(header::CONTENT_TYPE, "application/x-volstream-stream"), (header::CACHE_CONTROL, "no-store")],
+        [
+            (header::CONTENT_TYPE, "application/x-volstream-stream"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
         body,
     )
         .into_response())
@@ -309,7 +376,11 @@ struct Pacer {
 
 impl Pacer {
     fn new(rate: Option<u64>) -> Self {
-        Self { rate: rate.filter(|&r| r > 0), start: Instant::now(), sent: 0 }
+        Self {
+            rate: rate.filter(|&r| r > 0),
+            start: Instant::now(),
+            sent: 0,
+        }
     }
     fn wait(&mut self, bytes: usize) {
         self.sent += bytes as u64;
@@ -323,14 +394,22 @@ impl Pacer {
     }
 }
 
-async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, ApiError> + Send + 'static) -> Result<T, ApiError> {
-    tokio::task::spawn_blocking(f).await.map_err(ApiError::internal)?
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(ApiError::internal)?
 }
 
 /// `GET /api/datasets/{id}/slice?axis=x|y|z&index=N[&level=T][&window=LO,HI]`:
 /// a PNG cut on the server from only the packets the plane touches. `index`
 /// is in level-0 voxels (divided by 2^T at level T, like ROIs).
-pub async fn slice(State(state): State<AppState>, Path(id): Path<String>, Query(p): Params) -> Result<Response, ApiError> {
+pub async fn slice(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(p): Params,
+) -> Result<Response, ApiError> {
     let (_, store) = ready(&state, &id)?;
     let axis: Axis = p
         .get("axis")
@@ -345,29 +424,47 @@ pub async fn slice(State(state): State<AppState>, Path(id): Path<String>, Query(
         .parse()
         .map_err(|_| ApiError::bad_request("index: not a non-negative integer"))?;
     if index >= extent {
-        return Err(ApiError::bad_request(format!("index: {index} is beyond the extent {extent} along {axis}")));
+        return Err(ApiError::bad_request(format!(
+            "index: {index} is beyond the extent {extent} along {axis}"
+        )));
     }
     let level = parse_level_param(&p, "level", &store)?.unwrap_or(0);
     let window = match p.get("window") {
         None => None,
-        Some(w) => Some(parse_window(w).map_err(|e| ApiError::bad_request(format!("window: {e}")))?),
+        Some(w) => {
+            Some(parse_window(w).map_err(|e| ApiError::bad_request(format!("window: {e}")))?)
+        }
     };
     let mut plane = dims.full_box();
     plane.min[axis.index()] = index;
     plane.max[axis.index()] = index + 1;
     let png = blocking(move || {
-        let mut vol = store.decode(level, Some(plane)).map_err(ApiError::internal)?;
+        let mut vol = store
+            .decode(level, Some(plane))
+            .map_err(ApiError::internal)?;
         if let Some((lo, hi)) = window {
-            vol = vol.window_to_u8(lo, hi).map_err(|e| ApiError::bad_request(format!("window: {e}")))?;
+            vol = vol
+                .window_to_u8(lo, hi)
+                .map_err(|e| ApiError::bad_request(format!("window: {e}")))?;
         }
-        let range = (store.manifest().value_range[0], store.manifest().value_range[1]);
+        let range = (
+            store.manifest().value_range[0],
+            store.manifest().value_range[1],
+        );
         let image = vol.slice(axis, 0).map_err(ApiError::internal)?;
         let mut out = Vec::new();
         volstream_format::png_out::encode(&image, range, &mut out).map_err(ApiError::internal)?;
         Ok(out)
     })
     .await?;
-    Ok(([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "public, max-age=3600")], png).into_response())
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png"),
+            (header::CACHE_CONTROL, "public, max-age=3600"),
+        ],
+        png,
+    )
+        .into_response())
 }
 
 fn parse_window(s: &str) -> Result<(f64, f64), String> {
@@ -381,16 +478,26 @@ fn parse_window(s: &str) -> Result<(f64, f64), String> {
 }
 
 /// `GET /api/datasets/{id}/subvolume?roi=..&level=T&format=raw|nii`.
-pub async fn subvolume(State(state): State<AppState>, Path(id): Path<String>, Query(p): Params) -> Result<Response, ApiError> {
+pub async fn subvolume(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(p): Params,
+) -> Result<Response, ApiError> {
     let (_, store) = ready(&state, &id)?;
     let roi = match p.get("roi") {
         Some(_) => parse_roi_param(&p, &store)?,
-        None => return Err(ApiError::bad_request("roi: missing; expected X0,Y0,Z0,X1,Y1,Z1")),
+        None => {
+            return Err(ApiError::bad_request(
+                "roi: missing; expected X0,Y0,Z0,X1,Y1,Z1",
+            ))
+        }
     };
     let level = parse_level_param(&p, "level", &store)?.unwrap_or(0);
     let format = p.get("format").map_or("raw", String::as_str);
     if format != "raw" && format != "nii" {
-        return Err(ApiError::bad_request(format!("format: {format:?} is not raw or nii")));
+        return Err(ApiError::bad_request(format!(
+            "format: {format:?} is not raw or nii"
+        )));
     }
     let nii = format == "nii";
     let voxel = store.manifest().voxel;
@@ -423,7 +530,11 @@ pub async fn subvolume(State(state): State<AppState>, Path(id): Path<String>, Qu
         h.insert("x-volstream-dims", v);
     }
     h.insert("x-volstream-voxel", HeaderValue::from_static(voxel.name()));
-    let name = if nii { format!("{id}.nii") } else { format!("{id}.raw") };
+    let name = if nii {
+        format!("{id}.nii")
+    } else {
+        format!("{id}.raw")
+    };
     if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{name}\"")) {
         h.insert(header::CONTENT_DISPOSITION, v);
     }
@@ -432,7 +543,11 @@ pub async fn subvolume(State(state): State<AppState>, Path(id): Path<String>, Qu
 
 /// `GET /api/openapi.json`.
 pub async fn openapi() -> Response {
-    ([(header::CONTENT_TYPE, "application/json")], include_str!("openapi.json")).into_response()
+    (
+        [(header::CONTENT_TYPE, "application/json")],
+        include_str!("openapi.json"),
+    )
+        .into_response()
 }
 
 /// `GET /` when no web client is built: a plain page listing the datasets.
@@ -445,7 +560,14 @@ pub async fn index_page(State(state): State<AppState>) -> Html<String> {
             html_escape(id),
             html_escape(&state.datasets[id].entry.name),
             j["status"].as_str().unwrap_or(""),
-            j["dims"].as_array().map(|a| a.iter().map(ToString::to_string).collect::<Vec<_>>().join(" x ")).unwrap_or_default()
+            j["dims"]
+                .as_array()
+                .map(|a| a
+                    .iter()
+                    .map(ToString::to_string)
+                    .collect::<Vec<_>>()
+                    .join(" x "))
+                .unwrap_or_default()
         ));
     }
     Html(format!(
@@ -456,7 +578,10 @@ pub async fn index_page(State(state): State<AppState>) -> Html<String> {
 }
 
 fn html_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 /// Unknown routes: JSON 404.

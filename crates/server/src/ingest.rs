@@ -132,7 +132,11 @@ fn ingest_one(d: &Dataset, options: &EncodeOptions) {
         .map_err(|e| e.to_string())
         .and_then(|source| {
             let progress = |done: u64, total: u64| {
-                let p = if total == 0 { 0.0 } else { done as f64 / total as f64 };
+                let p = if total == 0 {
+                    0.0
+                } else {
+                    done as f64 / total as f64
+                };
                 d.set_status(Status::Ingesting { progress: p });
             };
             volstream_store::encode_to_store(source.as_ref(), &d.store_dir, options, &progress)

@@ -119,7 +119,8 @@ pub struct AppState {
 impl AppState {
     /// Streams being sent right now.
     pub fn active_streams(&self) -> usize {
-        self.active_streams.load(std::sync::atomic::Ordering::SeqCst)
+        self.active_streams
+            .load(std::sync::atomic::Ordering::SeqCst)
     }
 }
 
@@ -139,21 +140,47 @@ impl Server {
         let repo = config
             .repo
             .canonicalize()
-            .map_err(|source| ServerError::Repo { path: config.repo.clone(), source })?;
-        let cache = config.cache.clone().unwrap_or_else(|| repo.join(".volstream-cache"));
-        std::fs::create_dir_all(&cache).map_err(|source| ServerError::Cache { path: cache.clone(), source })?;
-        let cache = cache.canonicalize().map_err(|source| ServerError::Cache { path: cache.clone(), source })?;
-        let entries = repo::scan(&repo, &cache).map_err(|source| ServerError::Repo { path: repo.clone(), source })?;
-        let datasets: Vec<Arc<ingest::Dataset>> =
-            entries.into_iter().map(|e| Arc::new(ingest::Dataset::new(e, &cache))).collect();
+            .map_err(|source| ServerError::Repo {
+                path: config.repo.clone(),
+                source,
+            })?;
+        let cache = config
+            .cache
+            .clone()
+            .unwrap_or_else(|| repo.join(".volstream-cache"));
+        std::fs::create_dir_all(&cache).map_err(|source| ServerError::Cache {
+            path: cache.clone(),
+            source,
+        })?;
+        let cache = cache.canonicalize().map_err(|source| ServerError::Cache {
+            path: cache.clone(),
+            source,
+        })?;
+        let entries = repo::scan(&repo, &cache).map_err(|source| ServerError::Repo {
+            path: repo.clone(),
+            source,
+        })?;
+        let datasets: Vec<Arc<ingest::Dataset>> = entries
+            .into_iter()
+            .map(|e| Arc::new(ingest::Dataset::new(e, &cache)))
+            .collect();
         let state = AppState {
-            datasets: Arc::new(datasets.iter().map(|d| (d.entry.id.clone(), d.clone())).collect()),
+            datasets: Arc::new(
+                datasets
+                    .iter()
+                    .map(|d| (d.entry.id.clone(), d.clone()))
+                    .collect(),
+            ),
             order: Arc::new(datasets.iter().map(|d| d.entry.id.clone()).collect()),
             streams: Arc::new(tokio::sync::Semaphore::new(config.limits.max_streams)),
             limits: Arc::new(config.limits.clone()),
             active_streams: Arc::new(AtomicUsize::new(0)),
         };
-        Ok(Self { state, datasets, config })
+        Ok(Self {
+            state,
+            datasets,
+            config,
+        })
     }
 
     /// The handler state (for tests).
@@ -184,7 +211,10 @@ impl Server {
     pub async fn run(self, ready: impl FnOnce(SocketAddr)) -> Result<(), ServerError> {
         let listener = tokio::net::TcpListener::bind(self.config.addr)
             .await
-            .map_err(|source| ServerError::Bind { addr: self.config.addr, source })?;
+            .map_err(|source| ServerError::Bind {
+                addr: self.config.addr,
+                source,
+            })?;
         let addr = listener.local_addr().map_err(ServerError::Serve)?;
         tracing::info!(%addr, datasets = self.datasets.len(), "listening");
         self.start_ingest();
@@ -214,15 +244,22 @@ pub fn app(state: AppState, web: Option<PathBuf>) -> Router {
         ));
     // Streams are long by design: paced, not timed out.
     let streaming = Router::new().route("/api/datasets/{id}/stream", get(api::stream));
-    let mut router = bounded.merge(streaming).route("/api", get(api::fallback)).route("/api/{*rest}", get(api::fallback));
+    let mut router = bounded
+        .merge(streaming)
+        .route("/api", get(api::fallback))
+        .route("/api/{*rest}", get(api::fallback));
     router = match web.filter(|w| w.join("index.html").is_file()) {
         Some(dir) => router.fallback_service(
             tower_http::services::ServeDir::new(&dir)
                 .fallback(tower_http::services::ServeFile::new(dir.join("index.html"))),
         ),
-        None => router.route("/", get(api::index_page)).fallback(api::fallback),
+        None => router
+            .route("/", get(api::index_page))
+            .fallback(api::fallback),
     };
-    router.with_state(state).layer(tower_http::trace::TraceLayer::new_for_http())
+    router
+        .with_state(state)
+        .layer(tower_http::trace::TraceLayer::new_for_http())
 }
 
 async fn shutdown_signal() {
@@ -231,7 +268,8 @@ async fn shutdown_signal() {
     };
     #[cfg(unix)]
     let term = async {
-        if let Ok(mut s) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        if let Ok(mut s) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        {
             s.recv().await;
         }
     };

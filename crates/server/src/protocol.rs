@@ -116,7 +116,12 @@ impl FrameParser {
     /// A parser refusing frames above `max_frame` bytes (use the largest
     /// packet length of the manifest).
     pub fn new(max_frame: u32) -> Self {
-        Self { buf: Vec::new(), started: false, ended: false, max_frame }
+        Self {
+            buf: Vec::new(),
+            started: false,
+            ended: false,
+            max_frame,
+        }
     }
 
     /// True once the end frame was seen.
@@ -156,8 +161,8 @@ impl FrameParser {
                 if rest.len() < 12 + len {
                     break;
                 }
-                let h: StreamHeader =
-                    serde_json::from_slice(&rest[12..12 + len]).map_err(|e| ProtocolError::Header(e.to_string()))?;
+                let h: StreamHeader = serde_json::from_slice(&rest[12..12 + len])
+                    .map_err(|e| ProtocolError::Header(e.to_string()))?;
                 events.push(Event::Header(h));
                 self.started = true;
                 at += 12 + len;
@@ -181,12 +186,19 @@ impl FrameParser {
                 continue;
             }
             if len > self.max_frame {
-                return Err(ProtocolError::FrameTooLarge { index, len, max: self.max_frame });
+                return Err(ProtocolError::FrameTooLarge {
+                    index,
+                    len,
+                    max: self.max_frame,
+                });
             }
             if rest.len() < 8 + len as usize {
                 break;
             }
-            events.push(Event::Packet { index, bytes: rest[8..8 + len as usize].to_vec() });
+            events.push(Event::Packet {
+                index,
+                bytes: rest[8..8 + len as usize].to_vec(),
+            });
             at += 8 + len as usize;
         }
         self.buf.drain(..at);
@@ -200,7 +212,13 @@ mod tests {
 
     #[test]
     fn parses_chunks_split_anywhere() {
-        let h = StreamHeader { packets: vec![3, 1], total_bytes: 7, level: 0, context: None, roi: [0, 0, 0, 4, 4, 4] };
+        let h = StreamHeader {
+            packets: vec![3, 1],
+            total_bytes: 7,
+            level: 0,
+            context: None,
+            roi: [0, 0, 0, 4, 4, 4],
+        };
         let mut s = encode_header(&h);
         s.extend_from_slice(&frame_prefix(3, 4));
         s.extend_from_slice(b"abcd");
@@ -215,15 +233,27 @@ mod tests {
                 ev,
                 vec![
                     Event::Header(h.clone()),
-                    Event::Packet { index: 3, bytes: b"abcd".to_vec() },
-                    Event::Packet { index: 1, bytes: b"xyz".to_vec() },
+                    Event::Packet {
+                        index: 3,
+                        bytes: b"abcd".to_vec()
+                    },
+                    Event::Packet {
+                        index: 1,
+                        bytes: b"xyz".to_vec()
+                    },
                     Event::End
                 ]
             );
             assert!(p.is_complete());
         }
         let mut p = FrameParser::new(2);
-        assert!(matches!(p.push(&s), Err(ProtocolError::FrameTooLarge { .. })));
-        assert!(matches!(FrameParser::new(9).push(b"HTTP/1.1 200"), Err(ProtocolError::BadMagic(_))));
+        assert!(matches!(
+            p.push(&s),
+            Err(ProtocolError::FrameTooLarge { .. })
+        ));
+        assert!(matches!(
+            FrameParser::new(9).push(b"HTTP/1.1 200"),
+            Err(ProtocolError::BadMagic(_))
+        ));
     }
 }

@@ -39,7 +39,13 @@ pub fn id_for(rel: &Path) -> String {
         .split('/')
         .map(|seg| {
             seg.chars()
-                .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') { c } else { '_' })
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
                 .collect::<String>()
         })
         .collect::<Vec<_>>()
@@ -67,7 +73,11 @@ pub fn scan(root: &Path, skip: &Path) -> std::io::Result<Vec<Entry>> {
         if *n > 1 {
             id = format!("{id}-{n}");
         }
-        out.push(Entry { id, name: rel.to_string_lossy().into_owned(), path });
+        out.push(Entry {
+            id,
+            name: rel.to_string_lossy().into_owned(),
+            path,
+        });
     }
     Ok(out)
 }
