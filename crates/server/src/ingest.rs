@@ -5,6 +5,7 @@
 
 use crate::repo::Entry;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, RwLock};
 use std::time::UNIX_EPOCH;
 use volstream_store::{EncodeOptions, Store};
@@ -131,6 +132,7 @@ fn ingest_one(d: &Dataset, options: &EncodeOptions) {
     let result = volstream_format::open_source(path, None)
         .map_err(|e| e.to_string())
         .and_then(|source| {
+            let logged = AtomicU64::new(0);
             let progress = |done: u64, total: u64| {
                 let p = if total == 0 {
                     0.0
@@ -138,6 +140,11 @@ fn ingest_one(d: &Dataset, options: &EncodeOptions) {
                     done as f64 / total as f64
                 };
                 d.set_status(Status::Ingesting { progress: p });
+                // One log line per quarter.
+                let quarter = (p * 4.0).floor() as u64;
+                if quarter < 4 && quarter > logged.fetch_max(quarter, Ordering::Relaxed) {
+                    tracing::info!(dataset = %d.entry.id, progress = %format!("{:.0} %", p * 100.0), "ingesting");
+                }
             };
             volstream_store::encode_to_store(source.as_ref(), &d.store_dir, options, &progress)
                 .map_err(|e| e.to_string())
