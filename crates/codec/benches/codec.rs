@@ -16,7 +16,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use std::hint::black_box;
 use std::sync::Mutex;
 use std::time::Duration;
-use volstream_codec::transform::Pyramid;
+use volstream_codec::transform::{forward_cycle, forward_cycle_from, half_dims, inverse_cycle};
 use volstream_codec::{decode_packet, encode, EncodeOptions, Reconstructor};
 use volstream_volume::{Dims, Volume, VoxelType};
 
@@ -80,6 +80,10 @@ fn scalar_band(vol: &Volume) -> Vec<i32> {
     }
 }
 
+fn vol_of(n: [usize; 3]) -> usize {
+    n[0] * n[1] * n[2]
+}
+
 fn packets_of(vol: &Volume, zstd_level: i32) -> Vec<Vec<u8>> {
     let out = Mutex::new(Vec::new());
     let opts = EncodeOptions {
@@ -119,13 +123,56 @@ fn benches(c: &mut Criterion) {
             b.iter(|| dst.copy_from_slice(black_box(vol.data())))
         });
         let band = scalar_band(&vol);
-        g.bench_function("forward_transform", |b| {
-            b.iter(|| Pyramid::forward(black_box(&band), n, levels))
-        });
-        let pyr = Pyramid::forward(&band, n, levels);
+        // All levels, into buffers allocated once (fresh pages of large
+        // allocations would measure the kernel's page zeroing instead).
+        let mut dims = vec![n];
+        for _ in 0..levels {
+            dims.push(half_dims(*dims.last().unwrap()));
+        }
+        let mut bufs: Vec<Vec<i32>> = (1..=levels as usize)
+            .map(|k| vec![0; 8 * vol_of(dims[k])])
+            .collect();
+        // The first cycle reads the voxels at their own width, as the encoder does.
+        let u16s: Vec<u16> = vol
+            .data()
+            .chunks_exact(2)
+            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+            .collect();
+        let i16s: Vec<i16> = u16s.iter().map(|&v| v as i16).collect();
+        let voxel = vol.voxel();
+        let forward = |bufs: &mut Vec<Vec<i32>>| {
+            match voxel {
+                VoxelType::U8 => forward_cycle_from(black_box(vol.data()), n, &mut bufs[0]),
+                VoxelType::I16 => forward_cycle_from(black_box(&i16s[..]), n, &mut bufs[0]),
+                _ => forward_cycle_from(black_box(&u16s[..]), n, &mut bufs[0]),
+            }
+            for k in 1..levels as usize {
+                let (done, rest) = bufs.split_at_mut(k);
+                forward_cycle(&done[k - 1][..vol_of(dims[k])], dims[k], &mut rest[0]);
+            }
+        };
+        g.bench_function("forward_transform", |b| b.iter(|| forward(&mut bufs)));
+        forward(&mut bufs);
+        let saved = bufs.clone();
+        let mut outs: Vec<Vec<i32>> = (0..levels as usize)
+            .map(|k| vec![0; vol_of(dims[k])])
+            .collect();
+        let inverse = |bufs: &mut Vec<Vec<i32>>, outs: &mut Vec<Vec<i32>>| {
+            for k in (0..levels as usize).rev() {
+                if k + 1 < levels as usize {
+                    let h = vol_of(dims[k + 1]);
+                    bufs[k][..h].copy_from_slice(&outs[k + 1]);
+                }
+                inverse_cycle(&mut bufs[k], dims[k], &mut outs[k]);
+            }
+        };
+        inverse(&mut bufs, &mut outs);
+        assert_eq!(outs[0], band, "inverse of forward");
+        // Timing runs on the scratch left behind: same work, any values.
         g.bench_function("inverse_transform", |b| {
-            b.iter(|| pyr.inverse(black_box(0)))
+            b.iter(|| inverse(&mut bufs, &mut outs))
         });
+        bufs.clone_from(&saved);
         g.bench_with_input(
             BenchmarkId::new("packet_encode_1thread", "zstd3"),
             &vol,

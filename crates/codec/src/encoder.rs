@@ -33,7 +33,7 @@
 use crate::geometry::{subband_extent, Geometry, PacketKey, PacketKind};
 use crate::manifest::{Histogram, HistogramSource};
 use crate::packet::encode_packet;
-use crate::transform::{forward_cycle, half_dims};
+use crate::transform::{forward_cycle, forward_cycle_from, half_dims};
 use crate::voxels::{histogram_offset, to_planar, Stats};
 use crate::CodecError;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -87,6 +87,8 @@ pub struct EncodeSummary {
     pub voxel: VoxelType,
     /// The source's spacing.
     pub spacing: Option<[f64; 3]>,
+    /// The source's origin.
+    pub origin: Option<[f64; 3]>,
     /// Smallest and largest component value.
     pub value_range: [f64; 2],
     /// The histogram of the manifest.
@@ -155,7 +157,7 @@ pub fn memory_bound(
     opts: &EncodeOptions,
     threads: usize,
 ) -> u64 {
-    let m = leaf_levels(geom, opts.max_block_edge);
+    let m = leaf_levels(geom, opts.max_block_edge.min(1024));
     let s = (geom.b() << m) as u64;
     let c = geom.components as u64;
     let b = geom.b() as u64;
@@ -280,6 +282,7 @@ pub fn encode(
         geometry: geom,
         voxel,
         spacing: source.spacing(),
+        origin: source.origin(),
         value_range,
         histogram,
         packets: geom.packet_count(),
@@ -413,54 +416,107 @@ impl Ctx<'_> {
                 ),
             });
         }
-        let mut planes = to_planar(vol.data(), self.voxel);
-        {
-            let mut local = Stats::new(self.voxel);
-            local.add(self.voxel, vol.data(), &planes);
-            drop(vol);
-            self.stats
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .merge(&local);
-        }
         let mut dims = roi.dims().to_array();
-        for k in 1..=self.m {
+        let mut stats = Stats::new(self.voxel);
+        // Scalar types go through the first cycle from their own width; colour
+        // types are split into i32 planes first.
+        let (first, mut done_levels) = match (self.voxel, self.m) {
+            (_, 0) => (None, 0),
+            (VoxelType::U8, _) => {
+                stats.add_scalar(
+                    vol.data().iter().map(|&b| i32::from(b)),
+                    vol.data(),
+                    self.voxel,
+                );
+                (Some(self.first_cycle(vol.data(), dims)), 1)
+            }
+            (VoxelType::U16, _) => {
+                let v: Vec<u16> = vol
+                    .data()
+                    .chunks_exact(2)
+                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                    .collect();
+                stats.add_scalar(v.iter().map(|&x| i32::from(x)), vol.data(), self.voxel);
+                (Some(self.first_cycle(&v, dims)), 1)
+            }
+            (VoxelType::I16, _) => {
+                let v: Vec<i16> = vol
+                    .data()
+                    .chunks_exact(2)
+                    .map(|c| i16::from_le_bytes([c[0], c[1]]))
+                    .collect();
+                stats.add_scalar(v.iter().map(|&x| i32::from(x)), vol.data(), self.voxel);
+                (Some(self.first_cycle(&v, dims)), 1)
+            }
+            _ => (None, 0),
+        };
+        let mut cur: Vec<Vec<i32>> = match first {
+            Some(outs) => {
+                let h = half_dims(dims);
+                self.emit_level(b, 1, &outs, h)?;
+                dims = h;
+                outs.into_iter().map(|o| low_only(o, volume(h))).collect()
+            }
+            None => {
+                let p = to_planar(vol.data(), self.voxel);
+                stats.add(self.voxel, vol.data(), &p);
+                p
+            }
+        };
+        drop(vol);
+        self.stats
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .merge(&stats);
+        while done_levels < self.m {
+            let k = done_levels + 1;
             let h = half_dims(dims);
-            let hn = volume(h);
-            let outs: Vec<Vec<i32>> = planes
+            let outs: Vec<Vec<i32>> = cur
                 .iter()
                 .map(|p| {
-                    let mut out = vec![0i32; 8 * hn];
+                    let mut out = vec![0i32; 8 * volume(h)];
                     forward_cycle(p, dims, &mut out);
                     out
                 })
                 .collect();
-            drop(planes);
-            let bb = self.geom.b();
-            let local_grid = h.map(|v| v.div_ceil(bb));
-            let scale = 1usize << (self.m - k);
-            for j in raster(local_grid) {
-                let key = PacketKey {
-                    kind: PacketKind::Detail,
-                    level: k,
-                    brick: std::array::from_fn(|a| (b[a] * scale + j[a]) as u32),
-                };
-                self.emit_detail(key, &outs, h, j.map(|v| v * bb))?;
-            }
-            planes = outs
-                .into_iter()
-                .map(|mut o| {
-                    o.truncate(hn);
-                    o.shrink_to_fit();
-                    o
-                })
-                .collect();
+            drop(cur);
+            self.emit_level(b, k, &outs, h)?;
+            cur = outs.into_iter().map(|o| low_only(o, volume(h))).collect();
             dims = h;
+            done_levels = k;
         }
         let voxels = volume(roi.dims().to_array()) as u64;
         let done = self.done.fetch_add(voxels, Ordering::Relaxed) + voxels;
         (self.progress)(done, self.total);
-        Ok(Piece { dims, planes })
+        Ok(Piece { dims, planes: cur })
+    }
+
+    /// The first cycle of a one-component leaf, from its own sample width.
+    fn first_cycle<T: Copy + Into<i32>>(&self, src: &[T], dims: [usize; 3]) -> Vec<Vec<i32>> {
+        let mut out = vec![0i32; 8 * volume(half_dims(dims))];
+        forward_cycle_from(src, dims, &mut out);
+        vec![out]
+    }
+
+    /// Emits the detail bricks of level `k` of leaf `b` from its cycle output.
+    fn emit_level(
+        &self,
+        b: [usize; 3],
+        k: u32,
+        outs: &[Vec<i32>],
+        h: [usize; 3],
+    ) -> Result<(), EncodeError> {
+        let bb = self.geom.b();
+        let scale = 1usize << (self.m - k);
+        for j in raster(h.map(|v| v.div_ceil(bb))) {
+            let key = PacketKey {
+                kind: PacketKind::Detail,
+                level: k,
+                brick: std::array::from_fn(|a| (b[a] * scale + j[a]) as u32),
+            };
+            self.emit_detail(key, outs, h, j.map(|v| v * bb))?;
+        }
+        Ok(())
     }
 
     /// A node of level `k > m` at brick coordinates `b`.
@@ -524,6 +580,13 @@ impl Ctx<'_> {
         let planes = outs.into_iter().map(|o| o[..hn].to_vec()).collect();
         Ok(Piece { dims: h, planes })
     }
+}
+
+/// The low band (subband 0) of a cycle output, its memory trimmed.
+fn low_only(mut o: Vec<i32>, h: usize) -> Vec<i32> {
+    o.truncate(h);
+    o.shrink_to_fit();
+    o
 }
 
 /// Copies `src` (extent `sd`) into `dst` (extent `dd`) at `at`.

@@ -257,17 +257,19 @@ impl Manifest {
                 ),
             );
         }
-        let keys = g.keys();
-        if keys.len() != self.packets.len() {
+        // Count first: a hostile geometry may claim more packets than fit in
+        // memory, and the index (bounded by the JSON) must match it.
+        let count = g.packet_count();
+        if count != self.packets.len() {
             return field(
                 "packets",
                 format!(
-                    "{} entries, the geometry has {} packets",
-                    self.packets.len(),
-                    keys.len()
+                    "{} entries, the geometry has {count} packets",
+                    self.packets.len()
                 ),
             );
         }
+        let keys = g.keys();
         let mut offset = 0u64;
         let mut per_level = vec![0u64; g.levels as usize + 1];
         for (index, (e, k)) in self.packets.iter().zip(&keys).enumerate() {
@@ -324,5 +326,68 @@ impl Manifest {
         let g = self.geometry().ok()?;
         g.key_index(key)
             .filter(|&i| self.packets.get(i).map(PacketEntry::key) == Some(*key))
+    }
+}
+
+#[cfg(all(test, feature = "encode"))]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_bins_follow_the_rule() {
+        let mut table = vec![0u64; 256];
+        for (i, t) in table.iter_mut().enumerate() {
+            *t = i as u64 % 3 + 1;
+        }
+        let h = Histogram::from_table(HistogramSource::Value, &table, 0);
+        assert_eq!((h.min, h.max), (0.0, 255.0));
+        assert_eq!(h.counts[..4], [1, 2, 3, 1]);
+        assert_eq!(h.bin(17.0), 17);
+        let mut wide = vec![0u64; 65536];
+        wide[1000] = 5;
+        wide[3047] = 7;
+        let h = Histogram::from_table(HistogramSource::Value, &wide, -32768);
+        assert_eq!((h.min, h.max), (-31768.0, -29721.0));
+        assert_eq!((h.counts[0], h.counts[255]), (5, 7));
+        assert_eq!(h.counts.iter().sum::<u64>(), 12);
+    }
+
+    #[test]
+    fn a_hostile_geometry_is_refused_without_allocating() {
+        let g = Geometry::with_components(Dims::new(8, 8, 8), 1, Some(1), 8).unwrap();
+        let mut m = Manifest {
+            format: FORMAT_NAME.into(),
+            version: MANIFEST_VERSION,
+            dims: Dims::new(1 << 21, 1 << 21, 1 << 20),
+            voxel: VoxelType::U8,
+            spacing: None,
+            origin: None,
+            levels: 1,
+            brick: 4,
+            coarse_split: true,
+            codec: 1,
+            codec_name: "zstd-planes".into(),
+            value_range: [0.0, 0.0],
+            histogram: Histogram {
+                source: HistogramSource::Value,
+                min: 0.0,
+                max: 0.0,
+                counts: vec![0; 256],
+            },
+            bytes_per_level: vec![0, 0],
+            original_bytes: 1 << 62,
+            compressed_bytes: 0,
+            packets: Vec::new(),
+            checksum: String::new(),
+        };
+        assert!(matches!(
+            m.validate(),
+            Err(ManifestError::Field {
+                field: "packets",
+                ..
+            })
+        ));
+        m.dims = g.dims;
+        assert!(m.validate().is_err());
     }
 }

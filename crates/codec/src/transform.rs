@@ -46,19 +46,20 @@ fn inv_pair(lo: &mut [i32], hi: &mut [i32]) {
 
 /// The x step of one row: low half to `l`, high half to `h`.
 #[inline(always)]
-fn fwd_x(row: &[i32], l: &mut [i32], h: &mut [i32]) {
+fn fwd_x<T: Copy + Into<i32>>(row: &[T], l: &mut [i32], h: &mut [i32]) {
     let fx = row.len() / 2;
     for ((p, lo), hi) in row
         .chunks_exact(2)
         .zip(l[..fx].iter_mut())
         .zip(h[..fx].iter_mut())
     {
-        let d = p[1].wrapping_sub(p[0]);
-        *lo = p[0].wrapping_add(d >> 1);
+        let (a, b): (i32, i32) = (p[0].into(), p[1].into());
+        let d = b.wrapping_sub(a);
+        *lo = a.wrapping_add(d >> 1);
         *hi = d;
     }
     if row.len() % 2 == 1 {
-        l[fx] = row[2 * fx];
+        l[fx] = row[2 * fx].into();
         h[fx] = 0;
     }
 }
@@ -92,6 +93,15 @@ fn split8(buf: &mut [i32], h: usize) -> [&mut [i32]; 8] {
 /// # Panics
 /// When the buffer lengths do not match `n`.
 pub fn forward_cycle(src: &[i32], n: [usize; 3], out: &mut [i32]) {
+    forward_cycle_from(src, n, out);
+}
+
+/// [`forward_cycle`] straight from narrower samples (`u8`, `i16`, `u16`),
+/// so the first cycle reads the voxels without an `i32` copy.
+///
+/// # Panics
+/// When the buffer lengths do not match `n`.
+pub fn forward_cycle_from<T: Copy + Into<i32>>(src: &[T], n: [usize; 3], out: &mut [i32]) {
     let h = half_dims(n);
     let hn = volume(h);
     assert_eq!(src.len(), volume(n), "forward_cycle: source length");

@@ -125,6 +125,24 @@ impl Stats {
                 self.max = self.max.max(hi.into());
             }
         }
+        self.add_histogram(voxel, data);
+    }
+
+    /// Adds scalar voxels given as values (and their canonical bytes).
+    pub fn add_scalar(&mut self, values: impl Iterator<Item = i32>, data: &[u8], voxel: VoxelType) {
+        let (mut lo, mut hi) = (i32::MAX, i32::MIN);
+        for v in values {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        if lo <= hi {
+            self.min = self.min.min(lo.into());
+            self.max = self.max.max(hi.into());
+        }
+        self.add_histogram(voxel, data);
+    }
+
+    fn add_histogram(&mut self, voxel: VoxelType, data: &[u8]) {
         match voxel {
             VoxelType::U8 => data.iter().for_each(|&b| self.table[b as usize] += 1),
             _ => data

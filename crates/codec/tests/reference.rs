@@ -247,6 +247,27 @@ proptest! {
     }
 
     #[test]
+    fn block_size_does_not_change_the_packets(
+        nx in 1usize..60, ny in 1usize..60, nz in 1usize..40, seed in any::<u64>(),
+        voxel in voxel_strategy(), level_pick in any::<u32>(),
+    ) {
+        // Blocks aligned to B·2^k are independent: any leaf size gives the
+        // same packets, byte for byte.
+        let dims = Dims::new(nx, ny, nz);
+        let vol = make_volume(dims, voxel, seed, true);
+        let levels = 1 + level_pick % volstream_codec::geometry::max_useful_levels(dims);
+        let mut all = Vec::new();
+        for edge in [4usize, 8, 16, 1024] {
+            let opts = EncodeOptions { levels: Some(levels), brick: 4, zstd_level: 1, max_block_edge: edge };
+            let (_, packets) = encode_all(&vol, &opts);
+            all.push(packets);
+        }
+        for other in &all[1..] {
+            prop_assert_eq!(other, &all[0]);
+        }
+    }
+
+    #[test]
     fn packet_parsing_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
         let _ = decode_packet(&bytes);
     }

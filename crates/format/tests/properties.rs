@@ -2,7 +2,7 @@
 //! header parsers never panic on arbitrary bytes.
 
 use proptest::prelude::*;
-use volstream_format::{nifti, vol, write_path, read_path, VolFlavor};
+use volstream_format::{nifti, read_path, vol, write_path, VolFlavor};
 use volstream_volume::{Box3, Dims, Volume, VoxelType};
 
 fn volume(dims: Dims, voxel: VoxelType, seed: u64) -> Volume {

@@ -6,7 +6,12 @@ use volstream_volume::{Axis, Box3, Dims, Volume, VoxelSource, VoxelType};
 
 fn phantom(dims: Dims) -> Volume {
     let n = dims.voxel_count().unwrap();
-    Volume::new(dims, VoxelType::U8, (0..n).map(|i| (i * 37 % 253) as u8).collect()).unwrap()
+    Volume::new(
+        dims,
+        VoxelType::U8,
+        (0..n).map(|i| (i * 37 % 253) as u8).collect(),
+    )
+    .unwrap()
 }
 
 #[test]

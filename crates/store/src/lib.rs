@@ -353,7 +353,7 @@ pub fn encode_to_store(
         dims: g.dims,
         voxel: summary.voxel,
         spacing: summary.spacing,
-        origin: None,
+        origin: summary.origin,
         levels,
         brick: g.brick,
         coarse_split: g.coarse_split(),
@@ -522,7 +522,7 @@ impl Store {
 
     /// The packets, as indices, that reconstruct `roi` (level-0 voxels,
     /// whole volume if `None`) at `level`, with an optional whole-volume
-    /// context level (see [`volstream_codec::plan`]).
+    /// context level (see [`volstream_codec::plan()`]).
     ///
     /// # Errors
     /// [`StoreError::Plan`].

@@ -21,6 +21,7 @@ fn synthetic(dims: Dims, voxel: VoxelType) -> Volume {
     Volume::new(dims, voxel, data)
         .unwrap()
         .with_spacing(Some([0.5, 0.75, 2.0]))
+        .with_origin(Some([10.0, -5.0, 2.5]))
 }
 
 fn small_opts() -> EncodeOptions {
@@ -53,6 +54,7 @@ fn encode_open_decode_verify() {
     let store = Store::open(&dir).unwrap();
     assert_eq!(store.manifest(), &m);
     assert_eq!(m.spacing, Some([0.5, 0.75, 2.0]));
+    assert_eq!(m.origin, Some([10.0, -5.0, 2.5]));
     assert_eq!(m.original_bytes, 45 * 30 * 19 * 2);
     assert_eq!(m.histogram.counts.iter().sum::<u64>(), 45 * 30 * 19);
     assert_eq!(m.bytes_per_level.iter().sum::<u64>(), m.compressed_bytes);

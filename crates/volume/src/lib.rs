@@ -15,10 +15,12 @@
 //! VOL files store X slowest and Z fastest; [`Volume::to_x_slowest`] and
 //! [`Volume::from_x_slowest`] convert between the two orders.
 
+pub mod meta;
 mod roi;
 mod source;
 mod voxel;
 
+pub use meta::{Affine, Metadata, NiftiXforms, Orientation, Scaling, Space};
 pub use roi::{Axis, Box3, RoiError};
 pub use source::{SourceError, VoxelSource};
 pub use voxel::VoxelType;
@@ -148,6 +150,7 @@ pub struct Volume {
     voxel: VoxelType,
     spacing: Option<[f64; 3]>,
     origin: Option<[f64; 3]>,
+    meta: Metadata,
     data: Vec<u8>,
 }
 
@@ -185,6 +188,7 @@ impl Volume {
             voxel,
             spacing: None,
             origin: None,
+            meta: Metadata::default(),
             data,
         })
     }
@@ -210,6 +214,45 @@ impl Volume {
     pub fn with_origin(mut self, origin: Option<[f64; 3]>) -> Self {
         self.origin = origin;
         self
+    }
+
+    /// Sets the metadata (orientation, scaling, NIfTI transforms).
+    #[must_use]
+    pub fn with_metadata(mut self, meta: Metadata) -> Self {
+        self.meta = meta;
+        self
+    }
+
+    /// Orientation, scaling and the other metadata of the source.
+    pub fn metadata(&self) -> &Metadata {
+        &self.meta
+    }
+
+    /// Mutable metadata.
+    pub fn metadata_mut(&mut self) -> &mut Metadata {
+        &mut self.meta
+    }
+
+    /// The voxel-to-world affine in `space`: directions (axis-aligned in
+    /// RAS when unknown) times spacing (1 when unknown), plus the origin
+    /// (0 when unknown).
+    pub fn affine(&self, space: Space) -> Affine {
+        let o = self
+            .meta
+            .orientation
+            .unwrap_or(Orientation::identity(Space::Ras));
+        let from = o.space;
+        let dirs = o.in_space(space).directions;
+        let s = self.spacing.unwrap_or([1.0; 3]);
+        let origin = from.convert(space, self.origin.unwrap_or([0.0; 3]));
+        std::array::from_fn(|r| {
+            [
+                dirs[0][r] * s[0],
+                dirs[1][r] * s[1],
+                dirs[2][r] * s[2],
+                origin[r],
+            ]
+        })
     }
 
     /// The dimensions.
@@ -253,8 +296,9 @@ impl Volume {
         &self.data[i..i + bpv]
     }
 
-    /// The sub-volume inside the half-open box, keeping spacing; the origin
-    /// moves to the box corner where known.
+    /// The sub-volume inside the half-open box, keeping spacing and
+    /// metadata; the origin (and NIfTI's transforms) move to the box corner
+    /// where known, along the axis directions.
     ///
     /// # Errors
     /// [`VolumeError::Roi`] when the box is empty or leaves the volume.
@@ -270,17 +314,29 @@ impl Volume {
                 out.extend_from_slice(&self.data[start..start + row]);
             }
         }
+        let dirs = self
+            .meta
+            .orientation
+            .map_or(Orientation::identity(Space::Ras).directions, |o| {
+                o.directions
+            });
         let origin = match (self.origin, self.spacing) {
-            (Some(o), Some(s)) => Some([
-                o[0] + s[0] * roi.min[0] as f64,
-                o[1] + s[1] * roi.min[1] as f64,
-                o[2] + s[2] * roi.min[2] as f64,
-            ]),
+            (Some(o), Some(s)) => Some(std::array::from_fn(|r| {
+                o[r] + (0..3)
+                    .map(|a| dirs[a][r] * s[a] * roi.min[a] as f64)
+                    .sum::<f64>()
+            })),
             (o, _) => o,
         };
+        let mut meta = self.meta;
+        if let Some(x) = meta.nifti.as_mut() {
+            x.qform = x.qform.map(|m| meta::shift_affine(&m, roi.min));
+            x.sform = x.sform.map(|m| meta::shift_affine(&m, roi.min));
+        }
         Ok(Volume::new(out_dims, self.voxel, out)?
             .with_spacing(self.spacing)
-            .with_origin(origin))
+            .with_origin(origin)
+            .with_metadata(meta))
     }
 
     /// The cross-section perpendicular to `axis` at `index`.
@@ -452,7 +508,8 @@ impl Volume {
             Volume::new(self.dims, target, out)
                 .ok()?
                 .with_spacing(self.spacing)
-                .with_origin(self.origin),
+                .with_origin(self.origin)
+                .with_metadata(self.meta),
         )
     }
 
@@ -487,9 +544,17 @@ impl Volume {
             }
             out = rgba;
         }
+        // The window replaces the values: a stored-value scaling no longer
+        // applies to them.
+        let meta = Metadata {
+            scaling: None,
+            opaque_rgb: self.meta.opaque_rgb && target == VoxelType::Rgba8,
+            ..self.meta
+        };
         Ok(Volume::new(self.dims, target, out)?
             .with_spacing(self.spacing)
-            .with_origin(self.origin))
+            .with_origin(self.origin)
+            .with_metadata(meta))
     }
 }
 
@@ -567,9 +632,30 @@ mod tests {
         assert!(v.window_to_u8(5.0, 5.0).is_err());
     }
 
+    #[test]
+    fn crop_moves_origin_along_directions() {
+        let v = ramp(Dims::new(4, 4, 4), VoxelType::U8)
+            .with_spacing(Some([2.0, 3.0, 4.0]))
+            .with_origin(Some([10.0, 20.0, 30.0]))
+            .with_metadata(Metadata {
+                orientation: Some(Orientation {
+                    space: Space::Lps,
+                    directions: [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+                }),
+                ..Metadata::default()
+            });
+        let c = v.crop(&Box3::new([1, 2, 3], [4, 4, 4])).unwrap();
+        // x steps along +y (2 mm), y along -x (3 mm), z along +z (4 mm).
+        assert_eq!(c.origin(), Some([10.0 - 6.0, 20.0 + 2.0, 30.0 + 12.0]));
+        assert_eq!(c.metadata(), v.metadata());
+        let a = c.affine(Space::Ras);
+        assert_eq!([a[0][3], a[1][3], a[2][3]], [-4.0, -22.0, 42.0]);
+        assert_eq!([a[0][0], a[1][0], a[2][0]], [0.0, -2.0, 0.0]);
+    }
+
     proptest! {
         #[test]
-        fn x_slowest_round_trips(x in 1usize..9, y in 1usize..9, z in 1usize..9, t in 0usize..6) {
+        fn x_slowest_round_trips(x in 1usize..9, y in 1usize..9, z in 1usize..9, t in 0usize..10) {
             let voxel = VoxelType::ALL[t];
             let v = ramp(Dims::new(x, y, z), voxel);
             let vol = v.to_x_slowest();

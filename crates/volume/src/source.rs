@@ -18,6 +18,10 @@ pub trait VoxelSource: Sync {
     fn spacing(&self) -> Option<[f64; 3]> {
         None
     }
+    /// Position of voxel (0, 0, 0), where known.
+    fn origin(&self) -> Option<[f64; 3]> {
+        None
+    }
     /// The voxels inside `roi` (which lies within [`VoxelSource::dims`]),
     /// in the canonical layout.
     ///
@@ -35,6 +39,9 @@ impl VoxelSource for Volume {
     }
     fn spacing(&self) -> Option<[f64; 3]> {
         Volume::spacing(self)
+    }
+    fn origin(&self) -> Option<[f64; 3]> {
+        Volume::origin(self)
     }
     fn read_box(&self, roi: &Box3) -> Result<Volume, SourceError> {
         Ok(self.crop(roi)?)

@@ -21,17 +21,30 @@ pub enum VoxelType {
     /// VOLC: R 10 bits, G 12 bits, B 10 bits, alpha 16 bits, beta 16 bits,
     /// held as five little-endian `u16`.
     Rgbab64,
+    /// Signed 8-bit scalar.
+    I8,
+    /// Unsigned 32-bit scalar.
+    U32,
+    /// Signed 32-bit scalar.
+    I32,
+    /// 64-bit float scalar.
+    F64,
 }
 
 impl VoxelType {
-    /// Every type, in declaration order.
-    pub const ALL: [VoxelType; 6] = [
+    /// Every type, in declaration order (the first six are the types of
+    /// VOL and of the first releases).
+    pub const ALL: [VoxelType; 10] = [
         VoxelType::U8,
         VoxelType::I16,
         VoxelType::U16,
         VoxelType::F32,
         VoxelType::Rgba8,
         VoxelType::Rgbab64,
+        VoxelType::I8,
+        VoxelType::U32,
+        VoxelType::I32,
+        VoxelType::F64,
     ];
 
     /// The name used on the command line and in JSON.
@@ -43,6 +56,10 @@ impl VoxelType {
             VoxelType::F32 => "f32",
             VoxelType::Rgba8 => "rgba8",
             VoxelType::Rgbab64 => "rgbab64",
+            VoxelType::I8 => "i8",
+            VoxelType::U32 => "u32",
+            VoxelType::I32 => "i32",
+            VoxelType::F64 => "f64",
         }
     }
 
@@ -58,9 +75,10 @@ impl VoxelType {
     /// Bytes per component in memory.
     pub const fn component_bytes(self) -> usize {
         match self {
-            VoxelType::U8 | VoxelType::Rgba8 => 1,
+            VoxelType::U8 | VoxelType::I8 | VoxelType::Rgba8 => 1,
             VoxelType::I16 | VoxelType::U16 | VoxelType::Rgbab64 => 2,
-            VoxelType::F32 => 4,
+            VoxelType::F32 | VoxelType::U32 | VoxelType::I32 => 4,
+            VoxelType::F64 => 8,
         }
     }
 
@@ -77,20 +95,21 @@ impl VoxelType {
                 1 => 12,
                 _ => 16,
             },
-            VoxelType::U8 | VoxelType::Rgba8 => 8,
+            VoxelType::U8 | VoxelType::I8 | VoxelType::Rgba8 => 8,
             VoxelType::I16 | VoxelType::U16 => 16,
-            VoxelType::F32 => 32,
+            VoxelType::F32 | VoxelType::U32 | VoxelType::I32 => 32,
+            VoxelType::F64 => 64,
         }
     }
 
     /// True for signed integer components.
     pub const fn is_signed(self) -> bool {
-        matches!(self, VoxelType::I16)
+        matches!(self, VoxelType::I8 | VoxelType::I16 | VoxelType::I32)
     }
 
     /// True for floating-point components.
     pub const fn is_float(self) -> bool {
-        matches!(self, VoxelType::F32)
+        matches!(self, VoxelType::F32 | VoxelType::F64)
     }
 
     /// Smallest and largest value a component can hold (the widest
@@ -101,6 +120,10 @@ impl VoxelType {
             VoxelType::I16 => (-32768.0, 32767.0),
             VoxelType::U16 | VoxelType::Rgbab64 => (0.0, 65535.0),
             VoxelType::F32 => (f64::from(f32::MIN), f64::from(f32::MAX)),
+            VoxelType::I8 => (-128.0, 127.0),
+            VoxelType::U32 => (0.0, f64::from(u32::MAX)),
+            VoxelType::I32 => (f64::from(i32::MIN), f64::from(i32::MAX)),
+            VoxelType::F64 => (f64::MIN, f64::MAX),
         }
     }
 
@@ -120,6 +143,21 @@ impl VoxelType {
                     f(f64::from(v));
                 }
             }),
+            VoxelType::I8 => data.iter().for_each(|&b| f(f64::from(b as i8))),
+            VoxelType::U32 => data
+                .chunks_exact(4)
+                .for_each(|c| f(f64::from(u32::from_le_bytes([c[0], c[1], c[2], c[3]])))),
+            VoxelType::I32 => data
+                .chunks_exact(4)
+                .for_each(|c| f(f64::from(i32::from_le_bytes([c[0], c[1], c[2], c[3]])))),
+            VoxelType::F64 => data.chunks_exact(8).for_each(|c| {
+                let mut b = [0u8; 8];
+                b.copy_from_slice(c);
+                let v = f64::from_le_bytes(b);
+                if !v.is_nan() {
+                    f(v);
+                }
+            }),
         }
     }
 
@@ -133,6 +171,10 @@ impl VoxelType {
             VoxelType::I16 => out.extend_from_slice(&(r as i16).to_le_bytes()),
             VoxelType::U16 | VoxelType::Rgbab64 => out.extend_from_slice(&(r as u16).to_le_bytes()),
             VoxelType::F32 => out.extend_from_slice(&(v as f32).to_le_bytes()),
+            VoxelType::I8 => out.push(r as i8 as u8),
+            VoxelType::U32 => out.extend_from_slice(&(r as u32).to_le_bytes()),
+            VoxelType::I32 => out.extend_from_slice(&(r as i32).to_le_bytes()),
+            VoxelType::F64 => out.extend_from_slice(&v.to_le_bytes()),
         }
     }
 }
@@ -150,8 +192,10 @@ impl FromStr for VoxelType {
             .into_iter()
             .find(|t| t.name().eq_ignore_ascii_case(s))
             .ok_or_else(|| {
+                let names: Vec<&str> = VoxelType::ALL.iter().map(|t| t.name()).collect();
                 format!(
-                    "unknown voxel type {s:?}: expected one of u8, i16, u16, f32, rgba8, rgbab64"
+                    "unknown voxel type {s:?}: expected one of {}",
+                    names.join(", ")
                 )
             })
     }
@@ -166,7 +210,33 @@ mod tests {
         for t in VoxelType::ALL {
             assert_eq!(t.name().parse::<VoxelType>().unwrap(), t);
         }
-        assert!("u32".parse::<VoxelType>().is_err());
+        assert!("u64".parse::<VoxelType>().is_err());
         assert_eq!(VoxelType::Rgbab64.bytes_per_voxel(), 10);
+        assert_eq!(VoxelType::F64.bytes_per_voxel(), 8);
+        assert_eq!(VoxelType::I8.component_bits(0), 8);
+    }
+
+    #[test]
+    fn new_types_push_and_read_back() {
+        for (t, v) in [
+            (VoxelType::I8, -128.0),
+            (VoxelType::I8, 127.0),
+            (VoxelType::U32, 4_294_967_295.0),
+            (VoxelType::I32, -2_147_483_648.0),
+            (VoxelType::F64, -1.0e300),
+            (VoxelType::F64, 0.1),
+        ] {
+            let mut out = Vec::new();
+            t.push_component(&mut out, v);
+            assert_eq!(out.len(), t.component_bytes());
+            let mut got = Vec::new();
+            t.for_each_component(&out, |x| got.push(x));
+            assert_eq!(got, [v], "{t}");
+        }
+        let mut out = Vec::new();
+        VoxelType::I8.push_component(&mut out, -500.0);
+        VoxelType::U32.push_component(&mut out, -3.0);
+        assert_eq!(out, [0x80, 0, 0, 0, 0]);
+        assert!(VoxelType::I32.is_signed() && VoxelType::F64.is_float());
     }
 }

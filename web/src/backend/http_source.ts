@@ -1,0 +1,87 @@
+/**
+ * The volstream server protocol over fetch. The renderer never sees this:
+ * it gets textures from the worker, whatever the source.
+ */
+import { parseDatasetList, parseManifest } from '../base/manifest';
+import { formatBox } from '../base/roi';
+import type { Box, DatasetSummary, Manifest } from '../base/types';
+
+export class ServerError extends Error {
+  constructor(
+    message: string,
+    readonly status: number,
+  ) {
+    super(message);
+    this.name = 'ServerError';
+  }
+}
+
+/** Where voxels come from. */
+export interface VolumeSource {
+  listDatasets(signal?: AbortSignal): Promise<DatasetSummary[]>;
+  manifest(id: string, signal?: AbortSignal): Promise<Manifest>;
+  /** Opens `/stream` for the ROI at `level` with the whole volume at `context`. */
+  stream(
+    id: string,
+    roi: Box,
+    level: number,
+    context: number,
+    signal: AbortSignal,
+  ): Promise<ReadableStream<Uint8Array>>;
+}
+
+async function failure(r: Response, what: string): Promise<ServerError> {
+  let detail = '';
+  try {
+    const text = await r.text();
+    try {
+      const j = JSON.parse(text) as { error?: unknown; message?: unknown };
+      const msg = j.error ?? j.message;
+      detail = typeof msg === 'string' ? msg : text;
+    } catch {
+      detail = text;
+    }
+  } catch {
+    /* body unreadable */
+  }
+  detail = detail.trim().slice(0, 300);
+  return new ServerError(
+    `${what}: HTTP ${r.status} ${r.statusText}${detail ? ` — ${detail}` : ''}`,
+    r.status,
+  );
+}
+
+export class HttpSource implements VolumeSource {
+  /** `base` is the API root, e.g. "/api" or "http://127.0.0.1:8080/api". */
+  constructor(private readonly base: string) {}
+
+  private url(path: string): string {
+    return `${this.base.replace(/\/+$/, '')}${path}`;
+  }
+
+  async listDatasets(signal?: AbortSignal): Promise<DatasetSummary[]> {
+    const r = await fetch(this.url('/datasets'), signal ? { signal } : {});
+    if (!r.ok) throw await failure(r, 'listing datasets');
+    return parseDatasetList(await r.json());
+  }
+
+  async manifest(id: string, signal?: AbortSignal): Promise<Manifest> {
+    const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}`), signal ? { signal } : {});
+    if (!r.ok) throw await failure(r, `opening dataset ${id}`);
+    return parseManifest(await r.json(), id);
+  }
+
+  async stream(
+    id: string,
+    roi: Box,
+    level: number,
+    context: number,
+    signal: AbortSignal,
+  ): Promise<ReadableStream<Uint8Array>> {
+    const q = `roi=${formatBox(roi)}&level=${level}&context=${context}`;
+    const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}/stream?${q}`), { signal });
+    if (!r.ok) throw await failure(r, `streaming dataset ${id}`);
+    if (!r.body) throw new ServerError('streaming: the response has no body', r.status);
+    return r.body;
+  }
+}

@@ -1,0 +1,227 @@
+/**
+ * One open dataset in the worker: the manifest, the decoder, the packets
+ * held, and at most one stream in flight. A new request aborts the old
+ * stream (AbortController); packets already held are kept and never pushed
+ * twice. As levels complete, the whole volume (context) and the ROI are
+ * extracted and posted as texture payloads.
+ */
+import type { VolumeDecoder } from '../base/decoder';
+import type { FromWorker, Layer } from '../base/messages';
+import { boxAtLevel, boxEquals, boxSize, boxToLevel0, fullBox } from '../base/roi';
+import { PacketTable } from '../base/schedule';
+import { StreamParser } from '../base/stream_frames';
+import type { Box, Manifest } from '../base/types';
+import type { VolumeSource } from './http_source';
+import { packTexture } from './texture_pack';
+
+export interface SessionRequest {
+  readonly requestId: number;
+  readonly roi: Box;
+  readonly roiLevel: number;
+  readonly contextLevel: number;
+}
+
+export type Post = (m: FromWorker, transfer?: Transferable[]) => void;
+
+/** Clock and pacing, injectable for tests. */
+export interface SessionOptions {
+  readonly now?: () => number;
+  /** Minimum milliseconds between two extractions of the same layer while streaming. */
+  readonly extractIntervalMs?: number;
+}
+
+interface Sent {
+  level: number;
+  box: Box;
+}
+
+export class Session {
+  readonly table: PacketTable;
+  private readonly held: Uint8Array;
+  private current: { req: SessionRequest; abort: AbortController } | null = null;
+  private sent: Record<Layer, Sent | null> = { context: null, roi: null };
+  private lastExtract: Record<Layer, number> = { context: -Infinity, roi: -Infinity };
+  private readonly now: () => number;
+  private readonly interval: number;
+
+  constructor(
+    readonly manifest: Manifest,
+    private readonly decoder: VolumeDecoder,
+    private readonly source: VolumeSource,
+    private readonly post: Post,
+    opts: SessionOptions = {},
+  ) {
+    this.table = new PacketTable(manifest);
+    this.held = new Uint8Array(manifest.packets.length);
+    this.now = opts.now ?? (() => performance.now());
+    this.interval = opts.extractIntervalMs ?? 120;
+  }
+
+  isHeld = (i: number): boolean => this.held[i] === 1;
+
+  /** Starts a request, aborting the one in flight. Resolves when it ends. */
+  request(req: SessionRequest): Promise<void> {
+    if (this.current) {
+      const old = this.current;
+      old.abort.abort();
+      this.post({ type: 'aborted', requestId: old.req.requestId });
+    }
+    const abort = new AbortController();
+    this.current = { req, abort };
+    return this.run(req, abort.signal).catch((e: unknown) => {
+      if (abort.signal.aborted) return;
+      const message = e instanceof Error ? e.message : String(e);
+      const source =
+        e instanceof Error && e.name === 'StreamFormatError'
+          ? 'stream'
+          : e instanceof Error && e.name === 'DecoderError'
+            ? 'decoder'
+            : 'server';
+      this.post({ type: 'error', requestId: req.requestId, message, source });
+    });
+  }
+
+  close(): void {
+    this.current?.abort.abort();
+    this.current = null;
+    this.decoder.dispose();
+  }
+
+  private async run(req: SessionRequest, signal: AbortSignal): Promise<void> {
+    const whole = fullBox(this.manifest.dims);
+    // What we hold may already answer the request (a ROI moved back, say).
+    this.update(req, false, true);
+    const missing = this.table
+      .needed(req.roi, req.roiLevel)
+      .concat(this.table.needed(whole, req.contextLevel))
+      .some((i) => !this.isHeld(i));
+    if (!missing) {
+      this.update(req, true, true);
+      this.progress(req, 0, 0, 0, 0, 0, true);
+      return;
+    }
+    const body = await this.source.stream(this.manifest.id, req.roi, req.roiLevel, req.contextLevel, signal);
+    let total = 0;
+    let packetsTotal = 0;
+    let packets = 0;
+    const rateWindow: Array<[number, number]> = [];
+    let done = false;
+    const parser = new StreamParser({
+      header: (h) => {
+        total = h.totalBytes;
+        packetsTotal = h.packets.length;
+      },
+      packet: (index, bytes) => {
+        packets++;
+        if (index >= this.held.length) {
+          throw new Error(`server sent packet ${index}, the manifest has ${this.held.length}`);
+        }
+        if (this.held[index]) return;
+        this.decoder.push(index, bytes);
+        this.held[index] = 1;
+      },
+      end: () => {
+        done = true;
+      },
+    });
+    const reader = body.getReader();
+    let lastProgress = -Infinity;
+    try {
+      for (;;) {
+        const { value, done: eof } = await reader.read();
+        if (signal.aborted) return;
+        if (eof) break;
+        parser.push(value);
+        const t = this.now();
+        rateWindow.push([t, value.byteLength]);
+        while (rateWindow.length > 1 && t - rateWindow[0]![0] > 1000) rateWindow.shift();
+        if (t - lastProgress > 100 || parser.isDone) {
+          lastProgress = t;
+          const span = Math.max(1, t - rateWindow[0]![0]);
+          const bytes = rateWindow.reduce((s, e) => s + e[1], 0);
+          const rate = rateWindow.length > 1 ? (bytes * 1000) / span : 0;
+          this.update(req, parser.isDone, false);
+          this.progress(req, parser.packetBytes, total, rate, packets, packetsTotal, parser.isDone);
+        }
+      }
+      parser.finish();
+    } finally {
+      reader.releaseLock();
+    }
+    if (signal.aborted) return;
+    this.update(req, done, true);
+    this.progress(req, parser.packetBytes, total, 0, packets, packetsTotal, done);
+  }
+
+  private progress(
+    req: SessionRequest,
+    received: number,
+    total: number,
+    rate: number,
+    packets: number,
+    packetsTotal: number,
+    done: boolean,
+  ): void {
+    this.post({
+      type: 'progress',
+      requestId: req.requestId,
+      received,
+      total,
+      rate,
+      packets,
+      packetsTotal,
+      contextComplete: this.table.completeLevel(fullBox(this.manifest.dims), this.isHeld),
+      roiComplete: this.table.completeLevel(req.roi, this.isHeld),
+      done,
+    });
+  }
+
+  /** Extracts and posts whatever became finer than what the page has. */
+  private update(req: SessionRequest, final: boolean, force: boolean): void {
+    const whole = fullBox(this.manifest.dims);
+    const ctx = this.table.completeLevel(whole, this.isHeld);
+    if (ctx < 0) return;
+    const ctxLevel = Math.max(ctx, req.contextLevel);
+    const sc = this.sent.context;
+    if (!sc || ctxLevel < sc.level || (sc.level < req.contextLevel && ctxLevel === req.contextLevel)) {
+      if (!sc || force || this.now() - this.lastExtract.context >= this.interval) {
+        this.emit(req, 'context', whole, ctxLevel, ctxLevel === req.contextLevel);
+      }
+    }
+    const shownCtx = this.sent.context?.level ?? Infinity;
+    const roiDone = this.table.completeLevel(req.roi, this.isHeld);
+    const roiLevel = Math.max(roiDone, req.roiLevel);
+    if (roiLevel >= shownCtx) return;
+    const sr = this.sent.roi;
+    const sameBox = sr !== null && boxEquals(sr.box, req.roi);
+    if (!sameBox || roiLevel < sr.level) {
+      if (force || final || this.now() - this.lastExtract.roi >= this.interval) {
+        this.emit(req, 'roi', req.roi, roiLevel, roiLevel === req.roiLevel);
+      }
+    }
+  }
+
+  private emit(req: SessionRequest, layer: Layer, box0: Box, level: number, final: boolean): void {
+    const m = this.manifest;
+    const voxels = this.decoder.extract(box0, level);
+    const p = packTexture(voxels, m.voxel, m.valueRange);
+    const bl = boxAtLevel(box0, level);
+    this.sent[layer] = { level, box: box0 };
+    this.lastExtract[layer] = this.now();
+    this.post(
+      {
+        type: 'volume',
+        requestId: req.requestId,
+        layer,
+        level,
+        box0: boxToLevel0(bl, level, m.dims),
+        size: boxSize(bl),
+        format: p.format,
+        range: p.range,
+        data: p.data,
+        final,
+      },
+      [p.data],
+    );
+  }
+}

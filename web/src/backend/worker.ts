@@ -1,0 +1,68 @@
+/// <reference lib="webworker" />
+/**
+ * The fetch + decode worker. The page posts `open` and `request`; the
+ * worker streams, decodes and posts texture payloads back. Decoding never
+ * runs on the main thread.
+ */
+import type { FromWorker, ToWorker } from '../base/messages';
+import { createModuleDecoder } from './decoder_loader';
+import { HttpSource } from './http_source';
+import { Session } from './session';
+
+declare const self: DedicatedWorkerGlobalScope;
+
+let session: Session | null = null;
+let opening: Promise<Session | null> | null = null;
+let generation = 0;
+
+function post(m: FromWorker, transfer: Transferable[] = []): void {
+  self.postMessage(m, transfer);
+}
+
+function fail(e: unknown, source: 'server' | 'decoder' | 'client', requestId: number | null = null): void {
+  const message = e instanceof Error ? e.message : String(e);
+  const src = e instanceof Error && e.name === 'DecoderError' ? 'decoder' : source;
+  post({ type: 'error', requestId, message, source: src });
+}
+
+self.onmessage = (ev: MessageEvent<ToWorker>): void => {
+  const msg = ev.data;
+  switch (msg.type) {
+    case 'open': {
+      session?.close();
+      session = null;
+      const gen = ++generation;
+      const source = new HttpSource(msg.apiBase);
+      opening = (async () => {
+        try {
+          const manifest = await source.manifest(msg.datasetId);
+          const decoder = await createModuleDecoder(msg.decoderUrl, manifest);
+          if (gen !== generation) {
+            decoder.dispose();
+            return null;
+          }
+          session = new Session(manifest, decoder, source, post);
+          post({ type: 'manifest', manifest });
+          return session;
+        } catch (e) {
+          if (gen === generation) fail(e, 'server');
+          return null;
+        }
+      })();
+      return;
+    }
+    case 'request': {
+      const gen = generation;
+      void (opening ?? Promise.resolve(session)).then((s) => {
+        if (s && gen === generation) void s.request(msg);
+      });
+      return;
+    }
+    case 'close': {
+      generation++;
+      session?.close();
+      session = null;
+      return;
+    }
+  }
+};

@@ -1,0 +1,135 @@
+/**
+ * Validation of the server's JSON (`GET /api/datasets`, `GET
+ * /api/datasets/{id}`). Errors name the property path, like neuroglancer's
+ * JSON verifiers, so a bad server answer is reported in the page precisely.
+ */
+import type { DatasetSummary, Manifest, PacketInfo, Vec3, VoxelType } from './types';
+import { VOXEL_TYPES } from './types';
+
+export class ManifestError extends Error {
+  constructor(path: string, message: string) {
+    super(`${path}: ${message}`);
+    this.name = 'ManifestError';
+  }
+}
+
+type Json = unknown;
+
+function obj(v: Json, path: string): Record<string, Json> {
+  if (typeof v !== 'object' || v === null || Array.isArray(v)) {
+    throw new ManifestError(path, `expected an object, got ${JSON.stringify(v)?.slice(0, 40)}`);
+  }
+  return v as Record<string, Json>;
+}
+
+function num(v: Json, path: string): number {
+  if (typeof v !== 'number' || !Number.isFinite(v)) {
+    throw new ManifestError(path, `expected a number, got ${JSON.stringify(v)?.slice(0, 40)}`);
+  }
+  return v;
+}
+
+function int(v: Json, path: string, min = 0): number {
+  const n = num(v, path);
+  if (!Number.isInteger(n) || n < min) {
+    throw new ManifestError(path, `expected an integer >= ${min}, got ${n}`);
+  }
+  return n;
+}
+
+function str(v: Json, path: string): string {
+  if (typeof v !== 'string') throw new ManifestError(path, `expected a string`);
+  return v;
+}
+
+function vec3(v: Json, path: string, min: number, integer: boolean): Vec3 {
+  if (!Array.isArray(v) || v.length !== 3) {
+    throw new ManifestError(path, 'expected an array of three numbers');
+  }
+  const f = integer ? (x: Json, p: string) => int(x, p, min) : (x: Json, p: string) => num(x, p);
+  return [f(v[0], `${path}[0]`), f(v[1], `${path}[1]`), f(v[2], `${path}[2]`)];
+}
+
+function voxel(v: Json, path: string): VoxelType {
+  const s = str(v, path);
+  if (!(VOXEL_TYPES as readonly string[]).includes(s)) {
+    throw new ManifestError(path, `unknown voxel type ${JSON.stringify(s)}`);
+  }
+  return s as VoxelType;
+}
+
+function spacing(v: Json, path: string): Vec3 | null {
+  if (v === null || v === undefined) return null;
+  const s = vec3(v, path, 0, false);
+  return s.every((x) => x > 0) ? s : null;
+}
+
+export function parseDatasetList(v: Json): DatasetSummary[] {
+  if (!Array.isArray(v)) throw new ManifestError('datasets', 'expected an array');
+  return v.map((e, i) => {
+    const p = `datasets[${i}]`;
+    const o = obj(e, p);
+    return {
+      id: str(o['id'], `${p}.id`),
+      name: typeof o['name'] === 'string' ? o['name'] : str(o['id'], `${p}.id`),
+      status: typeof o['status'] === 'string' ? o['status'] : 'ready',
+      progress: typeof o['progress'] === 'number' ? o['progress'] : 1,
+      dims: vec3(o['dims'], `${p}.dims`, 1, true),
+      voxel: voxel(o['voxel'], `${p}.voxel`),
+      spacing: spacing(o['spacing'], `${p}.spacing`),
+      originalBytes: typeof o['original_bytes'] === 'number' ? o['original_bytes'] : 0,
+      compressedBytes: typeof o['compressed_bytes'] === 'number' ? o['compressed_bytes'] : 0,
+    };
+  });
+}
+
+export function parseManifest(v: Json, id: string): Manifest {
+  const o = obj(v, 'manifest');
+  const dims = vec3(o['dims'], 'manifest.dims', 1, true);
+  const levels = int(o['levels'], 'manifest.levels', 0);
+  const brick = int(o['brick'], 'manifest.brick', 1);
+  const vr = o['value_range'];
+  if (!Array.isArray(vr) || vr.length !== 2) {
+    throw new ManifestError('manifest.value_range', 'expected [min, max]');
+  }
+  const valueRange: [number, number] = [
+    num(vr[0], 'manifest.value_range[0]'),
+    num(vr[1], 'manifest.value_range[1]'),
+  ];
+  const hist = Array.isArray(o['histogram'])
+    ? (o['histogram'] as Json[]).map((c, i) => num(c, `manifest.histogram[${i}]`))
+    : [];
+  const rawPackets = o['packets'];
+  if (!Array.isArray(rawPackets)) throw new ManifestError('manifest.packets', 'expected an array');
+  const packets: PacketInfo[] = rawPackets.map((e: Json, i: number) => {
+    const p = `manifest.packets[${i}]`;
+    const po = obj(e, p);
+    const kind = str(po['kind'], `${p}.kind`);
+    if (kind !== 'coarse' && kind !== 'detail') {
+      throw new ManifestError(`${p}.kind`, `expected "coarse" or "detail", got ${JSON.stringify(kind)}`);
+    }
+    const level = int(po['level'], `${p}.level`, 0);
+    if (level > levels) throw new ManifestError(`${p}.level`, `level ${level} is beyond levels ${levels}`);
+    return {
+      level,
+      kind: kind,
+      brick: vec3(po['brick'], `${p}.brick`, 0, true),
+      offset: int(po['offset'], `${p}.offset`, 0),
+      length: int(po['length'], `${p}.length`, 0),
+    };
+  });
+  return {
+    id,
+    name: typeof o['name'] === 'string' ? o['name'] : id,
+    dims,
+    voxel: voxel(o['voxel'], 'manifest.voxel'),
+    spacing: spacing(o['spacing'], 'manifest.spacing'),
+    levels,
+    brick,
+    valueRange,
+    histogram: hist,
+    packets,
+    modality: typeof o['modality'] === 'string' ? o['modality'] : null,
+    raw: v,
+  };
+}

@@ -1,0 +1,79 @@
+/**
+ * Messages between the page (frontend) and the fetch/decode worker
+ * (backend). Voxel buffers travel as transferables, never copied.
+ */
+import type { Box, Manifest, Vec3 } from './types';
+
+export type TextureFormat = 'r8' | 'r16f' | 'rgba8';
+
+/** Which texture a volume fills: the whole volume, or the ROI. */
+export type Layer = 'context' | 'roi';
+
+export type ToWorker =
+  | {
+      readonly type: 'open';
+      readonly datasetId: string;
+      /** API base, e.g. "/api" or "http://host:port/api". */
+      readonly apiBase: string;
+      /** URL of the decoder ES module. */
+      readonly decoderUrl: string;
+    }
+  | {
+      readonly type: 'request';
+      readonly requestId: number;
+      /** ROI in level-0 voxels. */
+      readonly roi: Box;
+      /** Target level inside the ROI. */
+      readonly roiLevel: number;
+      /** Target level of the whole volume. */
+      readonly contextLevel: number;
+    }
+  | { readonly type: 'close' };
+
+export interface VolumeMessage {
+  readonly type: 'volume';
+  readonly requestId: number;
+  readonly layer: Layer;
+  readonly level: number;
+  /** Level-0 voxels the texture covers (the level-k box scaled back, clipped). */
+  readonly box0: Box;
+  /** Texture size (the box at `level`). */
+  readonly size: Vec3;
+  readonly format: TextureFormat;
+  /** Texel t in [0, 1] stands for range[0] + t * (range[1] - range[0]). */
+  readonly range: readonly [number, number];
+  readonly data: ArrayBuffer;
+  /** True when this texture reaches the requested level for its layer. */
+  readonly final: boolean;
+}
+
+export interface ProgressMessage {
+  readonly type: 'progress';
+  readonly requestId: number;
+  /** Packet payload bytes received for this request. */
+  readonly received: number;
+  /** Packet payload bytes the request needs (the stream header's total_bytes). */
+  readonly total: number;
+  /** Bytes per second over the last second or so. */
+  readonly rate: number;
+  readonly packets: number;
+  readonly packetsTotal: number;
+  /** Finest complete level of the whole volume and of the ROI (-1: none). */
+  readonly contextComplete: number;
+  readonly roiComplete: number;
+  /** The stream ended with its end frame. */
+  readonly done: boolean;
+}
+
+export type FromWorker =
+  | { readonly type: 'manifest'; readonly manifest: Manifest }
+  | VolumeMessage
+  | ProgressMessage
+  | { readonly type: 'aborted'; readonly requestId: number }
+  | {
+      readonly type: 'error';
+      readonly requestId: number | null;
+      readonly message: string;
+      /** Where it came from, for the notice. */
+      readonly source: 'server' | 'decoder' | 'stream' | 'client';
+    };

@@ -1,0 +1,132 @@
+/**
+ * Window/level in the dataset's value units (Hounsfield units for CT), and
+ * their mapping onto normalised texture values.
+ */
+import type { Manifest } from './types';
+
+export interface WindowLevel {
+  /** Window width, > 0. */
+  readonly width: number;
+  /** Window centre (the "level"). */
+  readonly center: number;
+}
+
+/** Values as the page sees them: CT in HU, anything else relative. */
+export type Modality = 'ct' | 'mr' | 'generic';
+
+export function detectModality(m: Pick<Manifest, 'modality' | 'voxel' | 'valueRange'>): Modality {
+  const hint = (m.modality ?? '').toLowerCase();
+  if (hint === 'ct') return 'ct';
+  if (hint === 'mr' || hint === 'mri') return 'mr';
+  if (m.voxel === 'i16' && m.valueRange[0] <= -900 && m.valueRange[1] >= 200) return 'ct';
+  return 'generic';
+}
+
+/** The window as [low, high] value bounds. */
+export function windowBounds(wl: WindowLevel): [number, number] {
+  return [wl.center - wl.width / 2, wl.center + wl.width / 2];
+}
+
+/** Maps a value through the window to [0, 1] (clamped). */
+export function applyWindow(v: number, wl: WindowLevel): number {
+  const [lo] = windowBounds(wl);
+  return Math.min(1, Math.max(0, (v - lo) / wl.width));
+}
+
+/**
+ * The window expressed in normalised texture units, given the value range
+ * the texture was normalised with (texel t stands for min + t * (max - min)).
+ */
+export function windowInTextureUnits(
+  wl: WindowLevel,
+  valueRange: readonly [number, number],
+): [number, number] {
+  const span = valueRange[1] - valueRange[0] || 1;
+  const [lo, hi] = windowBounds(wl);
+  return [(lo - valueRange[0]) / span, (hi - valueRange[0]) / span];
+}
+
+/** A value in texture units. */
+export function valueToTexture(v: number, valueRange: readonly [number, number]): number {
+  const span = valueRange[1] - valueRange[0] || 1;
+  return (v - valueRange[0]) / span;
+}
+
+/** The value at a histogram quantile q in [0, 1] (bins span the value range). */
+export function histogramQuantile(
+  histogram: readonly number[],
+  valueRange: readonly [number, number],
+  q: number,
+): number {
+  const total = histogram.reduce((a, b) => a + b, 0);
+  const [lo, hi] = valueRange;
+  if (total <= 0 || histogram.length === 0) return lo + q * (hi - lo);
+  const target = q * total;
+  let acc = 0;
+  for (let i = 0; i < histogram.length; i++) {
+    const c = histogram[i]!;
+    if (acc + c >= target) {
+      const frac = c > 0 ? (target - acc) / c : 0;
+      return lo + ((i + frac) / histogram.length) * (hi - lo);
+    }
+    acc += c;
+  }
+  return hi;
+}
+
+/** A full-range window. */
+export function fullRangeWindow(valueRange: readonly [number, number]): WindowLevel {
+  const w = Math.max(1e-6, valueRange[1] - valueRange[0]);
+  return { width: w, center: valueRange[0] + w / 2 };
+}
+
+/**
+ * Drag adjustment as in PACS viewers: horizontal motion changes the width,
+ * vertical the level, scaled to the value range.
+ */
+export function dragWindow(
+  wl: WindowLevel,
+  dx: number,
+  dy: number,
+  valueRange: readonly [number, number],
+): WindowLevel {
+  const span = Math.max(1e-6, valueRange[1] - valueRange[0]);
+  const k = span / 500;
+  return { width: Math.max(span / 1000, wl.width + dx * k), center: wl.center - dy * k };
+}
+
+export function parseWindowLevel(s: string): WindowLevel | null {
+  const p = s.split(',');
+  if (p.length !== 2) return null;
+  const w = Number(p[0]);
+  const c = Number(p[1]);
+  if (!Number.isFinite(w) || !Number.isFinite(c) || w <= 0 || p.some((x) => x.trim() === '')) {
+    return null;
+  }
+  return { width: w, center: c };
+}
+
+export function formatWindowLevel(wl: WindowLevel): string {
+  return `${round(wl.width)},${round(wl.center)}`;
+}
+
+function round(v: number): number {
+  return Math.round(v * 1000) / 1000;
+}
+
+/**
+ * The display window a dataset opens with (slices, MIP, X-ray, MPR): for CT
+ * a wide window that shows soft tissue grey and bone white; otherwise the
+ * 1st to 99.5th percentile of the histogram.
+ */
+export function defaultDisplayWindow(
+  modality: Modality,
+  histogram: readonly number[],
+  valueRange: readonly [number, number],
+): WindowLevel {
+  if (modality === 'ct') return { width: 2200, center: 500 };
+  const lo = histogramQuantile(histogram, valueRange, 0.01);
+  const hi = histogramQuantile(histogram, valueRange, 0.995);
+  const w = Math.max(hi - lo, (valueRange[1] - valueRange[0]) / 100, 1e-6);
+  return { width: w, center: lo + w / 2 };
+}

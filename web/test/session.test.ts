@@ -1,0 +1,144 @@
+import { describe, expect, it } from 'vitest';
+import { parseManifest } from '../src/base/manifest';
+import type { FromWorker, VolumeMessage } from '../src/base/messages';
+import { fullBox, levelDims } from '../src/base/roi';
+import { PacketTable } from '../src/base/schedule';
+import { encodeStream } from '../src/base/stream_frames';
+import type { Box, DatasetSummary, Manifest } from '../src/base/types';
+import type { VolumeSource } from '../src/backend/http_source';
+import { Session } from '../src/backend/session';
+import { MockVolumeDecoder } from '../e2e/mock/mock_decoder';
+import { mockManifest, mockPacket } from '../e2e/mock/mock_store';
+
+const raw = mockManifest({ id: 'p', name: 'p', dims: [96, 80, 72], voxel: 'i16', brick: 16 });
+const manifest = parseManifest(raw, 'p');
+
+/** A source that serves the mock store, optionally stalling after some bytes. */
+class FakeSource implements VolumeSource {
+  readonly opened: Array<{ roi: Box; level: number; context: number; signal: AbortSignal }> = [];
+  constructor(private readonly opts: { stallAfter?: number; cut?: boolean; chunk?: number } = {}) {}
+  listDatasets(): Promise<DatasetSummary[]> {
+    return Promise.resolve([]);
+  }
+  manifest(): Promise<Manifest> {
+    return Promise.resolve(manifest);
+  }
+  stream(
+    _id: string,
+    roi: Box,
+    level: number,
+    context: number,
+    signal: AbortSignal,
+  ): Promise<ReadableStream<Uint8Array>> {
+    this.opened.push({ roi, level, context, signal });
+    const order = new PacketTable(manifest).streamOrder(roi, level, context);
+    const body = encodeStream(
+      order.map((i) => ({ index: i, bytes: mockPacket(raw, i) })),
+      { withEnd: !this.opts.cut },
+    );
+    const chunk = this.opts.chunk ?? 4096;
+    const stallAfter = this.opts.stallAfter ?? Infinity;
+    let at = 0;
+    return Promise.resolve(
+      new ReadableStream<Uint8Array>({
+        pull: async (ctl) => {
+          if (at >= stallAfter) {
+            await new Promise<void>((resolve) => signal.addEventListener('abort', () => resolve()));
+            ctl.error(new DOMException('aborted', 'AbortError'));
+            return;
+          }
+          if (at >= body.length) {
+            ctl.close();
+            return;
+          }
+          ctl.enqueue(body.slice(at, at + chunk));
+          at += chunk;
+        },
+      }),
+    );
+  }
+}
+
+function run(source: FakeSource): { session: Session; posts: FromWorker[]; decoder: MockVolumeDecoder } {
+  const posts: FromWorker[] = [];
+  const decoder = new MockVolumeDecoder(JSON.stringify(raw));
+  const session = new Session(manifest, decoder, source, (m) => posts.push(m), { extractIntervalMs: 0 });
+  return { session, posts, decoder };
+}
+
+const volumes = (posts: FromWorker[]): VolumeMessage[] =>
+  posts.filter((p): p is VolumeMessage => p.type === 'volume');
+
+describe('worker session', () => {
+  it('refines the context and the ROI progressively to the target levels', async () => {
+    const { session, posts } = run(new FakeSource());
+    const roi: Box = [20, 20, 20, 60, 50, 40];
+    await session.request({ requestId: 1, roi, roiLevel: 0, contextLevel: 1 });
+    const v = volumes(posts);
+    const ctx = v.filter((m) => m.layer === 'context').map((m) => m.level);
+    const roiLevels = v.filter((m) => m.layer === 'roi').map((m) => m.level);
+    expect(ctx[0]).toBe(manifest.levels);
+    expect(ctx[ctx.length - 1]).toBe(1);
+    expect(roiLevels[roiLevels.length - 1]).toBe(0);
+    for (let i = 1; i < ctx.length; i++) expect(ctx[i]!).toBeLessThan(ctx[i - 1]!);
+    const last = v[v.length - 1]!;
+    expect(last.final).toBe(true);
+    expect(last.format).toBe('r16f');
+    expect(last.data.byteLength).toBe(40 * 30 * 20 * 2);
+    const ctxMsg = v.find((m) => m.layer === 'context' && m.level === 1)!;
+    expect(ctxMsg.size).toEqual(levelDims(manifest.dims, 1));
+    expect(ctxMsg.box0).toEqual(fullBox(manifest.dims));
+    const prog = posts.filter((p) => p.type === 'progress');
+    const end = prog[prog.length - 1]!;
+    expect(end.type === 'progress' && end.done && end.received === end.total).toBe(true);
+    expect(end.type === 'progress' && end.roiComplete).toBe(0);
+  });
+
+  it('a new request aborts the stream in flight and keeps what it had', async () => {
+    const source = new FakeSource({ stallAfter: 120000, chunk: 8192 });
+    const { session, posts, decoder } = run(source);
+    const first = session.request({ requestId: 1, roi: [0, 0, 0, 30, 30, 30], roiLevel: 0, contextLevel: 1 });
+    await new Promise((r) => setTimeout(r, 20));
+    expect(source.opened).toHaveLength(1);
+    const heldBefore = decoder.pushed.length;
+    expect(heldBefore).toBeGreaterThan(0);
+    const second = session.request({
+      requestId: 2,
+      roi: [50, 40, 30, 90, 80, 70],
+      roiLevel: 0,
+      contextLevel: 1,
+    });
+    await first;
+    expect(source.opened[0]!.signal.aborted).toBe(true);
+    expect(posts.some((p) => p.type === 'aborted' && p.requestId === 1)).toBe(true);
+    expect(posts.some((p) => p.type === 'error')).toBe(false);
+    await new Promise((r) => setTimeout(r, 20));
+    expect(source.opened).toHaveLength(2);
+    expect(source.opened[1]!.signal.aborted).toBe(false);
+    // No packet is pushed twice.
+    expect(new Set(decoder.pushed).size).toBe(decoder.pushed.length);
+    session.close();
+    await second;
+  });
+
+  it('reports a body cut before its end frame', async () => {
+    const { session, posts } = run(new FakeSource({ cut: true }));
+    await session.request({ requestId: 3, roi: [0, 0, 0, 10, 10, 10], roiLevel: 0, contextLevel: 2 });
+    const err = posts.find((p) => p.type === 'error');
+    expect(err && err.type === 'error' && err.source).toBe('stream');
+    expect(err && err.type === 'error' && err.message).toMatch(/cut before the end frame/);
+  });
+
+  it('answers from held packets without a stream when it can', async () => {
+    const source = new FakeSource();
+    const { session, posts } = run(source);
+    const roi: Box = [20, 20, 20, 60, 50, 40];
+    await session.request({ requestId: 1, roi, roiLevel: 0, contextLevel: 1 });
+    await session.request({ requestId: 2, roi: [25, 25, 25, 50, 45, 35], roiLevel: 0, contextLevel: 1 });
+    expect(source.opened).toHaveLength(1);
+    const last = volumes(posts).pop()!;
+    expect(last.requestId).toBe(2);
+    expect(last.layer).toBe('roi');
+    expect(last.level).toBe(0);
+  });
+});

@@ -1,0 +1,64 @@
+import { describe, expect, it } from 'vitest';
+import { fromHalf, toHalf } from '../src/base/half_float';
+import {
+  applyWindow,
+  detectModality,
+  dragWindow,
+  histogramQuantile,
+  parseWindowLevel,
+  valueToTexture,
+  windowInTextureUnits,
+} from '../src/base/window_level';
+
+describe('window/level', () => {
+  it('maps values through the window', () => {
+    const wl = { width: 400, center: 40 };
+    expect(applyWindow(-160, wl)).toBe(0);
+    expect(applyWindow(40, wl)).toBe(0.5);
+    expect(applyWindow(240, wl)).toBe(1);
+    expect(applyWindow(1000, wl)).toBe(1);
+  });
+
+  it('expresses the window in texture units', () => {
+    const [lo, hi] = windowInTextureUnits({ width: 400, center: 40 }, [-1024, 3071]);
+    expect(lo).toBeCloseTo((-160 + 1024) / 4095);
+    expect(hi).toBeCloseTo((240 + 1024) / 4095);
+    expect(valueToTexture(3071, [-1024, 3071])).toBe(1);
+  });
+
+  it('finds histogram quantiles', () => {
+    const h = new Array<number>(256).fill(0);
+    h[10] = 50;
+    h[200] = 50;
+    expect(histogramQuantile(h, [0, 256], 0.25)).toBeCloseTo(10.5, 1);
+    expect(histogramQuantile(h, [0, 256], 0.75)).toBeCloseTo(200.5, 1);
+  });
+
+  it('drags width and level', () => {
+    const w = dragWindow({ width: 100, center: 50 }, 50, -50, [0, 500]);
+    expect(w.width).toBe(150);
+    expect(w.center).toBe(100);
+    expect(dragWindow({ width: 1, center: 0 }, -1e6, 0, [0, 500]).width).toBeGreaterThan(0);
+  });
+
+  it('parses W,L and detects CT', () => {
+    expect(parseWindowLevel('400,40')).toEqual({ width: 400, center: 40 });
+    expect(parseWindowLevel('-1,40')).toBeNull();
+    expect(parseWindowLevel('400,')).toBeNull();
+    expect(detectModality({ modality: null, voxel: 'i16', valueRange: [-1024, 3071] })).toBe('ct');
+    expect(detectModality({ modality: 'MR', voxel: 'u16', valueRange: [0, 900] })).toBe('mr');
+    expect(detectModality({ modality: null, voxel: 'u8', valueRange: [0, 255] })).toBe('generic');
+  });
+
+  it('half floats round-trip and round to nearest', () => {
+    for (const v of [0, 1, 0.5, 0.333, 1e-5, 65504, -2.5]) {
+      expect(fromHalf(toHalf(v))).toBeCloseTo(v, v > 1000 ? -2 : 3);
+    }
+    expect(toHalf(1)).toBe(0x3c00);
+    expect(toHalf(Infinity)).toBe(0x7c00);
+    for (let i = 0; i <= 4096; i++) {
+      const v = i / 4096;
+      expect(Math.abs(fromHalf(toHalf(v)) - v)).toBeLessThanOrEqual(2 ** -12);
+    }
+  });
+});
