@@ -157,16 +157,30 @@ describe('viewer in headless Chromium', () => {
   });
 
   it('reads bad URL values as defaults with a notice, and answers keys and ROI drawing', async () => {
-    const page = await openPage(`dataset=${DATASET}&mode=hologram&opacity=7&foo=bar&${LIMITS}&quality=0.3`);
+    // The 8-bit dataset (an R8 texture) unless running against a real server.
+    const ds = external ? DATASET : 'head-u8';
+    const page = await openPage(`dataset=${ds}&mode=hologram&opacity=7&foo=bar&${LIMITS}&quality=0.3`);
     await expect.poll(() => page.locator('.notice').count()).toBe(2);
     expect(await page.textContent('#notices')).toContain('mode=hologram');
     await waitState(page, 'exact');
     expect(new URL(page.url()).searchParams.get('mode')).toBe('slices');
+    const roiStart = new URL(page.url()).searchParams.get('roi')!;
+    // With "Edit ROI" on, dragging the ROI box in 3-D moves the face under the pointer.
+    await page.click('#roi-edit');
+    const gl = (await page.locator('#gl').boundingBox())!;
+    await page.mouse.move(gl.x + gl.width / 2, gl.y + gl.height / 2);
+    await page.mouse.down();
+    await page.mouse.move(gl.x + gl.width / 2 + 60, gl.y + gl.height / 2 + 30, { steps: 5 });
+    await page.mouse.up();
+    await page.click('#roi-edit');
+    await expect.poll(() => new URL(page.url()).searchParams.get('roi')).not.toBe(roiStart);
+    await waitState(page, 'exact');
+    const roi0 = new URL(page.url()).searchParams.get('roi')!.split(',').map(Number);
     // 6 switches to MPR from the keyboard.
     await page.locator('#gl').focus();
     await page.keyboard.press('6');
     await expect.poll(() => new URL(page.url()).searchParams.get('mode')).toBe('mpr');
-    // Shift-drag on the axial view draws the ROI's x and y range.
+    // Shift-drag on the axial view draws the ROI's x and y range; z stays.
     const box = (await page.locator('#gl').boundingBox())!;
     await page.waitForTimeout(500);
     await page.keyboard.down('Shift');
@@ -175,11 +189,12 @@ describe('viewer in headless Chromium', () => {
     await page.mouse.move(box.x + box.width * 0.2, box.y + box.height * 0.2, { steps: 4 });
     await page.mouse.up();
     await page.keyboard.up('Shift');
-    await expect.poll(() => new URL(page.url()).searchParams.get('roi')).not.toBe('48,48,40,144,144,120');
+    await expect.poll(() => new URL(page.url()).searchParams.get('roi')).not.toBe(roi0.join(','));
     const roi = new URL(page.url()).searchParams.get('roi')!.split(',').map(Number);
-    expect(roi[2]).toBe(40);
-    expect(roi[5]).toBe(120);
-    expect(roi[3]! - roi[0]!).toBeLessThan(96);
+    expect(roi[2]).toBe(roi0[2]);
+    expect(roi[5]).toBe(roi0[5]);
+    expect(roi[3]! - roi[0]!).toBeLessThan(roi0[3]! - roi0[0]!);
+    writeFileSync(join(shots, 'mpr-u8-roi.png'), await shotViewport(page));
     await waitState(page, 'exact', 90_000);
     await page.close();
     expect(errors.splice(0)).toEqual([]);

@@ -48,6 +48,8 @@ describe('window/level', () => {
     expect(detectModality({ modality: null, voxel: 'i16', valueRange: [-1024, 3071] })).toBe('ct');
     expect(detectModality({ modality: 'MR', voxel: 'u16', valueRange: [0, 900] })).toBe('mr');
     expect(detectModality({ modality: null, voxel: 'u8', valueRange: [0, 255] })).toBe('generic');
+    expect(detectModality({ modality: 'CT', voxel: 'u8', valueRange: [0, 255] })).toBe('generic');
+    expect(detectModality({ modality: 'CT', voxel: 'i16', valueRange: [-1024, 2000] })).toBe('ct');
   });
 
   it('half floats round-trip and round to nearest', () => {

@@ -107,7 +107,7 @@ export function mockManifest(spec: MockDatasetSpec): MockManifestJson {
     value_range: range,
     histogram: hist,
     packets,
-    modality: 'CT',
+    modality: spec.voxel === 'i16' ? 'CT' : 'unknown',
     mock: { phantom: 'head' },
   };
 }

@@ -62,7 +62,7 @@ export const DEFAULT_STATE: ViewState = {
   dataset: null,
   mode: 'slices',
   transparency: 'scalar',
-  opacity: 0.05,
+  opacity: 0.03,
   threshold: null,
   tf: null,
   tfPoints: null,

@@ -16,7 +16,8 @@ export type Modality = 'ct' | 'mr' | 'generic';
 
 export function detectModality(m: Pick<Manifest, 'modality' | 'voxel' | 'valueRange'>): Modality {
   const hint = (m.modality ?? '').toLowerCase();
-  if (hint === 'ct') return 'ct';
+  // HU windows only make sense for values in HU (negative air).
+  if (hint === 'ct' && m.valueRange[0] < -500) return 'ct';
   if (hint === 'mr' || hint === 'mri') return 'mr';
   if (m.voxel === 'i16' && m.valueRange[0] <= -900 && m.valueRange[1] >= 200) return 'ct';
   return 'generic';
@@ -124,7 +125,7 @@ export function defaultDisplayWindow(
   histogram: readonly number[],
   valueRange: readonly [number, number],
 ): WindowLevel {
-  if (modality === 'ct') return { width: 2200, center: 500 };
+  if (modality === 'ct') return { width: 1600, center: 300 };
   const lo = histogramQuantile(histogram, valueRange, 0.01);
   const hi = histogramQuantile(histogram, valueRange, 0.995);
   const w = Math.max(hi - lo, (valueRange[1] - valueRange[0]) / 100, 1e-6);

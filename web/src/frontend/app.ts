@@ -89,7 +89,7 @@ export class App {
   constructor() {
     const parsed = parseUrlState(location.search);
     this.state = { ...parsed.state };
-    parsed.notices.forEach((n) => this.notice(n));
+    parsed.notices.forEach((n) => this.notice(n, false, 20_000));
     const apiBase = this.state.api ?? new URL('api', document.baseURI).href;
     this.source = new HttpSource(apiBase);
     this.worker = new Worker(new URL('../backend/worker.ts', import.meta.url), { type: 'module' });

@@ -741,7 +741,8 @@ export class Viewer {
             : view === 'sagittal'
               ? `Sagittal  x ${p.cursor[0]}`
               : `Oblique  ${Math.round(p.oblique[0])}° / ${Math.round(p.oblique[1])}°`;
-      g.fillText(label, r.x + 8, r.y + 18);
+      // The top row sits under the page's title bar.
+      g.fillText(label, r.x + 8, r.y + (r.y === 0 ? 52 : 18));
       g.restore();
     }
     // Split lines.
