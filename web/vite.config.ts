@@ -1,11 +1,15 @@
 import { cpSync, existsSync, mkdirSync } from 'node:fs';
-import { dirname, resolve } from 'node:path';
+import { basename, dirname, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { defineConfig, type Plugin } from 'vite';
 
 const here = dirname(fileURLToPath(import.meta.url));
-/** The WASM decoder's ES module and .wasm, built by crates/wasm. */
-const wasmDir = resolve(here, '../crates/wasm/js');
+/** The WASM decoder: its ES module (crates/wasm/js) and the .wasm cargo builds. */
+const decoderJs = resolve(here, '../crates/wasm/js/decoder.js');
+const decoderWasm = resolve(
+  here,
+  process.env['VOLSTREAM_WASM'] ?? '../target/wasm32-unknown-unknown/release/volstream_wasm.wasm',
+);
 
 /** Copies the WASM decoder next to the page as decoder/ when it has been built. */
 function copyDecoder(): Plugin {
@@ -13,13 +17,15 @@ function copyDecoder(): Plugin {
     name: 'volstream-copy-decoder',
     apply: 'build',
     closeBundle() {
-      if (!existsSync(resolve(wasmDir, 'decoder.js'))) {
-        console.warn(`volstream: ${wasmDir}/decoder.js not found; dist/decoder/ left out`);
-        return;
-      }
       const out = resolve(here, 'dist/decoder');
-      mkdirSync(out, { recursive: true });
-      cpSync(wasmDir, out, { recursive: true, filter: (p) => !p.endsWith('.d.ts') });
+      for (const f of [decoderJs, decoderWasm]) {
+        if (!existsSync(f)) {
+          console.warn(`volstream: ${f} not found (make wasm); the page will report the missing decoder`);
+          continue;
+        }
+        mkdirSync(out, { recursive: true });
+        cpSync(f, resolve(out, basename(f)));
+      }
     },
   };
 }

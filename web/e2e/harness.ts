@@ -110,8 +110,15 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
     const m = parseManifest(raw, id);
     const roi = parseBox(q.get('roi') ?? '');
     const level = Number(q.get('level') ?? '0');
-    const context = Number(q.get('context') ?? String(m.levels));
-    if (!roi || !Number.isInteger(level) || !Number.isInteger(context)) {
+    const hasContext = q.has('context');
+    const context = hasContext ? Number(q.get('context')) : m.levels;
+    // As docs/protocol.md: T < C <= L when context is given.
+    if (
+      !roi ||
+      !Number.isInteger(level) ||
+      !Number.isInteger(context) ||
+      (hasContext && !(level < context && context <= m.levels))
+    ) {
       send(res, 400, JSON.stringify({ error: 'bad roi, level or context' }));
       return;
     }

@@ -125,7 +125,9 @@ describe('viewer in headless Chromium', () => {
     const images = new Map<string, Buffer>();
     const frameMs: Record<string, string | null> = {};
     for (const [name, q] of MODES) {
-      const page = await openPage(`dataset=${DATASET}&${q}&${CAMERA}&${LIMITS}`);
+      // Thresholds are in the mock's HU; real data gets its own defaults.
+      const query = external ? q.replace(/&threshold=[^&]*/, '') : q;
+      const page = await openPage(`dataset=${DATASET}&${query}&${CAMERA}&${LIMITS}`);
       await settle(page);
       const png = await shotViewport(page);
       frameMs[name] = await page.getAttribute('#status', 'data-fps');
@@ -204,7 +206,8 @@ describe('viewer in headless Chromium', () => {
     if (server) server.rate = 400 * 1024; // slow enough to change the ROI mid-stream
     const before = server?.streams.length ?? 0;
     const page = await openPage(`dataset=${DATASET}&mode=mpr&${LIMITS}`);
-    await waitState(page, 'refining');
+    // The mock is paced so the change lands mid-stream; a real server may be done first.
+    await waitState(page, external ? 'exact' : 'refining');
     // Move the ROI through the panel as a user would.
     await page.fill('#roi-x0', '100');
     await page.fill('#roi-x1', '160');
@@ -215,9 +218,9 @@ describe('viewer in headless Chromium', () => {
       await expect.poll(() => s.streams.length - before, { timeout: 20_000 }).toBeGreaterThanOrEqual(2);
       s.rate = 0;
     }
+    await expect.poll(() => new URL(page.url()).searchParams.get('roi')?.split(',')[0]).toBe('100');
+    await page.waitForTimeout(400); // past the ROI debounce: the new request is out
     await waitState(page, 'exact', 90_000);
-    const roi = new URL(page.url()).searchParams.get('roi');
-    expect(roi?.startsWith('100,')).toBe(true);
     if (server) {
       const mine = server.streams.slice(before);
       expect(mine.length).toBeGreaterThanOrEqual(2);

@@ -74,11 +74,16 @@ describe('packet scheduling', () => {
   it('chooses levels from texture size and memory limits', () => {
     const roi: Box = [0, 0, 0, 100, 100, 90];
     const big = { max3DTextureSize: 2048, contextBytes: 1 << 30, roiBytes: 1 << 30 };
-    expect(chooseLevels(m.dims, m.levels, roi, 2, big)).toEqual({ context: 0, roi: 0, roiLimited: false });
+    expect(chooseLevels(m.dims, m.levels, roi, 2, big)).toEqual({ context: 1, roi: 0, roiLimited: false });
+    expect(chooseLevels([8, 8, 8], 0, [0, 0, 0, 8, 8, 8], 1, big)).toEqual({
+      context: 0,
+      roi: 0,
+      roiLimited: false,
+    });
     const small = { max3DTextureSize: 128, contextBytes: 1 << 30, roiBytes: 1 << 30 };
     expect(chooseLevels(m.dims, m.levels, roi, 2, small)).toEqual({ context: 1, roi: 0, roiLimited: false });
     const mem = { max3DTextureSize: 2048, contextBytes: 200 * 150 * 90, roiBytes: 100 * 100 * 45 * 2 };
-    expect(chooseLevels(m.dims, m.levels, roi, 2, mem)).toEqual({ context: 1, roi: 1, roiLimited: true });
+    expect(chooseLevels(m.dims, m.levels, roi, 2, mem)).toEqual({ context: 2, roi: 1, roiLimited: true });
     const tiny = { max3DTextureSize: 8, contextBytes: 10, roiBytes: 10 };
     expect(chooseLevels(m.dims, m.levels, roi, 2, tiny).context).toBe(m.levels);
   });

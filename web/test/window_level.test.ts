@@ -64,3 +64,14 @@ describe('window/level', () => {
     }
   });
 });
+
+describe('default display window', () => {
+  it('ignores a dominant background bin', async () => {
+    const { defaultDisplayWindow } = await import('../src/base/window_level');
+    const h = new Array<number>(256).fill(10);
+    h[0] = 100000;
+    const w = defaultDisplayWindow('generic', h, [0, 256]);
+    expect(w.center - w.width / 2).toBeGreaterThan(1);
+    expect(defaultDisplayWindow('ct', h, [-1024, 3071])).toEqual({ width: 1600, center: 300 });
+  });
+});

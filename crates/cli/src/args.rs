@@ -29,7 +29,8 @@ pub enum Command {
         raw: RawArgs,
     },
     /// Convert between formats; the output format follows OUT's extension
-    /// (.vols .volb .volc .nii .nii.gz .raw).
+    /// (.vols .volb .volc .nii .nii.gz .nrrd .nhdr .raw). IN may be a DICOM
+    /// folder (FOLDER#N picks one of several series) or an image folder.
     Convert {
         /// Input file.
         input: PathBuf,
@@ -171,7 +172,7 @@ pub struct RawArgs {
     /// Raw input: dimensions.
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_dims)]
     pub dims: Option<Dims>,
-    /// Raw input: voxel type (u8, i16, u16, f32, rgba8, rgbab64).
+    /// Raw input: voxel type (u8, i8, i16, u16, i32, u32, f32, f64, rgba8, rgbab64).
     #[arg(long = "type", value_name = "T")]
     pub voxel: Option<VoxelType>,
     /// Raw input: byte order.

@@ -190,6 +190,12 @@ fn slice(
 
 fn info(file: &Path, as_json: bool, raw: &RawArgs) -> Result<(), Failure> {
     let spec = raw_spec(raw)?;
+    if spec.is_none() && file.is_dir() && format::dicom::is_dicom_folder(file) {
+        let series = format::dicom::list_series(file).at(file)?;
+        if series.len() > 1 {
+            return print_series(file, &series, as_json);
+        }
+    }
     let info = format::probe_path(file, spec.as_ref()).at(file)?;
     if as_json {
         println!(
@@ -215,7 +221,80 @@ fn info_json(i: &FileInfo) -> serde_json::Value {
         "scaling": i.scaling.map(|(slope, inter)| json!({"slope": slope, "inter": inter})),
         "file_bytes": i.file_bytes,
         "voxel_bytes": i.dims.byte_len(i.voxel),
+        "orientation": i.metadata.orientation.map(|o| json!({
+            "space": o.space.name(),
+            "directions": o.directions,
+        })),
+        "nifti": i.metadata.nifti.map(|x| json!({
+            "qform_code": x.qform_code,
+            "sform_code": x.sform_code,
+            "qform": x.qform,
+            "sform": x.sform,
+        })),
+        "rgb": i.metadata.opaque_rgb,
+        "dicom": i.dicom.as_ref().map(|d| json!({
+            "series_count": d.series_count,
+            "series_index": d.series_index,
+            "series_id": d.series_id,
+            "modality": d.modality,
+            "files": d.files,
+            "images": d.images,
+            "transfer_syntaxes": d.transfer_syntaxes,
+            "photometric": d.photometric,
+            "rescale_applied": d.rescaled,
+        })),
     })
+}
+
+/// The series of a DICOM folder that holds several (de-identified: index,
+/// opaque id, modality, geometry).
+fn print_series(
+    file: &Path,
+    series: &[format::dicom::SeriesInfo],
+    as_json: bool,
+) -> Result<(), Failure> {
+    let pick = |s: &format::dicom::SeriesInfo| format!("{}#{}", file.display(), s.index);
+    if as_json {
+        let list: Vec<_> = series
+            .iter()
+            .map(|s| {
+                json!({
+                    "index": s.index,
+                    "id": s.id,
+                    "path": pick(s),
+                    "modality": s.modality,
+                    "files": s.files,
+                    "images": s.images,
+                    "dims": s.stack.as_ref().map(|t| t.dims.to_array()),
+                    "voxel": s.stack.as_ref().map(|t| t.voxel.name()),
+                    "spacing": s.stack.as_ref().map(|t| t.spacing),
+                    "problem": s.problem,
+                })
+            })
+            .collect();
+        let v = json!({"format": "dicom", "series_count": series.len(), "series": list});
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&v).map_err(Failure::runtime)?
+        );
+    } else {
+        println!("file     {}", file.display());
+        println!("format   dicom folder, {} series", series.len());
+        for s in series {
+            let shape = match (&s.stack, &s.problem) {
+                (Some(t), _) => format!("{} x {} x {} {}", t.dims.x, t.dims.y, t.dims.z, t.voxel),
+                (None, p) => format!("not a volume: {}", p.as_deref().unwrap_or("?")),
+            };
+            println!(
+                "series   {} id {} {} {} images: {shape}",
+                pick(s),
+                s.id,
+                s.modality.as_deref().unwrap_or("?"),
+                s.images
+            );
+        }
+    }
+    Ok(())
 }
 
 fn print_info(file: &Path, i: &FileInfo) {
@@ -237,6 +316,22 @@ fn print_info(file: &Path, i: &FileInfo) {
     }
     if let Some((slope, inter)) = i.scaling {
         println!("scaling  value = {slope} * stored + {inter} (not applied)");
+    }
+    if let Some(o) = i.metadata.orientation {
+        let d = o.directions.map(|v| format!("({}, {}, {})", v[0], v[1], v[2]));
+        println!("axes     {} in {}", d.join(" "), o.space.name());
+    }
+    if let Some(d) = &i.dicom {
+        println!(
+            "series   {} of {} (id {}), {} {}, {} files, {}",
+            d.series_index,
+            d.series_count,
+            d.series_id,
+            d.modality.as_deref().unwrap_or("?"),
+            d.photometric,
+            d.files,
+            d.transfer_syntaxes.join(", ")
+        );
     }
     println!("bytes    {}", i.file_bytes);
 }

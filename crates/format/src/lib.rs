@@ -8,26 +8,43 @@
 //! | --- | --- | --- | --- |
 //! | VOL V1 (`VOLS`, `VOLB`, `VOLC`, `#VOLC`) | yes | yes | [`vol`] |
 //! | VOL V2 (adopted chunked layout) | yes, chunk by chunk | yes | [`vol`] |
-//! | NIfTI-1 `.nii`, `.nii.gz` | yes | yes | [`nifti`] |
+//! | NIfTI-1 and NIfTI-2 `.nii`, `.nii.gz` | yes | yes | [`nifti`] |
+//! | NRRD `.nrrd` (attached), `.nhdr` (detached) | yes | yes | [`nrrd`] |
+//! | DICOM series (a folder, `FOLDER#N`, one file) | yes | no | [`dicom`] |
+//! | TIFF stacks `.tif`, `.tiff` | yes | no | [`tiff`] |
+//! | folders of numbered PNG/TIFF images | yes | no | [`folder`] |
 //! | raw (explicit dims, type, byte order, offset) | yes | yes | [`raw`] |
 //! | PNG cross-sections | no | yes | [`png_out`] |
 //!
+//! Inputs that are folders (a DICOM series, an image folder) go through the
+//! same [`probe_path`], [`read_path`] and [`open_source`] as files. A folder
+//! holding several DICOM series is named `FOLDER#N` (1-based index) or
+//! `FOLDER#ID` (the opaque id [`dicom::list_series`] reports).
+//!
 //! The output format follows the file extension ([`OutputFormat::for_path`]).
-//! Writes are atomic: temporary file, fsync, rename.
+//! Writes are atomic: temporary file, fsync, rename. Spacing, origin,
+//! orientation and value scaling travel with the volume
+//! ([`volstream_volume::Metadata`]) into every output that can hold them.
 
+pub mod dicom;
 mod error;
+pub mod folder;
 pub mod nifti;
+pub mod nrrd;
 pub mod png_out;
 pub mod raw;
+pub mod tiff;
+mod util;
 pub mod vol;
 
 pub use error::{FormatError, Result};
 pub use raw::{Endian, RawSpec};
+pub use util::natural_cmp;
 pub use vol::{V2Reader, VolFlavor, VolHeader};
 
 use std::io::Read;
-use std::path::Path;
-use volstream_volume::{Dims, Volume, VoxelSource, VoxelType};
+use std::path::{Path, PathBuf};
+use volstream_volume::{Dims, Metadata, Volume, VoxelSource, VoxelType};
 
 /// The file formats volstream reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -35,10 +52,18 @@ use volstream_volume::{Dims, Volume, VoxelSource, VoxelType};
 pub enum FileFormat {
     /// SDSC VisTools VOL.
     Vol,
-    /// NIfTI-1.
+    /// NIfTI-1 or NIfTI-2.
     Nifti,
     /// Headerless raw voxels.
     Raw,
+    /// NRRD, attached or detached.
+    Nrrd,
+    /// A DICOM series (a folder or a file).
+    Dicom,
+    /// A TIFF stack.
+    Tiff,
+    /// A folder of numbered 2-D images.
+    ImageFolder,
 }
 
 impl FileFormat {
@@ -48,6 +73,10 @@ impl FileFormat {
             FileFormat::Vol => "vol",
             FileFormat::Nifti => "nifti",
             FileFormat::Raw => "raw",
+            FileFormat::Nrrd => "nrrd",
+            FileFormat::Dicom => "dicom",
+            FileFormat::Tiff => "tiff",
+            FileFormat::ImageFolder => "image-folder",
         }
     }
 }
@@ -57,7 +86,8 @@ impl FileFormat {
 pub struct FileInfo {
     /// The format.
     pub format: FileFormat,
-    /// `"v1"` or `"v2"` for VOL.
+    /// `"v1"` or `"v2"` for VOL, `"nifti-1"` or `"nifti-2"`, `"attached"`
+    /// or `"detached"` for NRRD, `"series"` or `"file"` for DICOM.
     pub variant: Option<&'static str>,
     /// The VOL flavor.
     pub flavor: Option<VolFlavor>,
@@ -71,17 +101,46 @@ pub struct FileInfo {
     pub origin: Option<[f64; 3]>,
     /// Chunk extent for VOL V2.
     pub chunk: Option<[usize; 3]>,
-    /// NIfTI `scl_slope`, `scl_inter` when they define a scaling.
+    /// The value scaling (NIfTI `scl_slope`, `scl_inter`; DICOM
+    /// RescaleSlope, RescaleIntercept; NRRD's volstream keys) when it is not
+    /// the identity: kept as metadata, never applied.
     pub scaling: Option<(f64, f64)>,
-    /// Size of the file in bytes.
+    /// Size of the file in bytes (of all files, for folders).
     pub file_bytes: u64,
+    /// Orientation, scaling and the other metadata the volume will carry.
+    pub metadata: Metadata,
+    /// For DICOM: the series facts (never a patient attribute or a UID).
+    pub dicom: Option<DicomSummary>,
 }
 
-fn sniff(path: &Path) -> Result<[u8; 6]> {
+/// The de-identified facts of a DICOM series in [`FileInfo`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct DicomSummary {
+    /// Series in the folder.
+    pub series_count: usize,
+    /// The 1-based index of this series.
+    pub series_index: usize,
+    /// The opaque series id (a hash of the SeriesInstanceUID).
+    pub series_id: String,
+    /// Modality (`CT`, `MR`, ...).
+    pub modality: Option<String>,
+    /// Files of the series.
+    pub files: usize,
+    /// Images (frames) of the series.
+    pub images: usize,
+    /// Transfer syntaxes, by name.
+    pub transfer_syntaxes: Vec<String>,
+    /// PhotometricInterpretation.
+    pub photometric: String,
+    /// True when per-slice rescales were applied to the values.
+    pub rescaled: bool,
+}
+
+fn sniff(path: &Path) -> Result<[u8; 132]> {
     let mut f = std::fs::File::open(path)?;
-    let mut b = [0u8; 6];
+    let mut b = [0u8; 132];
     let mut n = 0;
-    while n < 6 {
+    while n < b.len() {
         let k = f.read(&mut b[n..])?;
         if k == 0 {
             break;
@@ -95,9 +154,18 @@ fn detect(path: &Path, raw: Option<&RawSpec>) -> Result<FileFormat> {
     if raw.is_some() {
         return Ok(FileFormat::Raw);
     }
-    let meta = std::fs::metadata(path)?;
+    let (base, selector) = dicom::split_selector(path);
+    let meta = std::fs::metadata(&base)?;
     if meta.is_dir() {
-        return Err(FormatError::Usage("is a folder, not a volume file".into()));
+        if selector.is_some() || dicom::is_dicom_folder(&base) {
+            return Ok(FileFormat::Dicom);
+        }
+        return Ok(FileFormat::ImageFolder);
+    }
+    if selector.is_some() {
+        return Err(FormatError::Usage(
+            "a series selector (#N or #ID) applies to a DICOM folder, not to a file".into(),
+        ));
     }
     let magic = sniff(path)?;
     let name = path.to_string_lossy().to_ascii_lowercase();
@@ -107,8 +175,25 @@ fn detect(path: &Path, raw: Option<&RawSpec>) -> Result<FileFormat> {
     if name.ends_with(".nii") || name.ends_with(".nii.gz") {
         return Ok(FileFormat::Nifti);
     }
-    if magic[..4] == 348i32.to_le_bytes() || magic[..4] == 348i32.to_be_bytes() {
+    if [348i32, 540]
+        .iter()
+        .any(|n| magic[..4] == n.to_le_bytes() || magic[..4] == n.to_be_bytes())
+    {
         return Ok(FileFormat::Nifti);
+    }
+    if magic.starts_with(b"NRRD") || name.ends_with(".nrrd") || name.ends_with(".nhdr") {
+        return Ok(FileFormat::Nrrd);
+    }
+    if [b"II*\0", b"MM\0*", b"II+\0", b"MM\0+"]
+        .iter()
+        .any(|m| magic.starts_with(*m))
+        || name.ends_with(".tif")
+        || name.ends_with(".tiff")
+    {
+        return Ok(FileFormat::Tiff);
+    }
+    if &magic[128..132] == b"DICM" || name.ends_with(".dcm") {
+        return Ok(FileFormat::Dicom);
     }
     if name.ends_with(".raw") {
         return Err(FormatError::Usage(
@@ -122,9 +207,30 @@ fn detect(path: &Path, raw: Option<&RawSpec>) -> Result<FileFormat> {
         return vol::parse_header(&magic, meta.len()).map(|_| FileFormat::Vol);
     }
     Err(FormatError::Invalid(
-        "unrecognised format: not VOL (no VOLS/VOLB/VOLC magic) and not NIfTI (.nii, .nii.gz)"
-            .into(),
+        "unrecognised format: not VOL, NIfTI, NRRD, TIFF or DICOM (by magic or extension)".into(),
     ))
+}
+
+fn folder_bytes(files: &[PathBuf]) -> u64 {
+    files
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len())
+        .sum()
+}
+
+fn summary(h: &dicom::DicomHeader) -> DicomSummary {
+    DicomSummary {
+        series_count: h.series_count,
+        series_index: h.series.index,
+        series_id: h.series.id.clone(),
+        modality: h.series.modality.clone(),
+        files: h.series.files,
+        images: h.series.images,
+        transfer_syntaxes: h.series.transfer_syntaxes.clone(),
+        photometric: h.series.photometric.clone(),
+        rescaled: h.stack.rescaled,
+    }
 }
 
 /// Reads only the header of a file and describes it.
@@ -132,8 +238,25 @@ fn detect(path: &Path, raw: Option<&RawSpec>) -> Result<FileFormat> {
 /// # Errors
 /// I/O errors or a header that does not parse.
 pub fn probe_path(path: &Path, raw: Option<&RawSpec>) -> Result<FileInfo> {
-    let file_bytes = std::fs::metadata(path)?.len();
     let format = detect(path, raw)?;
+    let file_bytes = match format {
+        FileFormat::Dicom | FileFormat::ImageFolder => 0,
+        _ => std::fs::metadata(path)?.len(),
+    };
+    let info = |dims, voxel, spacing, origin, metadata: Metadata| FileInfo {
+        format,
+        variant: None,
+        flavor: None,
+        dims,
+        voxel,
+        spacing,
+        origin,
+        chunk: None,
+        scaling: metadata.scaling.map(|s| (s.slope, s.inter)),
+        file_bytes,
+        metadata,
+        dicom: None,
+    };
     Ok(match format {
         FileFormat::Vol => {
             let h = vol::probe(path)?;
@@ -152,36 +275,63 @@ pub fn probe_path(path: &Path, raw: Option<&RawSpec>) -> Result<FileInfo> {
                 chunk,
                 scaling: None,
                 file_bytes,
+                metadata: Metadata::default(),
+                dicom: None,
             }
         }
         FileFormat::Nifti => {
             let h = nifti::probe(path)?;
             FileInfo {
-                format,
-                variant: None,
-                flavor: None,
-                dims: h.dims,
-                voxel: h.voxel,
-                spacing: h.spacing,
-                origin: h.origin,
-                chunk: None,
-                scaling: h.scaling,
-                file_bytes,
+                variant: Some(if h.version == 2 { "nifti-2" } else { "nifti-1" }),
+                ..info(h.dims, h.voxel, h.spacing, h.origin, h.metadata)
             }
         }
         FileFormat::Raw => {
             let spec = raw.ok_or_else(|| FormatError::Usage("raw needs a spec".into()))?;
+            info(spec.dims, spec.voxel, None, None, Metadata::default())
+        }
+        FileFormat::Nrrd => {
+            let h = nrrd::probe(path)?;
             FileInfo {
-                format,
-                variant: None,
-                flavor: None,
-                dims: spec.dims,
-                voxel: spec.voxel,
-                spacing: None,
-                origin: None,
-                chunk: None,
-                scaling: None,
-                file_bytes,
+                variant: Some(if h.data_file.is_some() {
+                    "detached"
+                } else {
+                    "attached"
+                }),
+                ..info(h.dims, h.voxel, h.spacing, h.origin, h.metadata)
+            }
+        }
+        FileFormat::Tiff => {
+            let h = tiff::probe(path)?;
+            let meta = Metadata {
+                opaque_rgb: h.rgb,
+                ..Metadata::default()
+            };
+            info(h.dims, h.voxel, h.spacing, None, meta)
+        }
+        FileFormat::ImageFolder => {
+            let h = folder::probe(path)?;
+            let meta = Metadata {
+                opaque_rgb: h.rgb,
+                ..Metadata::default()
+            };
+            FileInfo {
+                file_bytes: folder_bytes(&h.files),
+                ..info(h.dims, h.voxel, None, None, meta)
+            }
+        }
+        FileFormat::Dicom => {
+            let h = dicom::probe(path)?;
+            let s = &h.stack;
+            FileInfo {
+                variant: Some(if dicom::split_selector(path).0.is_dir() {
+                    "series"
+                } else {
+                    "file"
+                }),
+                file_bytes: h.series.bytes,
+                dicom: Some(summary(&h)),
+                ..info(s.dims, s.voxel, Some(s.spacing), s.origin, h.metadata())
             }
         }
     })
@@ -205,6 +355,10 @@ pub fn read_path_with(path: &Path, raw: Option<&RawSpec>) -> Result<Volume> {
         FileFormat::Vol => vol::read(path),
         FileFormat::Nifti => Ok(nifti::read(path)?.0),
         FileFormat::Raw => raw::read(path, raw.expect("detect returns Raw only with a spec")),
+        FileFormat::Nrrd => Ok(nrrd::read(path)?.0),
+        FileFormat::Dicom => Ok(dicom::read(path)?.0),
+        FileFormat::Tiff => Ok(tiff::read(path)?.0),
+        FileFormat::ImageFolder => Ok(folder::read(path)?.0),
     }
 }
 
@@ -235,6 +389,11 @@ pub enum OutputFormat {
     },
     /// `.raw`.
     Raw,
+    /// `.nrrd` (attached, gzip) or `.nhdr` (detached header plus `NAME.raw`).
+    Nrrd {
+        /// Detached header.
+        detached: bool,
+    },
 }
 
 impl OutputFormat {
@@ -255,9 +414,11 @@ impl OutputFormat {
         match ext.as_str() {
             "nii" => Ok(OutputFormat::Nifti { gz: false }),
             "raw" => Ok(OutputFormat::Raw),
+            "nrrd" => Ok(OutputFormat::Nrrd { detached: false }),
+            "nhdr" => Ok(OutputFormat::Nrrd { detached: true }),
             e => VolFlavor::from_extension(e).map(OutputFormat::Vol).ok_or_else(|| {
                 FormatError::Usage(format!(
-                    "cannot tell the output format from {:?}: use .vols, .volb, .volc, .nii, .nii.gz or .raw",
+                    "cannot tell the output format from {:?}: use .vols, .volb, .volc, .nii, .nii.gz, .nrrd, .nhdr or .raw",
                     path.file_name().unwrap_or_default()
                 ))
             }),
@@ -268,7 +429,7 @@ impl OutputFormat {
     pub fn holds(self, voxel: VoxelType) -> bool {
         match self {
             OutputFormat::Vol(f) => f.voxel() == voxel,
-            OutputFormat::Nifti { .. } | OutputFormat::Raw => true,
+            OutputFormat::Nifti { .. } | OutputFormat::Raw | OutputFormat::Nrrd { .. } => true,
         }
     }
 }
@@ -294,5 +455,7 @@ pub fn write_path(vol: &Volume, path: &Path, chunk: Option<usize>) -> Result<()>
         }
         OutputFormat::Nifti { .. } => nifti::write(vol, path),
         OutputFormat::Raw => raw::write(vol, path),
+        OutputFormat::Nrrd { detached: false } => nrrd::write(vol, path),
+        OutputFormat::Nrrd { detached: true } => nrrd::write_detached(vol, path),
     }
 }

@@ -1,6 +1,7 @@
-//! Cross-sections as PNG: 8-bit grey for u8, 16-bit grey for 16-bit types
-//! (i16 negatives clamp to 0) and f32 (rescaled from a value range), RGBA
-//! for colour (rgbab64 from the top 8 bits of R, G, B and alpha).
+//! Cross-sections as PNG: 8-bit grey for u8 and i8 (negatives clamp to 0),
+//! 16-bit grey for 16-bit types (i16 negatives clamp to 0) and for f32, f64,
+//! u32 and i32 (rescaled from a value range), RGBA for colour (rgbab64 from
+//! the top 8 bits of R, G, B and alpha).
 
 use crate::error::{FormatError, Result};
 use std::io::Write;
@@ -48,28 +49,28 @@ fn pixels(img: &Image2D, range: (f64, f64)) -> (png::ColorType, png::BitDepth, V
                 .flat_map(|c| (i16::from_le_bytes([c[0], c[1]]).max(0) as u16).to_be_bytes())
                 .collect(),
         ),
-        VoxelType::F32 => {
+        VoxelType::I8 => (
+            png::ColorType::Grayscale,
+            png::BitDepth::Eight,
+            d.iter().map(|&b| (b as i8).max(0) as u8).collect(),
+        ),
+        VoxelType::F32 | VoxelType::F64 | VoxelType::U32 | VoxelType::I32 => {
             let (lo, hi) = range;
             let scale = if hi > lo { 65535.0 / (hi - lo) } else { 0.0 };
-            (
-                png::ColorType::Grayscale,
-                png::BitDepth::Sixteen,
-                d.chunks_exact(4)
-                    .flat_map(|c| {
-                        let v = f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
-                        let t = ((v - lo) * scale).round();
-                        (if t.is_nan() {
-                            0.0
-                        } else {
-                            t.clamp(0.0, 65535.0)
-                        } as u16)
-                            .to_be_bytes()
-                    })
-                    .collect(),
-            )
+            let mut out = Vec::with_capacity(d.len() / img.voxel.component_bytes() * 2);
+            // NaNs are skipped by for_each_component: map them to 0 first.
+            let cb = img.voxel.component_bytes();
+            for c in d.chunks_exact(cb) {
+                let mut v = f64::NAN;
+                img.voxel.for_each_component(c, |x| v = x);
+                let t = ((v - lo) * scale).round();
+                let g = if t.is_nan() { 0.0 } else { t.clamp(0.0, 65535.0) } as u16;
+                out.extend_from_slice(&g.to_be_bytes());
+            }
+            (png::ColorType::Grayscale, png::BitDepth::Sixteen, out)
         }
         VoxelType::Rgba8 => (png::ColorType::Rgba, png::BitDepth::Eight, d.clone()),
-        VoxelType::Rgbab64 | _ => (
+        _ => (
             png::ColorType::Rgba,
             png::BitDepth::Eight,
             d.chunks_exact(10)

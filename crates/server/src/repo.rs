@@ -1,11 +1,16 @@
 //! The repository: the volumes under REPO, each a dataset with a stable,
-//! URL-safe id derived from its path inside REPO.
+//! URL-safe id derived from its path inside REPO. Volume files are found by
+//! suffix; a folder of DICOM files is one dataset per series (its id comes
+//! from the folder path, and for a folder of several series from the folder
+//! path plus the series' opaque id: never from patient data).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// File names volstream serves as volumes.
-const VOLUME_SUFFIXES: [&str; 6] = [".vols", ".volb", ".volc", ".vol", ".nii", ".nii.gz"];
+const VOLUME_SUFFIXES: [&str; 10] = [
+    ".vols", ".volb", ".volc", ".vol", ".nii", ".nii.gz", ".nrrd", ".nhdr", ".tif", ".tiff",
+];
 
 /// One volume found in the repository.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -53,7 +58,10 @@ pub fn id_for(rel: &Path) -> String {
 }
 
 /// Lists the volumes under `root` (subfolders included; hidden entries and
-/// `skip` left out), sorted by path, with unique ids.
+/// `skip` left out), sorted by path, with unique ids. A folder holding
+/// DICOM files is a dataset (`path` is the folder); when it holds several
+/// series, each is a dataset whose `path` is `FOLDER#SERIES_ID` and whose
+/// id is the folder's id, `~`, and the opaque series id.
 ///
 /// # Errors
 /// When `root` cannot be read.
@@ -63,9 +71,26 @@ pub fn scan(root: &Path, skip: &Path) -> std::io::Result<Vec<Entry>> {
     files.sort();
     let mut by_id: BTreeMap<String, usize> = BTreeMap::new();
     let mut out = Vec::new();
-    for path in files {
+    for (path, series) in files {
         let rel = path.strip_prefix(root).unwrap_or(&path).to_path_buf();
+        let rel = if rel.as_os_str().is_empty() {
+            // REPO itself is a DICOM folder.
+            PathBuf::from(root.file_name().unwrap_or_else(|| "dicom".as_ref()))
+        } else {
+            rel
+        };
         let mut id = id_for(&rel);
+        let (path, rel) = match series {
+            Some(s) => {
+                id = format!("{id}~{s}");
+                let mut p = path.into_os_string();
+                p.push(format!("#{s}"));
+                let mut r = rel.into_os_string();
+                r.push(format!("#{s}"));
+                (PathBuf::from(p), PathBuf::from(r))
+            }
+            None => (path, rel),
+        };
         // Two paths with the same id (a/b and a~b) get a numbered suffix, in
         // path order, so ids stay stable while the folder is unchanged.
         let n = by_id.entry(id.clone()).or_insert(0);
@@ -82,10 +107,30 @@ pub fn scan(root: &Path, skip: &Path) -> std::io::Result<Vec<Entry>> {
     Ok(out)
 }
 
-fn walk(dir: &Path, skip: &Path, out: &mut Vec<PathBuf>, depth: usize) -> std::io::Result<()> {
+/// A folder's DICOM datasets: none, the folder (one series, or headers
+/// that do not parse: the ingest then reports why), or one per series.
+fn dicom_datasets(dir: &Path, out: &mut Vec<(PathBuf, Option<String>)>) {
+    if !volstream_format::dicom::is_dicom_folder(dir) {
+        return;
+    }
+    match volstream_format::dicom::list_series(dir) {
+        Ok(series) if series.len() > 1 => {
+            out.extend(series.into_iter().map(|s| (dir.to_path_buf(), Some(s.id))));
+        }
+        _ => out.push((dir.to_path_buf(), None)),
+    }
+}
+
+fn walk(
+    dir: &Path,
+    skip: &Path,
+    out: &mut Vec<(PathBuf, Option<String>)>,
+    depth: usize,
+) -> std::io::Result<()> {
     if depth > 16 {
         return Ok(());
     }
+    dicom_datasets(dir, out);
     for entry in std::fs::read_dir(dir)? {
         let entry = entry?;
         let name = entry.file_name().to_string_lossy().into_owned();
@@ -101,7 +146,7 @@ fn walk(dir: &Path, skip: &Path, out: &mut Vec<PathBuf>, depth: usize) -> std::i
         if kind.is_dir() {
             walk(&path, skip, out, depth + 1)?;
         } else if kind.is_file() && is_volume(&name) {
-            out.push(path);
+            out.push((path, None));
         }
     }
     Ok(())

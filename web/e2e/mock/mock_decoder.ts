@@ -4,7 +4,7 @@
  * level, refusing boxes whose packets have not all arrived, as the real
  * decoder must.
  */
-import type { DecoderHandle, VolumeDecoder, VoxelArray } from '../../src/base/decoder';
+import type { ModuleDecoderHandle, ModuleRoi, VolumeDecoder, VoxelArray } from '../../src/base/decoder';
 import { parseManifest } from '../../src/base/manifest';
 import { boxAtLevel, boxSize } from '../../src/base/roi';
 import { PacketTable } from '../../src/base/schedule';
@@ -68,22 +68,37 @@ export class MockVolumeDecoder implements VolumeDecoder {
   }
 }
 
-/** The same decoder behind the snake_case module contract the WASM build exports. */
-export class MockDecoderHandle implements DecoderHandle {
+/** The same decoder behind the WASM module's JS API (crates/wasm/js/decoder.d.ts). */
+export class MockDecoderHandle implements ModuleDecoderHandle {
   private readonly d: MockVolumeDecoder;
   constructor(manifestJson: string) {
     this.d = new MockVolumeDecoder(manifestJson);
   }
-  push(packetIndex: number, bytes: Uint8Array): void {
-    this.d.push(packetIndex, bytes);
+  pushPacket(bytes: Uint8Array): number {
+    const index = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength).getUint32(4, true);
+    this.d.push(index, bytes);
+    return index;
   }
-  complete_level(x0: number, y0: number, z0: number, x1: number, y1: number, z1: number): number {
-    return this.d.completeLevel([x0, y0, z0, x1, y1, z1]);
+  availableLevel(roi: ModuleRoi | null): number | null {
+    const k = this.d.completeLevel(this.box(roi));
+    return k < 0 ? null : k;
   }
-  extract(level: number, x0: number, y0: number, z0: number, x1: number, y1: number, z1: number): VoxelArray {
-    return this.d.extract([x0, y0, z0, x1, y1, z1], level);
+  extract(roi: ModuleRoi | null, level: number): { dims: number[]; level: number; data: Uint8Array } {
+    const b = this.box(roi);
+    const v = this.d.extract(b, level);
+    return {
+      dims: [...boxSize(boxAtLevel(b, level))],
+      level,
+      data: new Uint8Array(v.buffer, v.byteOffset, v.byteLength),
+    };
   }
   free(): void {
     this.d.dispose();
+  }
+  private box(roi: ModuleRoi | null): Box {
+    const d = this.d.manifest.dims;
+    return roi
+      ? [roi.min[0], roi.min[1], roi.min[2], roi.max[0], roi.max[1], roi.max[2]]
+      : [0, 0, 0, d[0], d[1], d[2]];
   }
 }

@@ -1,9 +1,14 @@
 /**
  * MOCK DECODER MODULE (e2e only): built by the e2e harness into
- * e2e/.out/decoder/decoder.js and served in place of the WASM decoder.
+ * e2e/.out/decoder/decoder.js and served in place of the WASM decoder, with
+ * the same exports as crates/wasm/js/decoder.js.
  */
-export { MockDecoderHandle as Decoder } from './mock_decoder';
+import { MockDecoderHandle } from './mock_decoder';
 
-export default function init(): Promise<void> {
-  return Promise.resolve();
+export async function loadVolstream(
+  source: Response | Promise<Response>,
+): Promise<{ decoder(manifest: string): MockDecoderHandle }> {
+  // The mock needs no .wasm; wait for the fetch so errors surface the same way.
+  await Promise.resolve(source).catch(() => undefined);
+  return { decoder: (manifest: string) => new MockDecoderHandle(manifest) };
 }

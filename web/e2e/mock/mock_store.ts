@@ -10,13 +10,15 @@ import { voxelBytes } from '../../src/base/types';
 import { headPhantom, phantomAtLevel } from './phantom';
 
 export interface MockManifestJson {
-  readonly dims: Vec3;
+  readonly format: 'volstream';
+  readonly version: 1;
+  readonly dims: { x: number; y: number; z: number };
   readonly voxel: VoxelType;
   readonly spacing: Vec3 | null;
   readonly levels: number;
   readonly brick: number;
   readonly value_range: [number, number];
-  readonly histogram: number[];
+  readonly histogram: { source: 'value'; min: number; max: number; counts: number[] };
   readonly packets: Array<{
     level: number;
     kind: 'coarse' | 'detail';
@@ -24,9 +26,8 @@ export interface MockManifestJson {
     offset: number;
     length: number;
   }>;
-  readonly name: string;
-  readonly modality: string;
-  readonly mock: { readonly phantom: 'head' };
+  readonly original_bytes: number;
+  readonly compressed_bytes: number;
 }
 
 export interface MockDatasetSpec {
@@ -98,17 +99,18 @@ export function mockManifest(spec: MockDatasetSpec): MockManifestJson {
     }
   }
   return {
-    name: spec.name,
-    dims: spec.dims,
+    format: 'volstream',
+    version: 1,
+    dims: { x: spec.dims[0], y: spec.dims[1], z: spec.dims[2] },
     voxel: spec.voxel,
     spacing: spec.spacing ?? null,
     levels,
     brick,
     value_range: range,
-    histogram: hist,
+    histogram: { source: 'value', min: range[0], max: range[1], counts: hist },
     packets,
-    modality: spec.voxel === 'i16' ? 'CT' : 'unknown',
-    mock: { phantom: 'head' },
+    original_bytes: spec.dims[0] * spec.dims[1] * spec.dims[2] * bpv,
+    compressed_bytes: offset,
   };
 }
 

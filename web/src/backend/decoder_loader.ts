@@ -1,8 +1,15 @@
 /**
- * Loads a decoder ES module by URL (the WASM decoder of crates/wasm, served
- * next to the page as decoder/decoder.js) and adapts it to VolumeDecoder.
+ * Loads the decoder ES module by URL (the WASM decoder of crates/wasm,
+ * served next to the page as decoder/decoder.js with decoder/volstream_wasm.wasm)
+ * and adapts it to VolumeDecoder.
  */
-import type { DecoderHandle, DecoderModule, VolumeDecoder, VoxelArray } from '../base/decoder';
+import type {
+  DecoderModule,
+  ModuleDecoderHandle,
+  ModuleInstance,
+  VolumeDecoder,
+  VoxelArray,
+} from '../base/decoder';
 import type { Box, Manifest, VoxelType } from '../base/types';
 
 export class DecoderError extends Error {
@@ -12,13 +19,24 @@ export class DecoderError extends Error {
   }
 }
 
+/** Name of the .wasm next to decoder.js. */
+export const WASM_NAME = 'volstream_wasm.wasm';
+
 function isModule(m: unknown): m is DecoderModule {
-  return typeof m === 'object' && m !== null && typeof (m as { Decoder?: unknown }).Decoder === 'function';
+  return (
+    typeof m === 'object' &&
+    m !== null &&
+    typeof (m as { loadVolstream?: unknown }).loadVolstream === 'function'
+  );
 }
 
-const loaded = new Map<string, Promise<DecoderModule>>();
+const loaded = new Map<string, Promise<ModuleInstance>>();
 
-export function loadDecoderModule(url: string): Promise<DecoderModule> {
+function message(e: unknown): string {
+  return e instanceof Error ? e.message : String(e);
+}
+
+export function loadDecoderModule(url: string): Promise<ModuleInstance> {
   let p = loaded.get(url);
   if (!p) {
     p = (async () => {
@@ -26,11 +44,20 @@ export function loadDecoderModule(url: string): Promise<DecoderModule> {
       try {
         m = await import(/* @vite-ignore */ url);
       } catch (e) {
-        throw new DecoderError(`cannot load the decoder module ${url}: ${String(e)}`);
+        throw new DecoderError(`cannot load the decoder module ${url}: ${message(e)}`);
       }
-      if (!isModule(m)) throw new DecoderError(`${url} does not export a Decoder class`);
-      if (typeof m.default === 'function') await m.default();
-      return m;
+      if (!isModule(m)) throw new DecoderError(`${url} does not export loadVolstream`);
+      const wasm = new URL(WASM_NAME, url).href;
+      try {
+        return await m.loadVolstream(
+          fetch(wasm).then((r) => {
+            if (!r.ok) throw new Error(`${wasm}: HTTP ${r.status}`);
+            return r;
+          }),
+        );
+      } catch (e) {
+        throw new DecoderError(`cannot instantiate the decoder: ${message(e)}`);
+      }
     })();
     loaded.set(url, p);
     p.catch(() => loaded.delete(url));
@@ -55,45 +82,53 @@ export function asVoxelArray(a: VoxelArray, voxel: VoxelType): VoxelArray {
   }
 }
 
+const roi = (b: Box): { min: [number, number, number]; max: [number, number, number] } => ({
+  min: [b[0], b[1], b[2]],
+  max: [b[3], b[4], b[5]],
+});
+
 export class ModuleDecoder implements VolumeDecoder {
   constructor(
-    private readonly handle: DecoderHandle,
+    private readonly handle: ModuleDecoderHandle,
     private readonly voxel: VoxelType,
   ) {}
 
   push(packetIndex: number, bytes: Uint8Array): void {
+    let got: number;
     try {
-      this.handle.push(packetIndex, bytes);
+      got = this.handle.pushPacket(bytes);
     } catch (e) {
-      throw new DecoderError(`packet ${packetIndex}: ${e instanceof Error ? e.message : String(e)}`);
+      throw new DecoderError(`packet ${packetIndex}: ${message(e)}`);
+    }
+    if (got !== packetIndex) {
+      throw new DecoderError(`the stream framed packet ${packetIndex}, but its bytes are packet ${got}`);
     }
   }
 
   completeLevel(b: Box): number {
-    const k = this.handle.complete_level(b[0], b[1], b[2], b[3], b[4], b[5]);
-    return k < 0 || k >= 255 ? -1 : k;
+    return this.handle.availableLevel(roi(b)) ?? -1;
   }
 
   extract(b: Box, level: number): VoxelArray {
     try {
-      return asVoxelArray(this.handle.extract(level, b[0], b[1], b[2], b[3], b[4], b[5]), this.voxel);
+      return asVoxelArray(this.handle.extract(roi(b), level).data, this.voxel);
     } catch (e) {
-      throw new DecoderError(`extracting level ${level}: ${e instanceof Error ? e.message : String(e)}`);
+      throw new DecoderError(`extracting level ${level}: ${message(e)}`);
     }
   }
 
   dispose(): void {
-    this.handle.free?.();
+    this.handle.free();
   }
 }
 
 export async function createModuleDecoder(url: string, manifest: Manifest): Promise<VolumeDecoder> {
-  const m = await loadDecoderModule(url);
-  let h: DecoderHandle;
+  const vs = await loadDecoderModule(url);
+  let h: ModuleDecoderHandle;
   try {
-    h = new m.Decoder(JSON.stringify(manifest.raw));
+    h = vs.decoder(manifest.text);
   } catch (e) {
-    throw new DecoderError(`the decoder refused the manifest: ${e instanceof Error ? e.message : String(e)}`);
+    throw new DecoderError(`the decoder refused the manifest: ${message(e)}`);
   }
   return new ModuleDecoder(h, manifest.voxel);
 }

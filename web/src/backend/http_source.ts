@@ -2,7 +2,7 @@
  * The volstream server protocol over fetch. The renderer never sees this:
  * it gets textures from the worker, whatever the source.
  */
-import { parseDatasetList, parseManifest } from '../base/manifest';
+import { parseDatasetList, parseManifestText } from '../base/manifest';
 import { formatBox } from '../base/roi';
 import type { Box, DatasetSummary, Manifest } from '../base/types';
 
@@ -68,7 +68,7 @@ export class HttpSource implements VolumeSource {
   async manifest(id: string, signal?: AbortSignal): Promise<Manifest> {
     const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}`), signal ? { signal } : {});
     if (!r.ok) throw await failure(r, `opening dataset ${id}`);
-    return parseManifest(await r.json(), id);
+    return parseManifestText(await r.text(), id);
   }
 
   async stream(
@@ -78,7 +78,8 @@ export class HttpSource implements VolumeSource {
     context: number,
     signal: AbortSignal,
   ): Promise<ReadableStream<Uint8Array>> {
-    const q = `roi=${formatBox(roi)}&level=${level}&context=${context}`;
+    // `context` only when coarser than the ROI level (the protocol's T < C).
+    const q = `roi=${formatBox(roi)}&level=${level}${context > level ? `&context=${context}` : ''}`;
     const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}/stream?${q}`), { signal });
     if (!r.ok) throw await failure(r, `streaming dataset ${id}`);
     if (!r.body) throw new ServerError('streaming: the response has no body', r.status);

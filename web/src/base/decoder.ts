@@ -27,24 +27,31 @@ export interface VolumeDecoder {
 /** Builds a decoder for one dataset. */
 export type DecoderFactory = (manifest: Manifest) => Promise<VolumeDecoder>;
 
-/**
- * The ES module contract of a decoder module loaded by URL (the WASM build
- * in crates/wasm/js/decoder.js, or the e2e mock). wasm-bindgen's web target
- * gives exactly this shape: a default `init` and a `Decoder` class.
- */
-export interface DecoderModule {
-  default?: (input?: unknown) => Promise<unknown>;
-  Decoder: new (manifestJson: string) => DecoderHandle;
+/** A half-open box in level-0 voxels, as the WASM module takes it. */
+export interface ModuleRoi {
+  min: [number, number, number];
+  max: [number, number, number];
 }
 
-export interface DecoderHandle {
-  push(packetIndex: number, bytes: Uint8Array): void;
-  /** Finest complete level of the level-0 box X0..Z1, or a negative number / 255 for none. */
-  complete_level(x0: number, y0: number, z0: number, x1: number, y1: number, z1: number): number;
-  /**
-   * Voxels of the level-0 box at `level`: a typed array of the voxel type,
-   * or its little-endian bytes as a Uint8Array.
-   */
-  extract(level: number, x0: number, y0: number, z0: number, x1: number, y1: number, z1: number): VoxelArray;
-  free?: () => void;
+/**
+ * The ES module contract of a decoder module loaded by URL: the WASM
+ * decoder's crates/wasm/js/decoder.js (its .wasm beside it), or the e2e mock.
+ */
+export interface DecoderModule {
+  loadVolstream(source: Response | Promise<Response>): Promise<ModuleInstance>;
+}
+
+export interface ModuleInstance {
+  /** A decoder for the manifest text (the original text keeps its checksum valid). */
+  decoder(manifest: string): ModuleDecoderHandle;
+}
+
+export interface ModuleDecoderHandle {
+  /** Checks, decodes and keeps a packet; returns its manifest index. Throws on a bad packet. */
+  pushPacket(bytes: Uint8Array): number;
+  /** The finest level available for the box, or null. */
+  availableLevel(roi: ModuleRoi | null): number | null;
+  /** The exact level-`level` band on the box: x fastest, components interleaved, little endian. */
+  extract(roi: ModuleRoi | null, level: number): { dims: number[]; level: number; data: Uint8Array };
+  free(): void;
 }

@@ -43,6 +43,11 @@ function str(v: Json, path: string): string {
 }
 
 function vec3(v: Json, path: string, min: number, integer: boolean): Vec3 {
+  // The store writes dims as {"x":..,"y":..,"z":..}; the list as [x, y, z].
+  if (typeof v === 'object' && v !== null && !Array.isArray(v)) {
+    const o = v as Record<string, Json>;
+    v = [o['x'], o['y'], o['z']];
+  }
   if (!Array.isArray(v) || v.length !== 3) {
     throw new ManifestError(path, 'expected an array of three numbers');
   }
@@ -69,21 +74,35 @@ export function parseDatasetList(v: Json): DatasetSummary[] {
   return v.map((e, i) => {
     const p = `datasets[${i}]`;
     const o = obj(e, p);
+    const opt = <T>(x: Json, f: (x: Json, path: string) => T, path: string): T | null =>
+      x === null || x === undefined ? null : f(x, path);
     return {
       id: str(o['id'], `${p}.id`),
       name: typeof o['name'] === 'string' ? o['name'] : str(o['id'], `${p}.id`),
       status: typeof o['status'] === 'string' ? o['status'] : 'ready',
       progress: typeof o['progress'] === 'number' ? o['progress'] : 1,
-      dims: vec3(o['dims'], `${p}.dims`, 1, true),
-      voxel: voxel(o['voxel'], `${p}.voxel`),
+      dims: opt(o['dims'], (x, q) => vec3(x, q, 1, true), `${p}.dims`),
+      voxel: opt(o['voxel'], voxel, `${p}.voxel`),
       spacing: spacing(o['spacing'], `${p}.spacing`),
       originalBytes: typeof o['original_bytes'] === 'number' ? o['original_bytes'] : 0,
       compressedBytes: typeof o['compressed_bytes'] === 'number' ? o['compressed_bytes'] : 0,
+      error: typeof o['error'] === 'string' ? o['error'] : null,
     };
   });
 }
 
-export function parseManifest(v: Json, id: string): Manifest {
+/** Parses manifest text, keeping it for the decoder. */
+export function parseManifestText(text: string, id: string): Manifest {
+  let v: Json;
+  try {
+    v = JSON.parse(text);
+  } catch {
+    throw new ManifestError('manifest', 'is not JSON');
+  }
+  return parseManifest(v, id, text);
+}
+
+export function parseManifest(v: Json, id: string, text?: string): Manifest {
   const o = obj(v, 'manifest');
   const dims = vec3(o['dims'], 'manifest.dims', 1, true);
   const levels = int(o['levels'], 'manifest.levels', 0);
@@ -96,9 +115,21 @@ export function parseManifest(v: Json, id: string): Manifest {
     num(vr[0], 'manifest.value_range[0]'),
     num(vr[1], 'manifest.value_range[1]'),
   ];
-  const hist = Array.isArray(o['histogram'])
-    ? (o['histogram'] as Json[]).map((c, i) => num(c, `manifest.histogram[${i}]`))
-    : [];
+  // Either 256 counts over value_range, or the store's {min, max, counts}.
+  let hist: number[] = [];
+  let histogramRange: [number, number] = valueRange;
+  const h = o['histogram'];
+  if (Array.isArray(h)) {
+    hist = h.map((c: Json, i: number) => num(c, `manifest.histogram[${i}]`));
+  } else if (typeof h === 'object' && h !== null) {
+    const ho = h as Record<string, Json>;
+    const counts = ho['counts'];
+    if (Array.isArray(counts))
+      hist = counts.map((c: Json, i: number) => num(c, `manifest.histogram.counts[${i}]`));
+    if (typeof ho['min'] === 'number' && typeof ho['max'] === 'number' && ho['max'] >= ho['min']) {
+      histogramRange = [ho['min'], ho['max'] === ho['min'] ? ho['min'] + 1 : ho['max']];
+    }
+  }
   const rawPackets = o['packets'];
   if (!Array.isArray(rawPackets)) throw new ManifestError('manifest.packets', 'expected an array');
   const packets: PacketInfo[] = rawPackets.map((e: Json, i: number) => {
@@ -128,8 +159,10 @@ export function parseManifest(v: Json, id: string): Manifest {
     brick,
     valueRange,
     histogram: hist,
+    histogramRange,
     packets,
     modality: typeof o['modality'] === 'string' ? o['modality'] : null,
     raw: v,
+    text: text ?? JSON.stringify(v),
   };
 }

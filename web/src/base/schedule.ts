@@ -150,7 +150,8 @@ function fits(size: Vec3, bytesPerTexel: number, maxSize: number, budget: number
 
 /**
  * The finest context level whose whole volume fits one 3-D texture within
- * the budget, and the finest ROI level that fits, never coarser than L.
+ * the budget (at least one level coarser than the ROI), and the finest ROI
+ * level that fits; never coarser than L.
  */
 export function chooseLevels(
   dims: Vec3,
@@ -173,5 +174,8 @@ export function chooseLevels(
   ) {
     r++;
   }
+  // The context is coarser than the ROI (the protocol's T < C), the paper's
+  // focus plus context; a single-level store has only the one level.
+  context = Math.max(context, Math.min(levels, r + 1));
   return { context, roi: r, roiLimited: r > 0 };
 }

@@ -21,15 +21,18 @@ export type Box = readonly [number, number, number, number, number, number];
 export interface DatasetSummary {
   readonly id: string;
   readonly name: string;
-  /** e.g. "ready", "ingesting", "failed". */
+  /** "queued", "ingesting", "ready" or "failed". */
   readonly status: string;
   /** 0..1 while ingesting. */
   readonly progress: number;
-  readonly dims: Vec3;
-  readonly voxel: VoxelType;
+  /** Null until ingest has read the header. */
+  readonly dims: Vec3 | null;
+  readonly voxel: VoxelType | null;
   readonly spacing: Vec3 | null;
   readonly originalBytes: number;
   readonly compressedBytes: number;
+  /** Why ingest failed, when it did. */
+  readonly error: string | null;
 }
 
 export type PacketKind = 'coarse' | 'detail';
@@ -60,13 +63,16 @@ export interface Manifest {
   /** Brick edge B in coefficient positions. */
   readonly brick: number;
   readonly valueRange: readonly [number, number];
-  /** 256 counts over valueRange. */
+  /** Counts in equal bins over histogramRange. */
   readonly histogram: readonly number[];
+  readonly histogramRange: readonly [number, number];
   readonly packets: readonly PacketInfo[];
   /** Free-form modality hint when the server knows it ("CT", "MR", ...). */
   readonly modality: string | null;
-  /** The manifest exactly as received, for the decoder. */
+  /** The manifest as parsed JSON. */
   readonly raw: unknown;
+  /** The manifest text exactly as received (the decoder checks its checksum). */
+  readonly text: string;
 }
 
 /** Components per voxel. */

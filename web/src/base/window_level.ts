@@ -126,8 +126,12 @@ export function defaultDisplayWindow(
   valueRange: readonly [number, number],
 ): WindowLevel {
   if (modality === 'ct') return { width: 1600, center: 300 };
-  const lo = histogramQuantile(histogram, valueRange, 0.01);
-  const hi = histogramQuantile(histogram, valueRange, 0.995);
+  // A background bin holding most voxels (air, padding) would pull the
+  // window down to it: leave it out.
+  const total = histogram.reduce((a, b) => a + b, 0);
+  const h = histogram.length > 1 && histogram[0]! > 0.3 * total ? [0, ...histogram.slice(1)] : histogram;
+  const lo = histogramQuantile(h, valueRange, 0.01);
+  const hi = histogramQuantile(h, valueRange, 0.995);
   const w = Math.max(hi - lo, (valueRange[1] - valueRange[0]) / 100, 1e-6);
   return { width: w, center: lo + w / 2 };
 }

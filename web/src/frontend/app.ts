@@ -174,10 +174,14 @@ export class App {
       b.innerHTML = `<span class="ds-name"></span><span class="ds-status ${ready ? '' : d.status === 'failed' ? 'failed' : 'busy'}"></span><span class="ds-meta"></span>`;
       b.querySelector('.ds-name')!.textContent = d.name;
       b.querySelector('.ds-status')!.textContent = ready
-        ? d.voxel
-        : `${d.status} ${Math.round(d.progress * 100)}%`;
-      b.querySelector('.ds-meta')!.textContent =
-        `${formatDims(d.dims)} · ${formatBytes(d.originalBytes)}${ratio}`;
+        ? (d.voxel ?? '')
+        : d.status === 'failed'
+          ? 'failed'
+          : `${d.status} ${Math.round(d.progress * 100)}%`;
+      b.querySelector('.ds-meta')!.textContent = d.dims
+        ? `${formatDims(d.dims)} · ${formatBytes(d.originalBytes)}${ratio}`
+        : d.status;
+      if (d.error) b.title = d.error;
       if (!ready && d.status !== 'failed') {
         const bar = document.createElement('div');
         bar.className = 'ds-bar';
@@ -259,7 +263,7 @@ export class App {
     const s = this.state;
     if (s.tf === null) s.tf = defaultPreset(this.modality);
     if (s.windowLevel === null)
-      s.windowLevel = defaultDisplayWindow(this.modality, m.histogram, m.valueRange);
+      s.windowLevel = defaultDisplayWindow(this.modality, m.histogram, m.histogramRange);
     if (s.threshold === null) s.threshold = this.defaultThreshold();
     if (s.roi !== null) {
       const why = roiProblem(s.roi, m.dims);
@@ -339,7 +343,7 @@ export class App {
 
   private presetWindow(id: PresetId): WindowLevel {
     const m = this.manifest!;
-    return presetWindow(PRESETS[id], this.modality, m.histogram, m.valueRange);
+    return presetWindow(PRESETS[id], this.modality, m.histogram, m.histogramRange);
   }
 
   private defaultThreshold(): number {
@@ -566,7 +570,7 @@ export class App {
     this.state.spin = false;
     if (this.viewer) this.viewer.orbit.spin = false;
     const m = this.manifest;
-    if (m) this.state.windowLevel = defaultDisplayWindow(this.modality, m.histogram, m.valueRange);
+    if (m) this.state.windowLevel = defaultDisplayWindow(this.modality, m.histogram, m.histogramRange);
     this.state.cursor = null;
     this.changed();
   }
@@ -617,9 +621,10 @@ export class App {
     const m = this.manifest;
     if (m) {
       const tfw = this.presetWindow(s.tf ?? 'grey');
-      const span = m.valueRange[1] - m.valueRange[0] || 1;
-      const lo = (tfw.center - tfw.width / 2 - m.valueRange[0]) / span;
-      const hi = (tfw.center + tfw.width / 2 - m.valueRange[0]) / span;
+      const hr = m.histogramRange;
+      const span = hr[1] - hr[0] || 1;
+      const lo = (tfw.center - tfw.width / 2 - hr[0]) / span;
+      const hi = (tfw.center + tfw.width / 2 - hr[0]) / span;
       this.tf.set(this.points(), m.histogram, [lo, hi]);
       $('tf-range').textContent =
         `Spans ${Math.round(tfw.center - tfw.width / 2)} to ${Math.round(tfw.center + tfw.width / 2)}${this.modality === 'ct' ? ' HU' : ''}`;

@@ -240,8 +240,9 @@ void main() {
   if (uBinary) {
     // Binary transparency = alpha test: background discarded, the rest opaque.
     if (v < uThreshold) discard;
-    vec3 col = vec3(mix(0.25, 1.0, g));
-    if (uShade) col = shade(vec3(0.93, 0.89, 0.82) * mix(0.6, 1.0, g), gradientAt(p), vPosMCVSOutput - uCameraMC);
+    // The slice's own grey level (the paper's textures), optionally lit.
+    vec3 col = vec3(mix(0.3, 1.0, g));
+    if (uShade) col = shade(col, gradientAt(p), vPosMCVSOutput - uCameraMC);
     outColor = vec4(col, 1.0);
   } else {
     float a = inRoi(p) ? uAlphaRoi : uAlpha;

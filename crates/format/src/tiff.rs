@@ -1,0 +1,374 @@
+//! TIFF stacks (`.tif`, `.tiff`, BigTIFF too): every full-resolution page
+//! is one z slice, read with the `tiff` crate (uncompressed, LZW, Deflate,
+//! PackBits, JPEG, CCITT fax).
+//!
+//! Pages: 8-, 16- and 32-bit grey (unsigned, signed or float as the
+//! SampleFormat says; 64-bit float too), 8-bit RGB (read as `rgba8` with
+//! alpha 255, written back as RGB where the output can) and 8-bit RGBA.
+//! Reduced-resolution pages (NewSubfileType bit 0) are skipped; every other
+//! page must have the first page's size and sample type.
+//!
+//! Spacing, in mm: x and y from XResolution/YResolution with
+//! ResolutionUnit inch or centimetre, z from an ImageJ description
+//! (`spacing=`, with its `unit=`, which also gives x and y their unit) or
+//! from OME-XML PhysicalSizeX/Y/Z. Without a z spacing the volume has no
+//! spacing. ImageJ hyperstacks with several channels or frames are refused.
+
+use crate::error::{invalid, FormatError, Result};
+use crate::util::check_limit;
+use std::io::{BufReader, Read, Seek};
+use std::path::Path;
+use tiff::decoder::{ifd::Value, Decoder, DecodingResult};
+use tiff::tags::Tag;
+use tiff::ColorType;
+use volstream_volume::{Dims, Metadata, Volume, VoxelType};
+
+/// What a TIFF file says.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TiffHeader {
+    /// Dimensions (width, height, pages).
+    pub dims: Dims,
+    /// Voxel type.
+    pub voxel: VoxelType,
+    /// Spacing in mm, when x, y and z are all known.
+    pub spacing: Option<[f64; 3]>,
+    /// True for RGB pages (no alpha).
+    pub rgb: bool,
+    /// Pages skipped as reduced-resolution copies.
+    pub skipped_pages: usize,
+}
+
+pub(crate) fn tiff_error(e: tiff::TiffError) -> FormatError {
+    match e {
+        tiff::TiffError::IoError(e) if e.kind() != std::io::ErrorKind::UnexpectedEof => {
+            FormatError::Io(e)
+        }
+        tiff::TiffError::UnsupportedError(u) => {
+            FormatError::Unsupported(format!("TIFF feature not read: {u}"))
+        }
+        tiff::TiffError::LimitsExceeded => {
+            FormatError::TooLarge("a TIFF page exceeds the decoder limits".into())
+        }
+        other => invalid(format!("malformed TIFF: {other}")),
+    }
+}
+
+fn rational(v: Value) -> Option<f64> {
+    match v {
+        Value::Rational(n, d) if d != 0 => Some(f64::from(n) / f64::from(d)),
+        Value::List(mut l) if l.len() == 1 => rational(l.remove(0)),
+        Value::Float(f) => Some(f64::from(f)),
+        Value::Double(f) => Some(f),
+        _ => None,
+    }
+}
+
+/// Millimetres per unit of an ImageJ or OME length unit.
+fn unit_mm(unit: &str) -> Option<f64> {
+    Some(match unit.trim() {
+        "micron" | "um" | "µm" | "\u{3bc}m" | "microns" => 1e-3,
+        "nm" | "nanometer" => 1e-6,
+        "mm" | "millimeter" => 1.0,
+        "cm" | "centimeter" => 10.0,
+        "m" | "meter" => 1000.0,
+        "inch" | "in" => 25.4,
+        _ => return None,
+    })
+}
+
+fn key_value<'a>(text: &'a str, key: &str) -> Option<&'a str> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(key).and_then(|r| r.strip_prefix('=')))
+        .map(str::trim)
+}
+
+fn xml_attr<'a>(text: &'a str, name: &str) -> Option<&'a str> {
+    let pat = format!("{name}=\"");
+    let start = text.find(&pat)? + pat.len();
+    let end = text[start..].find('"')?;
+    Some(&text[start..start + end])
+}
+
+/// Spacing facts of the first page: x, y and z in mm where known.
+fn page_spacing<R: Read + Seek>(d: &mut Decoder<R>) -> Result<[Option<f64>; 3]> {
+    let description = d
+        .find_tag(Tag::ImageDescription)
+        .ok()
+        .flatten()
+        .and_then(|v| v.into_string().ok())
+        .unwrap_or_default();
+    let xres = d.find_tag(Tag::XResolution).ok().flatten().and_then(rational);
+    let yres = d.find_tag(Tag::YResolution).ok().flatten().and_then(rational);
+    let unit = d
+        .find_tag_unsigned::<u16>(Tag::ResolutionUnit)
+        .ok()
+        .flatten()
+        .unwrap_or(2);
+    let per = |res: Option<f64>, mm: f64| res.filter(|r| *r > 0.0 && r.is_finite()).map(|r| mm / r);
+    if description.starts_with("ImageJ=") {
+        for k in ["channels", "frames"] {
+            if key_value(&description, k).and_then(|v| v.parse::<u32>().ok()).unwrap_or(1) > 1 {
+                return Err(FormatError::Unsupported(format!(
+                    "ImageJ hyperstacks with several {k} are not read: save one channel and time point per stack"
+                )));
+            }
+        }
+        let mm = key_value(&description, "unit").and_then(unit_mm);
+        let z = key_value(&description, "spacing").and_then(|v| v.parse::<f64>().ok());
+        if let Some(mm) = mm {
+            return Ok([per(xres, mm), per(yres, mm), z.filter(|z| *z > 0.0).map(|z| z * mm)]);
+        }
+    }
+    if description.contains("<OME") {
+        let size = |axis: &str| {
+            let v: f64 = xml_attr(&description, &format!("PhysicalSize{axis}"))?.parse().ok()?;
+            let mm = xml_attr(&description, &format!("PhysicalSize{axis}Unit")).map_or(Some(1e-3), unit_mm)?;
+            (v > 0.0).then_some(v * mm)
+        };
+        return Ok([size("X"), size("Y"), size("Z")]);
+    }
+    let mm = match unit {
+        2 => Some(25.4),
+        3 => Some(10.0),
+        _ => None,
+    };
+    Ok(match mm {
+        Some(mm) => [per(xres, mm), per(yres, mm), None],
+        None => [None, None, None],
+    })
+}
+
+fn voxel_of(color: ColorType, sample: &DecodingResult) -> Result<(VoxelType, bool)> {
+    Ok(match (color, sample) {
+        (ColorType::Gray(8), DecodingResult::U8(_)) => (VoxelType::U8, false),
+        (ColorType::Gray(8), DecodingResult::I8(_)) => (VoxelType::I8, false),
+        (ColorType::Gray(16), DecodingResult::U16(_)) => (VoxelType::U16, false),
+        (ColorType::Gray(16), DecodingResult::I16(_)) => (VoxelType::I16, false),
+        (ColorType::Gray(32), DecodingResult::U32(_)) => (VoxelType::U32, false),
+        (ColorType::Gray(32), DecodingResult::I32(_)) => (VoxelType::I32, false),
+        (ColorType::Gray(32), DecodingResult::F32(_)) => (VoxelType::F32, false),
+        (ColorType::Gray(64), DecodingResult::F64(_)) => (VoxelType::F64, false),
+        (ColorType::RGB(8), DecodingResult::U8(_)) => (VoxelType::Rgba8, true),
+        (ColorType::RGBA(8), DecodingResult::U8(_)) => (VoxelType::Rgba8, false),
+        (c, _) => {
+            return Err(FormatError::Unsupported(format!(
+                "TIFF pages of colour type {c:?} are not read: supported are 8/16/32-bit grey, 64-bit float grey, 8-bit RGB and RGBA"
+            )))
+        }
+    })
+}
+
+/// A decoded page as canonical bytes.
+fn page_bytes(result: DecodingResult, rgb: bool) -> Vec<u8> {
+    fn le<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
+        v.iter().flat_map(|&x| f(x)).collect()
+    }
+    match result {
+        DecodingResult::U8(v) if rgb => v
+            .chunks_exact(3)
+            .flat_map(|p| [p[0], p[1], p[2], 255])
+            .collect(),
+        DecodingResult::U8(v) => v,
+        DecodingResult::I8(v) => le(&v, i8::to_le_bytes),
+        DecodingResult::U16(v) => le(&v, u16::to_le_bytes),
+        DecodingResult::I16(v) => le(&v, i16::to_le_bytes),
+        DecodingResult::U32(v) => le(&v, u32::to_le_bytes),
+        DecodingResult::I32(v) => le(&v, i32::to_le_bytes),
+        DecodingResult::F32(v) => le(&v, f32::to_le_bytes),
+        DecodingResult::F64(v) => le(&v, f64::to_le_bytes),
+        _ => Vec::new(),
+    }
+}
+
+/// Reads every full-resolution page; `keep` false only checks them.
+fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
+    let file = std::fs::File::open(path)?;
+    let mut d = Decoder::new(BufReader::new(file)).map_err(tiff_error)?;
+    let mut out = Vec::new();
+    let mut first: Option<(u32, u32, ColorType, VoxelType, bool)> = None;
+    let mut spacing = [None; 3];
+    let mut pages = 0usize;
+    let mut skipped = 0usize;
+    let mut index = 0usize;
+    loop {
+        let subfile = d
+            .find_tag_unsigned::<u32>(Tag::NewSubfileType)
+            .ok()
+            .flatten()
+            .unwrap_or(0);
+        if subfile & 1 == 1 && first.is_some() {
+            skipped += 1;
+        } else {
+            let (w, h) = d.dimensions().map_err(tiff_error)?;
+            let color = d.colortype().map_err(tiff_error)?;
+            if let Some((w0, h0, c0, _, _)) = first {
+                if (w, h, color) != (w0, h0, c0) {
+                    return Err(invalid(format!(
+                        "TIFF page {} is {w}x{h} {color:?}, page 1 is {w0}x{h0} {c0:?}: a stack needs equal pages",
+                        index + 1
+                    )));
+                }
+            } else {
+                spacing = page_spacing(&mut d)?;
+            }
+            let result = d.read_image().map_err(tiff_error)?;
+            let (voxel, rgb) = voxel_of(color, &result)?;
+            match first {
+                Some((_, _, _, v0, _)) if v0 != voxel => {
+                    return Err(invalid(format!(
+                        "TIFF page {} holds {voxel} samples, page 1 {v0}",
+                        index + 1
+                    )))
+                }
+                None => first = Some((w, h, color, voxel, rgb)),
+                _ => {}
+            }
+            let bytes = page_bytes(result, rgb);
+            let want = check_limit(
+                u128::from(w) * u128::from(h) * voxel.bytes_per_voxel() as u128,
+                "TIFF page",
+            )?;
+            if bytes.len() != want {
+                return Err(invalid(format!(
+                    "TIFF page {} decoded to {} bytes, {w}x{h} {voxel} needs {want}",
+                    index + 1,
+                    bytes.len()
+                )));
+            }
+            if keep {
+                out.extend_from_slice(&bytes);
+            }
+            pages += 1;
+        }
+        index += 1;
+        if !d.more_images() {
+            break;
+        }
+        d.next_image().map_err(tiff_error)?;
+    }
+    let (w, h, _, voxel, rgb) =
+        first.ok_or_else(|| invalid("TIFF file has no full-resolution page"))?;
+    let spacing = match spacing {
+        [Some(x), Some(y), Some(z)] => Some([x, y, z]),
+        _ => None,
+    };
+    Ok((
+        TiffHeader {
+            dims: Dims::new(w as usize, h as usize, pages),
+            voxel,
+            spacing,
+            rgb,
+            skipped_pages: skipped,
+        },
+        out,
+    ))
+}
+
+/// Reads the pages of a TIFF file without keeping them: the header facts,
+/// with every page checked to decode.
+///
+/// # Errors
+/// Malformed or unsupported TIFF, pages of different sizes or types.
+pub fn probe(path: &Path) -> Result<TiffHeader> {
+    Ok(scan(path, false)?.0)
+}
+
+/// Reads a TIFF stack.
+///
+/// # Errors
+/// As [`probe`].
+pub fn read(path: &Path) -> Result<(Volume, TiffHeader)> {
+    let (h, data) = scan(path, true)?;
+    let vol = Volume::new(h.dims, h.voxel, data)?
+        .with_spacing(h.spacing)
+        .with_metadata(Metadata {
+            opaque_rgb: h.rgb,
+            ..Metadata::default()
+        });
+    Ok((vol, h))
+}
+
+/// Reads one single-page TIFF image (for image folders).
+pub(crate) fn read_single(path: &Path) -> Result<(TiffHeader, Vec<u8>)> {
+    let (h, data) = scan(path, true)?;
+    if h.dims.z != 1 {
+        return Err(invalid(format!(
+            "{}: a TIFF in an image folder must have one page, it has {}",
+            path.display(),
+            h.dims.z
+        )));
+    }
+    Ok((h, data))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tiff::encoder::{colortype, TiffEncoder};
+
+    #[test]
+    fn stacks_of_every_sample_type_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.tif");
+        {
+            let mut enc = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+            for z in 0..3u16 {
+                let page: Vec<u16> = (0..6).map(|i| i * 1000 + z).collect();
+                enc.write_image::<colortype::Gray16>(3, 2, &page).unwrap();
+            }
+        }
+        let (v, h) = read(&p).unwrap();
+        assert_eq!(h.dims, Dims::new(3, 2, 3));
+        assert_eq!(v.voxel(), VoxelType::U16);
+        assert_eq!(v.voxel_bytes(1, 1, 2), &(4002u16).to_le_bytes());
+        let p = dir.path().join("c.tif");
+        {
+            let mut enc = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+            enc.write_image::<colortype::RGB8>(2, 1, &[1, 2, 3, 4, 5, 6]).unwrap();
+            enc.write_image::<colortype::RGB8>(2, 1, &[7, 8, 9, 10, 11, 12]).unwrap();
+        }
+        let (v, _) = read(&p).unwrap();
+        assert_eq!(v.voxel(), VoxelType::Rgba8);
+        assert!(v.metadata().opaque_rgb);
+        assert_eq!(v.voxel_bytes(1, 0, 1), &[10, 11, 12, 255]);
+        let p = dir.path().join("f.tif");
+        {
+            let mut enc = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+            enc.write_image::<colortype::Gray32Float>(1, 1, &[1.5]).unwrap();
+            enc.write_image::<colortype::Gray32Float>(2, 1, &[1.5, 2.5]).unwrap();
+        }
+        let e = read(&p).unwrap_err().to_string();
+        assert!(e.contains("page 2 is 2x1"), "{e}");
+    }
+
+    #[test]
+    fn imagej_spacing_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("ij.tif");
+        {
+            let mut enc = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
+            for _ in 0..2 {
+                let mut img = enc.new_image::<colortype::Gray8>(2, 2).unwrap();
+                img.encoder()
+                    .write_tag(Tag::ImageDescription, "ImageJ=1.53t\nimages=2\nslices=2\nunit=micron\nspacing=2.5\n")
+                    .unwrap();
+                img.resolution(tiff::tags::ResolutionUnit::None, tiff::encoder::Rational { n: 4, d: 1 });
+                img.write_data(&[1, 2, 3, 4]).unwrap();
+            }
+        }
+        let (_, h) = read(&p).unwrap();
+        let s = h.spacing.unwrap();
+        assert!((s[0] - 0.25e-3).abs() < 1e-12 && (s[2] - 2.5e-3).abs() < 1e-12, "{s:?}");
+    }
+
+    #[test]
+    fn garbage_fails_cleanly() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("g.tif");
+        for bytes in [&b"II*\0\xff\xff\xff\x7f"[..], b"MM\0*\0\0\0\x08\0\x01", b"not a tiff"] {
+            std::fs::write(&p, bytes).unwrap();
+            let e = read(&p).unwrap_err().to_string();
+            assert!(!e.contains('\n'), "{e}");
+        }
+    }
+}

@@ -1,0 +1,446 @@
+#!/usr/bin/env python3
+"""Cross-checks volstream's readers against the libraries people use.
+
+Every input is converted by `volstream convert` to NIfTI (and to NRRD), and
+the output is compared voxel for voxel, and for spacing and orientation,
+with what nibabel, pydicom, pynrrd and tifffile read from the *source*:
+
+* every file of the shared data folder (VOLSTREAM_SHARED_DATA, else
+  ../shared/data beside the repository);
+* inputs this script generates with those libraries: NIfTI-1/-2 of every
+  datatype, big-endian, scaled; NRRD attached/detached, gzip, big-endian,
+  LPS/RAS; TIFF stacks (grey 8/16-bit, float, RGB, ImageJ spacing); DICOM
+  series (uncompressed, RLE Lossless, explicit big endian, signed with
+  rescale, enhanced multi-frame).
+
+Usage: crosscheck.py VOLSTREAM_BINARY [WORK_DIR]
+Needs numpy, nibabel, pydicom, pynrrd, tifffile (see `make crosscheck`).
+Prints one line per check and "crosscheck: N passed, M failed"; exits 1
+when anything failed.
+"""
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import nibabel as nib
+import nrrd
+import numpy as np
+import pydicom
+import tifffile
+from pydicom.dataset import Dataset, FileMetaDataset
+from pydicom.uid import (
+    ExplicitVRBigEndian,
+    ExplicitVRLittleEndian,
+    RLELossless,
+    generate_uid,
+)
+
+LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
+results = {"passed": 0, "failed": 0}
+
+
+def check(name, ok, detail=""):
+    if ok:
+        results["passed"] += 1
+        print(f"ok    {name}")
+    else:
+        results["failed"] += 1
+        print(f"FAIL  {name}: {detail}")
+
+
+def run(binary, *args):
+    p = subprocess.run([binary, *map(str, args)], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"volstream {' '.join(map(str, args))}: {p.stderr.strip()}")
+    return p.stdout
+
+
+def info(binary, path):
+    return json.loads(run(binary, "info", path, "--json"))
+
+
+def compare(name, binary, src, want, spacing, affine_ras=None, slope=None, work=None, rgb=False):
+    """Converts src with volstream and compares the outputs with `want`
+    (an array indexed [x, y, z] or [x, y, z, c]), spacing and affine."""
+    out = Path(work) / (Path(str(src)).name.replace("#", "_") + ".nii.gz")
+    try:
+        run(binary, "convert", src, out)
+    except RuntimeError as e:
+        check(name, False, str(e))
+        return
+    img = nib.load(str(out))
+    got = np.asanyarray(img.dataobj.get_unscaled()) if hasattr(img.dataobj, "get_unscaled") else np.asanyarray(img.dataobj)
+    if rgb:
+        got = np.stack([got[f] for f in got.dtype.names], axis=-1) if got.dtype.names else got
+    want = np.asarray(want)
+    same = got.shape == want.shape and np.array_equal(got, want)
+    detail = f"shape {got.shape} vs {want.shape}, dtype {got.dtype} vs {want.dtype}"
+    if got.shape == want.shape and not same:
+        diff = np.argwhere(got != want)
+        detail += f", {len(diff)} voxels differ, first at {tuple(diff[0])}: {got[tuple(diff[0])]} vs {want[tuple(diff[0])]}"
+    check(f"{name}: voxels", same, detail)
+    check(f"{name}: dtype", got.dtype.kind == want.dtype.kind and got.dtype.itemsize == want.dtype.itemsize,
+          f"{got.dtype} vs {want.dtype}")
+    if spacing is not None:
+        zooms = img.header.get_zooms()[:3]
+        check(f"{name}: spacing", np.allclose(zooms, spacing, rtol=1e-5, atol=1e-6), f"{zooms} vs {spacing}")
+    if affine_ras is not None:
+        check(f"{name}: affine", np.allclose(img.affine[:3], np.asarray(affine_ras)[:3], atol=1e-3),
+              f"\n{img.affine}\nvs\n{affine_ras}")
+    if slope is not None:
+        # nibabel moves scl_slope/scl_inter from the header to the proxy.
+        s, i = float(img.dataobj.slope), float(img.dataobj.inter)
+        check(f"{name}: scaling", np.isclose(s, slope[0], rtol=1e-6) and np.isclose(i, slope[1], atol=1e-5),
+              f"({s}, {i}) vs {slope}")
+    # The NRRD export carries the same voxels and spacing (pynrrd reads x fastest).
+    nout = Path(work) / (Path(str(src)).name.replace("#", "_") + ".nrrd")
+    try:
+        run(binary, "convert", src, nout)
+        data, header = nrrd.read(str(nout))
+        if rgb and data.ndim == 4:
+            data = np.moveaxis(data, 0, -1)
+        check(f"{name}: NRRD voxels", data.shape == want.shape and np.array_equal(data, want),
+              f"shape {data.shape} vs {want.shape}")
+        if spacing is not None and "space directions" in header:
+            dirs = np.array([d for d in header["space directions"] if not np.any(np.isnan(d))], dtype=float)
+            check(f"{name}: NRRD spacing", np.allclose(np.linalg.norm(dirs, axis=1), spacing, rtol=1e-6),
+                  f"{np.linalg.norm(dirs, axis=1)} vs {spacing}")
+    except RuntimeError as e:
+        check(f"{name}: NRRD", False, str(e))
+
+
+# --- sources read by the reference libraries ------------------------------
+
+def nifti_source(path):
+    img = nib.load(str(path))
+    data = np.asanyarray(img.dataobj.get_unscaled())
+    rgb = data.dtype.names is not None
+    if rgb:
+        data = np.stack([data[f] for f in data.dtype.names], axis=-1)
+    while data.ndim > 3 and data.shape[-1] == 1 and not rgb:
+        data = data[..., 0]
+    s, i = float(img.dataobj.slope), float(img.dataobj.inter)
+    slope = (s, i)
+    return data, img.header.get_zooms()[:3], img.affine, slope, rgb
+
+
+def dicom_source(files):
+    ds = [pydicom.dcmread(str(f)) for f in files]
+    iop = np.array(ds[0].ImageOrientationPatient, dtype=float)
+    normal = np.cross(iop[:3], iop[3:])
+    ds.sort(key=lambda d: float(np.dot(np.array(d.ImagePositionPatient, dtype=float), normal)))
+    # pixel_array: (rows, columns); the volume is [x = column, y = row, z].
+    vol = np.stack([d.pixel_array for d in ds], axis=-1).transpose(1, 0, 2)
+    ps = [float(v) for v in ds[0].PixelSpacing]
+    p0 = np.array(ds[0].ImagePositionPatient, dtype=float)
+    p1 = np.array(ds[-1].ImagePositionPatient, dtype=float)
+    step = (p1 - p0) / max(len(ds) - 1, 1)
+    dz = np.linalg.norm(step) if len(ds) > 1 else float(getattr(ds[0], "SliceThickness", 1.0))
+    lps = np.eye(4)
+    lps[:3, 0] = iop[:3] * ps[1]
+    lps[:3, 1] = iop[3:] * ps[0]
+    lps[:3, 2] = (step / dz if len(ds) > 1 else normal) * dz
+    lps[:3, 3] = p0
+    ras = np.diag([-1.0, -1.0, 1.0, 1.0]) @ lps
+    slope = None
+    if "RescaleSlope" in ds[0] and (float(ds[0].RescaleSlope), float(ds[0].RescaleIntercept)) != (1.0, 0.0):
+        slope = (float(ds[0].RescaleSlope), float(ds[0].RescaleIntercept))
+    return vol, [ps[1], ps[0], dz], ras, slope
+
+
+def multiframe_source(path):
+    d = pydicom.dcmread(str(path))
+    arr = d.pixel_array  # (frames, rows, columns)
+    pf = d.PerFrameFunctionalGroupsSequence
+    iop = np.array(d.SharedFunctionalGroupsSequence[0].PlaneOrientationSequence[0].ImageOrientationPatient, dtype=float)
+    normal = np.cross(iop[:3], iop[3:])
+    pos = [np.array(f.PlanePositionSequence[0].ImagePositionPatient, dtype=float) for f in pf]
+    order = np.argsort([np.dot(p, normal) for p in pos])
+    vol = arr[order].transpose(2, 1, 0)
+    ps = [float(v) for v in d.SharedFunctionalGroupsSequence[0].PixelMeasuresSequence[0].PixelSpacing]
+    dz = float(np.linalg.norm(pos[order[-1]] - pos[order[0]]) / (len(pos) - 1))
+    return vol, [ps[1], ps[0], dz]
+
+
+def nrrd_source(path):
+    data, header = nrrd.read(str(path))
+    spacing = None
+    if "space directions" in header:
+        dirs = np.array([d for d in header["space directions"] if not np.any(np.isnan(d))], dtype=float)
+        spacing = list(np.linalg.norm(dirs, axis=1))
+    elif "spacings" in header:
+        spacing = list(header["spacings"])
+    rgb = data.ndim == 4
+    if rgb:
+        data = np.moveaxis(data, 0, -1)
+    return data, spacing, rgb
+
+
+def tiff_source(path):
+    arr = tifffile.imread(str(path))
+    rgb = arr.ndim == 4 or (arr.ndim == 3 and arr.shape[-1] in (3, 4) and tifffile.TiffFile(str(path)).pages[0].photometric == 2)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if rgb:
+        if arr.ndim == 3:
+            arr = arr[None]
+        return arr.transpose(2, 1, 0, 3), True
+    return arr.transpose(2, 1, 0), False
+
+
+# --- generated inputs -----------------------------------------------------
+
+def gen_nifti(d):
+    rng = np.random.default_rng(5)
+    out = []
+    aff = np.array([[0, -0.9, 0, 10], [1.1, 0, 0, -20], [0, 0, 2.5, 30], [0, 0, 0, 1]], dtype=float)
+    for dt in ["uint8", "int8", "int16", "uint16", "int32", "uint32", "float32", "float64"]:
+        info_ = np.iinfo(dt) if dt[0] in "ui" else None
+        if info_:
+            a = rng.integers(info_.min, info_.max, size=(5, 4, 3), dtype=dt, endpoint=True)
+        else:
+            a = rng.normal(size=(5, 4, 3)).astype(dt)
+        p = d / f"gen_{dt}.nii.gz"
+        img = nib.Nifti1Image(a, aff)
+        img.header.set_data_dtype(dt)
+        img.header.set_xyzt_units("mm")
+        nib.save(img, str(p))
+        out.append(p)
+    a = rng.integers(0, 4000, size=(6, 5, 4), dtype="int16")
+    img = nib.Nifti2Image(a, aff)
+    p = d / "gen_nifti2.nii"
+    nib.save(img, str(p))
+    out.append(p)
+    img = nib.Nifti1Image(a, aff)
+    img.header.set_slope_inter(0.5, -1024)
+    p = d / "gen_scaled.nii"
+    nib.save(img, str(p))
+    out.append(p)
+    # big-endian
+    img = nib.Nifti1Image(a.astype(">i2"), aff)
+    hdr = img.header.as_byteswapped(">")
+    img = nib.Nifti1Image(a.astype(">i2"), aff, header=hdr)
+    p = d / "gen_bigendian.nii"
+    nib.save(img, str(p))
+    out.append(p)
+    rgb = np.zeros((3, 2, 2), dtype=[("R", "u1"), ("G", "u1"), ("B", "u1")])
+    rgb["R"] = rng.integers(0, 255, size=(3, 2, 2))
+    rgb["G"] = 7
+    rgb["B"] = rng.integers(0, 255, size=(3, 2, 2))
+    p = d / "gen_rgb24.nii"
+    nib.save(nib.Nifti1Image(rgb, aff), str(p))
+    out.append(p)
+    return out
+
+
+def gen_nrrd(d):
+    rng = np.random.default_rng(7)
+    out = []
+    a = rng.integers(-3000, 3000, size=(7, 5, 4)).astype("int16")
+    lps = {"space": "left-posterior-superior",
+           "space directions": np.array([[0.7, 0, 0], [0, 0.7, 0.1], [0, 0, 2.0]]),
+           "space origin": np.array([-10.0, 5.0, 3.0])}
+    for name, opts in [
+        ("gen_gzip.nrrd", {"encoding": "gzip"}),
+        ("gen_raw_be.nrrd", {"encoding": "raw", "endian": "big"}),
+        ("gen_ascii.nrrd", {"encoding": "ascii"}),
+    ]:
+        p = d / name
+        nrrd.write(str(p), a, header={**lps, **opts})
+        out.append(p)
+    p = d / "gen_detached.nhdr"
+    nrrd.write(str(p), a.astype("float64") / 3, header={"space": "right-anterior-superior",
+               "space directions": np.diag([1.5, 1.25, 3.0]), "space origin": np.zeros(3),
+               "encoding": "raw"}, detached_header=True)
+    out.append(p)
+    p = d / "gen_spacings.nrrd"
+    nrrd.write(str(p), rng.integers(0, 65535, size=(3, 3, 3)).astype("uint16"),
+               header={"spacings": [0.5, 0.5, 1.0], "encoding": "gzip"})
+    out.append(p)
+    rgb = rng.integers(0, 255, size=(3, 4, 3, 2)).astype("uint8")
+    p = d / "gen_rgb.nrrd"
+    nrrd.write(str(p), rgb, header={"kinds": ["RGB-color", "domain", "domain", "domain"], "encoding": "raw"})
+    out.append(p)
+    return out
+
+
+def gen_tiff(d):
+    rng = np.random.default_rng(9)
+    out = []
+    p = d / "gen_u16.tif"
+    tifffile.imwrite(str(p), rng.integers(0, 65535, size=(4, 6, 5), dtype="uint16"), photometric="minisblack")
+    out.append(p)
+    p = d / "gen_u8_lzw.tif"
+    tifffile.imwrite(str(p), rng.integers(0, 255, size=(3, 6, 5), dtype="uint8"), compression="zlib",
+                     photometric="minisblack")
+    out.append(p)
+    p = d / "gen_f32.tif"
+    tifffile.imwrite(str(p), rng.normal(size=(2, 3, 4)).astype("float32"), photometric="minisblack")
+    out.append(p)
+    p = d / "gen_rgb.tif"
+    tifffile.imwrite(str(p), rng.integers(0, 255, size=(3, 4, 5, 3), dtype="uint8"), photometric="rgb")
+    out.append(p)
+    folder = d / "gen_tiff_folder"
+    folder.mkdir(exist_ok=True)
+    for k in range(1, 12):  # img1 ... img11: natural order, not byte order
+        tifffile.imwrite(str(folder / f"img{k}.tif"), np.full((3, 4), k * 20 + np.arange(4), dtype="uint16"),
+                         photometric="minisblack")
+    out.append(folder)
+    p = d / "gen_imagej.tif"
+    tifffile.imwrite(str(p), rng.integers(0, 255, size=(5, 4, 3), dtype="uint8"), imagej=True,
+                     resolution=(1 / 0.5, 1 / 0.5), metadata={"spacing": 2.0, "unit": "um"})
+    out.append(p)
+    return out
+
+
+def dicom_file(path, arr, pos, iop, ps, uid, series, instance, ts=ExplicitVRLittleEndian, signed=False,
+               rescale=None, frames=None):
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.4"
+    meta.MediaStorageSOPInstanceUID = uid
+    meta.TransferSyntaxUID = ts
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID = meta.MediaStorageSOPClassUID
+    ds.SOPInstanceUID = uid
+    ds.PatientName = "Crosscheck^Generated"
+    ds.PatientID = "GEN-0001"
+    ds.Modality = "CT" if signed else "MR"
+    ds.SeriesInstanceUID = series
+    ds.StudyInstanceUID = generate_uid()
+    ds.InstanceNumber = instance
+    ds.Rows, ds.Columns = arr.shape[-2], arr.shape[-1]
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = 16
+    ds.BitsStored = 12 if not signed else 16
+    ds.HighBit = ds.BitsStored - 1
+    ds.PixelRepresentation = 1 if signed else 0
+    if frames is None:
+        ds.ImagePositionPatient = list(pos)
+        ds.ImageOrientationPatient = list(iop)
+        ds.PixelSpacing = list(ps)
+        ds.SliceThickness = 2.0
+    else:
+        ds.NumberOfFrames = len(frames)
+        shared = Dataset()
+        po = Dataset()
+        po.ImageOrientationPatient = list(iop)
+        pm = Dataset()
+        pm.PixelSpacing = list(ps)
+        pm.SliceThickness = 2.0
+        shared.PlaneOrientationSequence = [po]
+        shared.PixelMeasuresSequence = [pm]
+        ds.SharedFunctionalGroupsSequence = [shared]
+        per = []
+        for fpos in frames:
+            f = Dataset()
+            pp = Dataset()
+            pp.ImagePositionPatient = list(fpos)
+            f.PlanePositionSequence = [pp]
+            per.append(f)
+        ds.PerFrameFunctionalGroupsSequence = per
+    if rescale:
+        ds.RescaleSlope, ds.RescaleIntercept = rescale
+    dtype = "<i2" if signed else "<u2"
+    ds.PixelData = arr.astype(dtype).tobytes()
+    if ts == RLELossless:
+        ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+        ds.compress(RLELossless)
+    elif ts == ExplicitVRBigEndian:
+        ds.PixelData = arr.astype(">i2" if signed else ">u2").tobytes()
+        ds["PixelData"].VR = "OW"
+    ds.save_as(str(path), enforce_file_format=True, little_endian=ts != ExplicitVRBigEndian,
+               implicit_vr=False)
+
+
+def gen_dicom(d):
+    rng = np.random.default_rng(11)
+    out = []
+    iop = [0.0, 1.0, 0.0, 0.0, 0.0, -1.0]  # sagittal
+    for name, ts, signed, rescale in [
+        ("gen_dicom_explicit", ExplicitVRLittleEndian, False, None),
+        ("gen_dicom_rle", RLELossless, False, None),
+        ("gen_dicom_bigendian", ExplicitVRBigEndian, False, None),
+        ("gen_dicom_ct", ExplicitVRLittleEndian, True, (1.0, -1024.0)),
+    ]:
+        folder = d / name
+        folder.mkdir(exist_ok=True)
+        series = generate_uid()
+        for k in range(5):
+            if signed:
+                arr = rng.integers(-2000, 3000, size=(6, 7))
+            else:
+                arr = rng.integers(0, 4095, size=(6, 7))
+            # files written in an order that is not the slice order
+            z = [3, 0, 4, 1, 2][k]
+            dicom_file(folder / f"img{k:03d}.dcm", arr, [12.5 - 1.5 * z, -4.0, 7.0], iop, [0.8, 0.6],
+                       generate_uid(), series, k + 1, ts=ts, signed=signed, rescale=rescale)
+        out.append(folder)
+    # enhanced multi-frame
+    p = d / "gen_multiframe.dcm"
+    frames = [[0.0, 0.0, 2.0 * k] for k in [2, 0, 1, 3]]
+    arr = rng.integers(0, 4095, size=(4, 5, 6))
+    dicom_file(p, arr, None, [1, 0, 0, 0, 1, 0], [0.5, 0.4], generate_uid(), generate_uid(), 1,
+               frames=frames)
+    return out, p
+
+
+def main():
+    if len(sys.argv) < 2:
+        print(__doc__)
+        sys.exit(2)
+    binary = sys.argv[1]
+    work = Path(sys.argv[2]) if len(sys.argv) > 2 else Path(tempfile.mkdtemp(prefix="volstream-crosscheck-"))
+    work.mkdir(parents=True, exist_ok=True)
+    repo = Path(__file__).resolve().parents[2]
+    shared = Path(os.environ.get("VOLSTREAM_SHARED_DATA", repo.parent / "shared" / "data"))
+    sources = []
+    if shared.is_dir():
+        sources = sorted(shared.iterdir())
+    else:
+        print(f"note: no shared data at {shared}: only generated inputs are checked")
+    gen = work / "generated"
+    gen.mkdir(exist_ok=True)
+    sources += gen_nifti(gen) + gen_nrrd(gen) + gen_tiff(gen)
+    folders, multiframe = gen_dicom(gen)
+    sources += folders
+    for src in sources:
+        name = src.name
+        try:
+            if name.endswith((".nii", ".nii.gz")):
+                data, zooms, affine, slope, rgb = nifti_source(src)
+                compare(name, binary, src, data, zooms, affine, slope, work, rgb=rgb)
+            elif name.endswith((".nrrd", ".nhdr")):
+                data, spacing, rgb = nrrd_source(src)
+                compare(name, binary, src, data, spacing, None, None, work, rgb=rgb)
+            elif name.endswith((".tif", ".tiff")):
+                data, rgb = tiff_source(src)
+                compare(name, binary, src, data, None, None, None, work, rgb=rgb)
+            elif src.is_dir() and any(src.glob("*.tif")):
+                files = sorted(src.glob("*.tif"), key=lambda f: int(f.stem[3:]))
+                data = np.stack([tifffile.imread(str(f)) for f in files], axis=-1).transpose(1, 0, 2)
+                compare(name, binary, src, data, None, None, None, work)
+            elif src.is_dir() and any(src.glob("*.dcm")):
+                files = sorted(src.glob("*.dcm"))
+                vol, spacing, ras, slope = dicom_source(files)
+                compare(name, binary, src, vol, spacing, ras, slope, work)
+        except Exception as e:  # a crash of the reference side is a failure too
+            check(name, False, f"{type(e).__name__}: {e}")
+    vol, spacing = multiframe_source(multiframe)
+    compare(multiframe.name, binary, multiframe, vol, spacing, None, None, work)
+    # ImageJ spacing in mm
+    try:
+        i = info(binary, gen / "gen_imagej.tif")
+        check("gen_imagej.tif: spacing", np.allclose(i["spacing"], [0.0005, 0.0005, 0.002]), str(i["spacing"]))
+    except RuntimeError as e:
+        check("gen_imagej.tif: spacing", False, str(e))
+    print(f"crosscheck: {results['passed']} passed, {results['failed']} failed")
+    sys.exit(1 if results["failed"] else 0)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,82 @@
+import { describe, expect, it } from 'vitest';
+import { ManifestError, parseDatasetList, parseManifest, parseManifestText } from '../src/base/manifest';
+
+const store = {
+  format: 'volstream',
+  version: 1,
+  dims: { x: 64, y: 64, z: 93 },
+  voxel: 'i16',
+  spacing: [3.2, 3.2, 1.5],
+  levels: 1,
+  brick: 32,
+  value_range: [0, 3926],
+  histogram: { source: 'value', min: 0, max: 3926, counts: [1, 2, 3] },
+  packets: [
+    { level: 1, kind: 'coarse', brick: [0, 0, 0], offset: 0, length: 10 },
+    { level: 1, kind: 'detail', brick: [0, 0, 0], offset: 10, length: 20 },
+  ],
+  checksum: 'abcd1234',
+};
+
+describe('manifest and dataset list', () => {
+  it("reads the store's manifest (dims object, histogram object) and keeps the text", () => {
+    const text = JSON.stringify(store);
+    const m = parseManifestText(text, 'ct');
+    expect(m.dims).toEqual([64, 64, 93]);
+    expect(m.histogram).toEqual([1, 2, 3]);
+    expect(m.histogramRange).toEqual([0, 3926]);
+    expect(m.valueRange).toEqual([0, 3926]);
+    expect(m.spacing).toEqual([3.2, 3.2, 1.5]);
+    expect(m.packets[1]!.kind).toBe('detail');
+    expect(m.text).toBe(text);
+  });
+
+  it('reads the array forms too', () => {
+    const m = parseManifest({ ...store, dims: [4, 5, 6], histogram: [7, 8] }, 'x');
+    expect(m.dims).toEqual([4, 5, 6]);
+    expect(m.histogram).toEqual([7, 8]);
+    expect(m.histogramRange).toEqual([0, 3926]);
+  });
+
+  it('names the path of a bad field', () => {
+    expect(() => parseManifest({ ...store, voxel: 'f64' }, 'x')).toThrow(
+      /manifest.voxel: unknown voxel type/,
+    );
+    expect(() => parseManifest({ ...store, dims: { x: 0, y: 1, z: 1 } }, 'x')).toThrow(/manifest.dims\[0\]/);
+    const bad = { ...store, packets: [{ level: 9, kind: 'coarse', brick: [0, 0, 0], offset: 0, length: 1 }] };
+    expect(() => parseManifest(bad, 'x')).toThrow(ManifestError);
+    expect(() => parseManifestText('{', 'x')).toThrow(/not JSON/);
+  });
+
+  it('accepts list entries still being ingested', () => {
+    const list = parseDatasetList([
+      {
+        id: 'a',
+        name: 'A',
+        status: 'queued',
+        progress: 0,
+        dims: null,
+        voxel: null,
+        spacing: null,
+        original_bytes: null,
+        compressed_bytes: null,
+      },
+      { id: 'b', name: 'B', status: 'failed', progress: 0, error: 'not a volume', dims: null, voxel: null },
+      {
+        id: 'c',
+        name: 'C',
+        status: 'ready',
+        progress: 1,
+        dims: [1, 2, 3],
+        voxel: 'u8',
+        spacing: [1, 1, 2],
+        original_bytes: 6,
+        compressed_bytes: 3,
+      },
+    ]);
+    expect(list.map((d) => d.status)).toEqual(['queued', 'failed', 'ready']);
+    expect(list[0]!.dims).toBeNull();
+    expect(list[1]!.error).toBe('not a volume');
+    expect(list[2]!.dims).toEqual([1, 2, 3]);
+  });
+});
