@@ -99,6 +99,11 @@ fuzz:
 
 ## Measurements --------------------------------------------------------------
 
+# Peers side by side (bench/run.sh sets up its own Python and npm packages);
+# BENCH_QUICK=1 for a short run into bench/out/.
+bench:
+	bash bench/run.sh
+
 loadtest:
 	$(CARGO) build --release -p volstream-cli
 	@command -v wrk >/dev/null || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq wrk; }

@@ -244,6 +244,61 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
   };
 }
 
+export interface RealServer {
+  readonly url: string;
+  readonly datasets: string[];
+  close(): Promise<void>;
+}
+
+/**
+ * Starts `volstream serve` (VOLSTREAM_BIN) on an ephemeral port over
+ * REPO (default data/samples), waits until every dataset is ingested.
+ */
+export async function startVolstream(bin: string, repo: string, extra: string[] = []): Promise<RealServer> {
+  const { spawn } = await import('node:child_process');
+  const cache = mkdtempSync(join(tmpdir(), 'volstream-e2e-cache-'));
+  const child = spawn(
+    bin,
+    ['serve', repo, '--addr', '127.0.0.1:0', '--cache', cache, '--web', DIST, ...extra],
+    {
+      stdio: ['ignore', 'pipe', 'pipe'],
+    },
+  );
+  let log = '';
+  child.stderr.on('data', (b: Buffer) => (log = (log + b.toString()).slice(-4000)));
+  const url = await new Promise<string>((resolveUrl, reject) => {
+    let out = '';
+    const t = setTimeout(() => reject(new Error(`volstream serve printed no address:\n${log}`)), 60_000);
+    child.stdout.on('data', (b: Buffer) => {
+      out += b.toString();
+      const m = /at (http:\/\/[^\s/]+)/.exec(out);
+      if (m) {
+        clearTimeout(t);
+        resolveUrl(m[1]!);
+      }
+    });
+    child.on('exit', (code) => reject(new Error(`volstream serve exited (${code}):\n${log}`)));
+  });
+  const deadline = Date.now() + 180_000;
+  let ready: string[];
+  for (;;) {
+    const list = (await (await fetch(`${url}/api/datasets`)).json()) as Array<{ id: string; status: string }>;
+    ready = list.filter((d) => d.status === 'ready').map((d) => d.id);
+    if (list.every((d) => d.status === 'ready' || d.status === 'failed')) break;
+    if (Date.now() > deadline) throw new Error('datasets not ingested in time');
+    await sleep(500);
+  }
+  return {
+    url,
+    datasets: ready,
+    close: async () => {
+      child.kill('SIGTERM');
+      await new Promise<void>((r) => (child.exitCode !== null ? r() : child.once('exit', () => r())));
+      rmSync(cache, { recursive: true, force: true });
+    },
+  };
+}
+
 export const CHROMIUM_ARGS = [
   '--headless',
   '--no-sandbox',

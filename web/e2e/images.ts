@@ -48,6 +48,27 @@ export function meanAbsDiff(a: PNG, b: PNG): number {
   return s / ((a.data.length / 4) * 3);
 }
 
+/**
+ * Mean absolute difference over the pixels where either image is not its
+ * background (the top-left pixel's colour): how different the content is.
+ */
+export function foregroundDiff(a: PNG, b: PNG): number {
+  if (a.width !== b.width || a.height !== b.height) return 255;
+  const fg = (d: Buffer, i: number): boolean =>
+    Math.abs(d[i]! - d[0]!) + Math.abs(d[i + 1]! - d[1]!) + Math.abs(d[i + 2]! - d[2]!) > 24;
+  let s = 0;
+  let n = 0;
+  for (let i = 0; i < a.data.length; i += 4) {
+    if (!fg(a.data, i) && !fg(b.data, i)) continue;
+    s +=
+      Math.abs(a.data[i]! - b.data[i]!) +
+      Math.abs(a.data[i + 1]! - b.data[i + 1]!) +
+      Math.abs(a.data[i + 2]! - b.data[i + 2]!);
+    n += 3;
+  }
+  return n > 0 ? s / n : 0;
+}
+
 /** Fraction of pixels that differ beyond pixelmatch's perceptual threshold. */
 export function diffFraction(a: PNG, b: PNG, threshold = 0.12): number {
   if (a.width !== b.width || a.height !== b.height) return 1;

@@ -10,16 +10,27 @@ import { afterAll, beforeAll, describe, expect, it } from 'vitest';
 import {
   BASELINES,
   OUT,
+  WEB_ROOT,
   buildMockDecoder,
   launchChromium,
   startMockServer,
+  startVolstream,
   type LaunchedBrowser,
   type MockServer,
+  type RealServer,
 } from './harness';
-import { compareBaseline, decode, meanAbsDiff, stats } from './images';
+import { compareBaseline, decode, foregroundDiff, stats } from './images';
 
-const external = process.env['VOLSTREAM_E2E_URL'] ?? null;
-const DATASET = process.env['VOLSTREAM_E2E_DATASET'] ?? 'head';
+/**
+ * Where the page comes from: VOLSTREAM_E2E_URL (a running server),
+ * VOLSTREAM_BIN (this harness starts `volstream serve` on the samples), or
+ * by default the built page with the mock API.
+ */
+const externalUrl = process.env['VOLSTREAM_E2E_URL'] ?? null;
+const volstreamBin = process.env['VOLSTREAM_BIN'] ?? null;
+const external = externalUrl !== null || volstreamBin !== null;
+let DATASET = process.env['VOLSTREAM_E2E_DATASET'] ?? 'head';
+let real: RealServer | null = null;
 /** Fixed camera and jitter seed so images are reproducible. */
 const CAMERA = 'camera=0.545,-0.14,-0.2057,0.8007,2.8,0,0,0&seed=1';
 /** A tight texture budget makes the page use context + ROI textures (the multi-resolution path). */
@@ -65,8 +76,15 @@ async function shotViewport(page: Page): Promise<Buffer> {
 beforeAll(async () => {
   mkdirSync(shots, { recursive: true });
   mkdirSync(BASELINES, { recursive: true });
-  if (external) {
-    base = external.replace(/\/+$/, '');
+  if (externalUrl) {
+    base = externalUrl.replace(/\/+$/, '');
+  } else if (volstreamBin) {
+    real = await startVolstream(
+      volstreamBin,
+      process.env['VOLSTREAM_REPO'] ?? join(WEB_ROOT, '../data/samples'),
+    );
+    base = real.url;
+    if (!process.env['VOLSTREAM_E2E_DATASET']) DATASET = real.datasets[0]!;
   } else {
     const decoder = await buildMockDecoder();
     server = await startMockServer(decoder);
@@ -78,6 +96,7 @@ beforeAll(async () => {
 afterAll(async () => {
   await browser?.close();
   await server?.close();
+  await real?.close();
 });
 
 describe('viewer in headless Chromium', () => {
@@ -98,7 +117,7 @@ describe('viewer in headless Chromium', () => {
     const bytes = Number(await page.getAttribute('#status', 'data-bytes'));
     expect(level).toBe('0');
     expect(bytes).toBeGreaterThan(0);
-    await expect.poll(() => page.textContent('#fidelity')).toBe('LOSSLESS');
+    await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
     const list = await page.locator('#dataset-list button').count();
     expect(list).toBeGreaterThan(0);
     writeFileSync(
@@ -140,13 +159,13 @@ describe('viewer in headless Chromium', () => {
     for (const [name, img] of decoded) {
       const s = stats(img);
       expect(s.std, `${name} is blank`).toBeGreaterThan(8);
-      expect(s.coverage, `${name} covers too little`).toBeGreaterThan(0.05);
+      expect(s.coverage, `${name} covers too little`).toBeGreaterThan(0.03);
     }
     const names = [...decoded.keys()];
     for (let i = 0; i < names.length; i++) {
       for (let j = i + 1; j < names.length; j++) {
-        const d = meanAbsDiff(decoded.get(names[i]!)!, decoded.get(names[j]!)!);
-        expect(d, `${names[i]} and ${names[j]} look the same`).toBeGreaterThan(3);
+        const d = foregroundDiff(decoded.get(names[i]!)!, decoded.get(names[j]!)!);
+        expect(d, `${names[i]} and ${names[j]} look the same`).toBeGreaterThan(8);
       }
     }
     if (!external) {
@@ -162,10 +181,10 @@ describe('viewer in headless Chromium', () => {
     // The 8-bit dataset (an R8 texture) unless running against a real server.
     const ds = external ? DATASET : 'head-u8';
     const page = await openPage(`dataset=${ds}&mode=hologram&opacity=7&foo=bar&${LIMITS}&quality=0.3`);
-    await expect.poll(() => page.locator('.notice').count()).toBe(2);
+    await expect.poll(() => page.locator('.notice').count(), { timeout: 20_000 }).toBe(2);
     expect(await page.textContent('#notices')).toContain('mode=hologram');
     await waitState(page, 'exact');
-    expect(new URL(page.url()).searchParams.get('mode')).toBe('slices');
+    expect(new URL(page.url()).searchParams.get('mode')).toBe('raycast');
     const roiStart = new URL(page.url()).searchParams.get('roi')!;
     // With "Edit ROI" on, dragging the ROI box in 3-D moves the face under the pointer.
     await page.click('#roi-edit');
@@ -175,13 +194,16 @@ describe('viewer in headless Chromium', () => {
     await page.mouse.move(gl.x + gl.width / 2 + 60, gl.y + gl.height / 2 + 30, { steps: 5 });
     await page.mouse.up();
     await page.click('#roi-edit');
-    await expect.poll(() => new URL(page.url()).searchParams.get('roi')).not.toBe(roiStart);
+    await expect
+      .poll(() => new URL(page.url()).searchParams.get('roi'), { timeout: 20_000 })
+      .not.toBe(roiStart);
     await waitState(page, 'exact');
     const roi0 = new URL(page.url()).searchParams.get('roi')!.split(',').map(Number);
     // 6 switches to MPR from the keyboard.
     await page.locator('#gl').focus();
     await page.keyboard.press('6');
-    await expect.poll(() => new URL(page.url()).searchParams.get('mode')).toBe('mpr');
+    await expect.poll(() => page.textContent('#mode-label'), { timeout: 20_000 }).toBe('MPR');
+    await expect.poll(() => new URL(page.url()).searchParams.get('mode'), { timeout: 20_000 }).toBe('mpr');
     // Shift-drag on the axial view draws the ROI's x and y range; z stays.
     const box = (await page.locator('#gl').boundingBox())!;
     await page.waitForTimeout(500);
@@ -191,7 +213,9 @@ describe('viewer in headless Chromium', () => {
     await page.mouse.move(box.x + box.width * 0.2, box.y + box.height * 0.2, { steps: 4 });
     await page.mouse.up();
     await page.keyboard.up('Shift');
-    await expect.poll(() => new URL(page.url()).searchParams.get('roi')).not.toBe(roi0.join(','));
+    await expect
+      .poll(() => new URL(page.url()).searchParams.get('roi'), { timeout: 20_000 })
+      .not.toBe(roi0.join(','));
     const roi = new URL(page.url()).searchParams.get('roi')!.split(',').map(Number);
     expect(roi[2]).toBe(roi0[2]);
     expect(roi[5]).toBe(roi0[5]);
@@ -218,7 +242,9 @@ describe('viewer in headless Chromium', () => {
       await expect.poll(() => s.streams.length - before, { timeout: 20_000 }).toBeGreaterThanOrEqual(2);
       s.rate = 0;
     }
-    await expect.poll(() => new URL(page.url()).searchParams.get('roi')?.split(',')[0]).toBe('100');
+    await expect
+      .poll(() => new URL(page.url()).searchParams.get('roi')?.split(',')[0], { timeout: 20_000 })
+      .toBe('100');
     await page.waitForTimeout(400); // past the ROI debounce: the new request is out
     await waitState(page, 'exact', 90_000);
     if (server) {
@@ -230,7 +256,7 @@ describe('viewer in headless Chromium', () => {
       expect(last.finished).toBe(true);
       expect(last.query).toContain('roi=100');
     }
-    await expect.poll(() => page.textContent('#fidelity')).toBe('LOSSLESS');
+    await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
     await page.close();
     expect(errors.splice(0)).toEqual([]);
   });

@@ -79,8 +79,6 @@ describe('URL state', () => {
   });
 
   it('writes the short form for defaults', () => {
-    expect(formatUrlState({ ...DEFAULT_STATE, dataset: 'a' })).toBe(
-      'dataset=a&mode=slices&transparency=scalar',
-    );
+    expect(formatUrlState({ ...DEFAULT_STATE, dataset: 'a' })).toBe('dataset=a&mode=raycast');
   });
 });

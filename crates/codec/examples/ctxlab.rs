@@ -213,6 +213,7 @@ fn main() {
                 let es: [usize; 3] =
                     std::array::from_fn(|a| if s >> a & 1 == 1 { nk[a] / 2 } else { h[a] });
                 let c = detail_cost(&bands, s, es, mode);
+                if std::env::var("SUB").is_ok() { println!("    level {} subband {} bytes {:.0}", k + 1, s, c); }
                 lvl += c;
             }
             println!("  level {} bytes {:.0}", k + 1, lvl);
@@ -246,6 +247,7 @@ fn detail_cost(bands: &[Band], s: usize, es: [usize; 3], mode: u32) -> f64 {
     let par = &bands[s - (1 << a)];
     let me = &bands[s];
     let mut c = Coder::new(256, TOK);
+    let mut sgc = Coder::new(243, 2);
     let mut e = [0isize; 3];
     e[a] = 1;
     for z in 0..es[2] as isize {
@@ -257,6 +259,8 @@ fn detail_cost(bands: &[Band], s: usize, es: [usize; 3], mode: u32) -> f64 {
                 let pm = par.at(x - e[0], y - e[1], z - e[2]).unwrap_or(p0);
                 let pred = match mode {
                     0 => 0,
+                    5 | 6 | 7 | 8 => -tendency(pm, p0, pp),
+                    9 => if s == 1 || s == 2 || s == 4 { -tendency(pm, p0, pp) } else { 0 },
                     _ => (pp - pm) >> 2,
                 };
                 let l = me.at(x - 1, y, z).unwrap_or(0).unsigned_abs();
@@ -278,13 +282,40 @@ fn detail_cost(bands: &[Band], s: usize, es: [usize; 3], mode: u32) -> f64 {
                     1 => q((2 * (l + u + bz) + grad) / 2, 16),
                     2 => q((2 * (l + u + bz) + grad) / 2, 16) * 4 + match range { 0 => 0, 1..=2 => 1, 3..=8 => 2, _ => 3 },
                     3 => q((2 * (l + u + bz) + grad + range + 2 * cross / ncross) / 2, 16) * 4 + match range { 0 => 0, 1..=2 => 1, 3..=8 => 2, _ => 3 },
+                    7 | 9 => q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 4 + if l0 == 0 { (hi != 0) as usize } else { 2 + (range > 8) as usize },
+                    8 => q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 8 + if l0 == 0 { (hi != 0) as usize } else { 2 + (range > 2) as usize + (range > 8) as usize + (range > 32) as usize + 2 * (l0 > 100) as usize},
+                    6 => q((2 * (l + u + bz) + (pred.unsigned_abs()) + 2 * cross / ncross) / 2, 16) * 4 + match hi { 0 => 0, _ => (1 + (range>0) as usize + (range > 8) as usize) },
                     _ => q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 4 + match hi { 0 => 0, _ => (1 + (range>0) as usize + (range > 8) as usize) },
                 };
                 if let Some(cl) = CLS.lock().unwrap().as_ref() { if cl.n == me.n { c.cls = cl.at(x, y, z).unwrap() as usize; } else { c.cls = 0; } }
-                c.value(ctx, v - pred);
+                let r = v - pred;
+                if std::env::var("SIGN").is_ok() && r != 0 {
+                    let sg3 = |w: i32| (w.signum() + 1) as usize;
+                    let mut sc = 0usize;
+                    for s2 in [1usize, 2, 4, 3] { if s2 < s { sc = sc * 3 + sg3(bands[s2].at(x, y, z).unwrap()); } }
+                    sc = sc * 3 + sg3(pred);
+                    sgc.code(sc, (r > 0) as usize);
+                    c.raw -= 1.0;
+                    c.by_cls[c.cls] -= 1.0;
+                }
+                c.value(ctx, r);
             }
         }
     }
     if CLS.lock().unwrap().as_ref().map(|cl| cl.n == me.n).unwrap_or(false) { let mut b = BYCLS.lock().unwrap(); for i in 0..3 { b[i] += c.by_cls[i] / 8.0; } }
-    c.total()
+    c.total() + sgc.total()
+}
+
+fn tendency(b: i32, a: i32, n: i32) -> i32 {
+    let mut diff = 0;
+    if b >= a && a >= n {
+        diff = (4 * b - 3 * n - a + 6) / 12;
+        if diff - (diff & 1) > 2 * (b - a) { diff = 2 * (b - a) + 1; }
+        if diff + (diff & 1) > 2 * (a - n) { diff = 2 * (a - n); }
+    } else if b <= a && a <= n {
+        diff = (4 * b - 3 * n - a - 6) / 12;
+        if diff + (diff & 1) < 2 * (b - a) { diff = 2 * (b - a) - 1; }
+        if diff - (diff & 1) < 2 * (a - n) { diff = 2 * (a - n); }
+    }
+    diff
 }

@@ -530,7 +530,9 @@ pub fn resolve_data_file(header_path: &Path, name: &str) -> Result<PathBuf> {
     };
     let path = dir.join(rel);
     let real_dir = dir.canonicalize()?;
-    let real = path.canonicalize()?;
+    let real = path
+        .canonicalize()
+        .map_err(|e| invalid(format!("NRRD data file {name:?} cannot be opened: {e}")))?;
     if !real.starts_with(&real_dir) {
         return Err(invalid(format!(
             "NRRD data file {name:?} leaves the header's folder (through a link)"

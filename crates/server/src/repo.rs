@@ -171,4 +171,92 @@ mod tests {
         let ids: Vec<_> = e.iter().map(|e| e.id.as_str()).collect();
         assert_eq!(ids, ["a~b", "a~b-2"]);
     }
+
+    /// A minimal DICOM image: explicit VR little endian, 2x2 u8.
+    fn dicom(series: &str, z: &str, patient: &str) -> Vec<u8> {
+        fn el(out: &mut Vec<u8>, g: u16, e: u16, vr: &[u8; 2], v: &[u8]) {
+            let mut v = v.to_vec();
+            if v.len() % 2 == 1 {
+                v.push(if vr == b"UI" || vr == b"OB" { 0 } else { b' ' });
+            }
+            out.extend_from_slice(&g.to_le_bytes());
+            out.extend_from_slice(&e.to_le_bytes());
+            out.extend_from_slice(vr);
+            if matches!(vr, b"OB" | b"OW" | b"UN" | b"SQ" | b"UT") {
+                out.extend_from_slice(&[0, 0]);
+                out.extend_from_slice(&(v.len() as u32).to_le_bytes());
+            } else {
+                out.extend_from_slice(&(v.len() as u16).to_le_bytes());
+            }
+            out.extend_from_slice(&v);
+        }
+        let mut meta = Vec::new();
+        el(&mut meta, 2, 1, b"OB", &[0, 1]);
+        el(&mut meta, 2, 2, b"UI", b"1.2.840.10008.5.1.4.1.1.4");
+        el(&mut meta, 2, 3, b"UI", format!("1.2.3.{z}").as_bytes());
+        el(&mut meta, 2, 0x10, b"UI", b"1.2.840.10008.1.2.1");
+        let mut f = vec![0u8; 128];
+        f.extend_from_slice(b"DICM");
+        el(&mut f, 2, 0, b"UL", &(meta.len() as u32).to_le_bytes());
+        f.extend_from_slice(&meta);
+        el(&mut f, 8, 0x60, b"CS", b"MR");
+        el(&mut f, 0x10, 0x10, b"PN", patient.as_bytes());
+        el(&mut f, 0x20, 0x0E, b"UI", series.as_bytes());
+        el(&mut f, 0x20, 0x32, b"DS", format!("0\\0\\{z}").as_bytes());
+        el(&mut f, 0x20, 0x37, b"DS", b"1\\0\\0\\0\\1\\0");
+        el(&mut f, 0x28, 0x02, b"US", &1u16.to_le_bytes());
+        el(&mut f, 0x28, 0x04, b"CS", b"MONOCHROME2");
+        el(&mut f, 0x28, 0x10, b"US", &2u16.to_le_bytes());
+        el(&mut f, 0x28, 0x11, b"US", &2u16.to_le_bytes());
+        el(&mut f, 0x28, 0x30, b"DS", b"1\\1");
+        el(&mut f, 0x28, 0x100, b"US", &8u16.to_le_bytes());
+        el(&mut f, 0x28, 0x101, b"US", &8u16.to_le_bytes());
+        el(&mut f, 0x28, 0x102, b"US", &7u16.to_le_bytes());
+        el(&mut f, 0x28, 0x103, b"US", &0u16.to_le_bytes());
+        el(&mut f, 0x7FE0, 0x10, b"OB", &[1, 2, 3, 4]);
+        f
+    }
+
+    #[test]
+    fn dicom_folders_tiff_and_nrrd_are_datasets() {
+        let dir = tempfile::tempdir().unwrap();
+        let one = dir.path().join("mr/one series");
+        let two = dir.path().join("two");
+        std::fs::create_dir_all(&one).unwrap();
+        std::fs::create_dir_all(&two).unwrap();
+        for z in ["1", "2", "3"] {
+            std::fs::write(one.join(format!("im{z}.dcm")), dicom("1.2.3.4", z, "Doe^Jane")).unwrap();
+            std::fs::write(two.join(format!("a{z}")), dicom("1.2.3.5", z, "Doe^Jane")).unwrap();
+            std::fs::write(two.join(format!("b{z}")), dicom("1.2.3.6", z, "Doe^Jane")).unwrap();
+        }
+        std::fs::write(dir.path().join("stack.tif"), b"").unwrap();
+        std::fs::write(dir.path().join("seg.nrrd"), b"").unwrap();
+        std::fs::write(dir.path().join("seg2.nhdr"), b"").unwrap();
+        let e = scan(dir.path(), &dir.path().join(".cache")).unwrap();
+        let ids: Vec<_> = e.iter().map(|e| e.id.as_str()).collect();
+        let a = volstream_format::dicom::series_id("1.2.3.5");
+        let b = volstream_format::dicom::series_id("1.2.3.6");
+        let mut want = vec![
+            "mr~one_series".to_string(),
+            "seg".into(),
+            "seg2".into(),
+            "stack".into(),
+            format!("two~{a}"),
+            format!("two~{b}"),
+        ];
+        want.sort();
+        let mut got: Vec<String> = ids.iter().map(|s| s.to_string()).collect();
+        got.sort();
+        assert_eq!(got, want);
+        for entry in &e {
+            assert!(!entry.id.contains("1.2.3") && !entry.name.contains("1.2.3"));
+            assert!(!entry.id.contains("Doe"));
+            assert!(entry.id.chars().all(|c| c.is_ascii_alphanumeric() || "._-~".contains(c)));
+        }
+        let picked = e.iter().find(|x| x.id == format!("two~{a}")).unwrap();
+        let info = volstream_format::probe_path(&picked.path, None).unwrap();
+        assert_eq!(info.dims.to_array(), [2, 2, 3]);
+        let info = volstream_format::probe_path(&one, None).unwrap();
+        assert_eq!(info.dicom.unwrap().series_count, 1);
+    }
 }

@@ -60,7 +60,7 @@ export interface ViewState {
 
 export const DEFAULT_STATE: ViewState = {
   dataset: null,
-  mode: 'slices',
+  mode: 'raycast',
   transparency: 'scalar',
   opacity: 0.03,
   threshold: null,

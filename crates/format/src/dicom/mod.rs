@@ -241,7 +241,7 @@ pub fn split_selector(path: &Path) -> (PathBuf, Option<String>) {
 /// The facts of one file, and of nothing else.
 #[derive(Clone, Debug)]
 struct FileHeader {
-    path: PathBuf,
+    source: Source,
     name: String,
     series: String,
     modality: Option<String>,
@@ -321,6 +321,26 @@ fn header_bytes(path: &Path) -> Result<(Vec<u8>, walk::Found)> {
     Ok((bytes, found))
 }
 
+/// Where a file's bytes are.
+#[derive(Clone, Debug)]
+enum Source {
+    File(PathBuf),
+    Memory(std::sync::Arc<[u8]>),
+}
+
+impl Source {
+    fn bytes(&self) -> Result<Vec<u8>> {
+        match self {
+            Source::File(p) => {
+                let mut bytes = Vec::new();
+                std::fs::File::open(p)?.read_to_end(&mut bytes)?;
+                Ok(bytes)
+            }
+            Source::Memory(b) => Ok(b.to_vec()),
+        }
+    }
+}
+
 /// Reads the facts of one file; `Ok(None)` for files that are not DICOM
 /// images (no `DICM`, no pixel data: DICOMDIR, reports).
 fn read_header(path: &Path, file: usize) -> Result<Option<FileHeader>> {
@@ -329,6 +349,28 @@ fn read_header(path: &Path, file: usize) -> Result<Option<FileHeader>> {
     }
     let name = name_of(path);
     let (bytes, found) = header_bytes(path).map_err(|e| prefix_error(&name, e))?;
+    let file_len = std::fs::metadata(path)?.len();
+    header_from(&bytes, found, name, file_len, file, Source::File(path.to_path_buf()))
+}
+
+/// The facts of a file held in memory.
+fn memory_header(name: &str, bytes: &[u8], file: usize) -> Result<Option<FileHeader>> {
+    if bytes.len() < 132 || &bytes[128..132] != b"DICM" {
+        return Ok(None);
+    }
+    let found = walk::check(bytes, true).map_err(|e| prefix_error(name, e))?;
+    let source = Source::Memory(bytes.into());
+    header_from(bytes, found, name.to_owned(), bytes.len() as u64, file, source)
+}
+
+fn header_from(
+    bytes: &[u8],
+    found: walk::Found,
+    name: String,
+    file_len: u64,
+    file: usize,
+    source: Source,
+) -> Result<Option<FileHeader>> {
     if found.float_pixels {
         return Err(FormatError::Unsupported(format!(
             "{name}: DICOM float pixel data is not read"
@@ -405,7 +447,13 @@ fn read_header(path: &Path, file: usize) -> Result<Option<FileHeader>> {
     // The pixel data must hold what the header describes.
     let frame_bytes =
         u64::from(rows) * u64::from(columns) * u64::from(samples) * u64::from(bits_allocated / 8);
-    let file_len = std::fs::metadata(path)?.len();
+    if let Some(end) = found.pixel_end {
+        if end > file_len {
+            return Err(invalid(format!(
+                "{name}: DICOM pixel data ends at byte {end}, the file has {file_len}"
+            )));
+        }
+    }
     match pixel_len {
         Some(len) => {
             if u64::from(frames) * frame_bytes > u64::from(len) {
@@ -460,7 +508,13 @@ fn read_header(path: &Path, file: usize) -> Result<Option<FileHeader>> {
             )));
         }
     }
-    let mut images = Vec::with_capacity(frames.min(1 << 16) as usize);
+    if frames > 1 << 20 {
+        return Err(FormatError::Unsupported(format!(
+            "{name}: DICOM NumberOfFrames {frames} is beyond the reader's limit of {}",
+            1 << 20
+        )));
+    }
+    let mut images = Vec::with_capacity(frames.min(4096) as usize);
     for f in 0..frames {
         let fi = per_frame.and_then(|p| p.get(f as usize));
         let pos = group_value(&obj, fi, shared, tags::PLANE_POSITION_SEQUENCE, |o| {
@@ -551,7 +605,7 @@ fn read_header(path: &Path, file: usize) -> Result<Option<FileHeader>> {
         });
     }
     Ok(Some(FileHeader {
-        path: path.to_path_buf(),
+        source,
         name,
         series,
         modality,
@@ -1033,6 +1087,36 @@ pub fn read_files(files: &[PathBuf]) -> Result<(Volume, DicomHeader)> {
     Ok((vol, header))
 }
 
+/// Reads a series from files held in memory (name, bytes): the entry point
+/// of the fuzz target and of tests that build series without a folder.
+///
+/// # Errors
+/// As [`read_files`].
+pub fn read_memory(files: &[(String, Vec<u8>)]) -> Result<(Volume, DicomHeader)> {
+    let mut headers = Vec::new();
+    for (name, bytes) in files {
+        if let Some(h) = memory_header(name, bytes, headers.len())? {
+            headers.push(h);
+        }
+    }
+    if headers.is_empty() {
+        return Err(invalid(
+            "no DICOM images found (no file with DICM magic and pixel data)",
+        ));
+    }
+    let groups = group_series(headers);
+    if groups.len() > 1 {
+        return Err(invalid(format!(
+            "the files belong to {} DICOM series, expected one",
+            groups.len()
+        )));
+    }
+    let (files, info, count) = pick(groups, None)?;
+    let header = header_of(info, count)?;
+    let vol = decode(&files, &header)?;
+    Ok((vol, header))
+}
+
 fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
     let stack = &header.stack;
     let images: Vec<&Image> = files.iter().flat_map(|f| f.images.iter()).collect();
@@ -1053,8 +1137,7 @@ fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
     for f in files {
         let first = next;
         next += f.images.len();
-        let mut bytes = Vec::new();
-        std::fs::File::open(&f.path)?.read_to_end(&mut bytes)?;
+        let bytes = f.source.bytes()?;
         let found = walk::check(&bytes, false).map_err(|e| prefix_error(&f.name, e))?;
         let format = f.images[0].format;
         let frame_bytes = plane * usize::from(format.samples) * format.sample_bytes();

@@ -49,6 +49,9 @@ pub(crate) struct Found {
     pub fragments: u64,
     /// Float or double float pixel data is present.
     pub float_pixels: bool,
+    /// Where the native pixel data value ends, as a byte offset in the
+    /// file (not known for deflated data sets).
+    pub pixel_end: Option<u64>,
 }
 
 struct Cursor<'a> {
@@ -157,6 +160,9 @@ impl Walker<'_> {
             let is_pixels = top && (group, element) == PIXEL_DATA;
             if is_pixels {
                 self.found.pixel_data = Some((len != UNDEFINED).then_some(len));
+                if len != UNDEFINED {
+                    self.found.pixel_end = Some(self.c.pos as u64 + u64::from(len));
+                }
                 if self.stop_at_pixels {
                     return Ok(true);
                 }
@@ -346,7 +352,12 @@ pub(crate) fn check(bytes: &[u8], header_only: bool) -> Result<Found> {
         },
     };
     w.dataset(body.len(), 0, true)?;
-    Ok(w.found)
+    let mut found = w.found;
+    found.pixel_end = match syntax {
+        Syntax::DeflatedExplicitLittle => None,
+        _ => found.pixel_end.map(|e| e + start as u64),
+    };
+    Ok(found)
 }
 
 #[cfg(test)]
