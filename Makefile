@@ -83,9 +83,10 @@ wasm-test: wasm
 web-test:
 	cd web && npm test
 
+# Headless Debian Chromium (SwiftShader WebGL2) against a real `volstream serve`.
 e2e: wasm
 	$(CARGO) build --release -p volstream-cli
-	cd web && npm run build && npm run e2e
+	cd web && VOLSTREAM_BIN=../target/release/volstream npm run e2e
 
 ## Fuzzing (cargo-fuzz on nightly) -----------------------------------------
 
