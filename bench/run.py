@@ -782,8 +782,9 @@ def quickack(sock):
 class LinkProxy:
     """TCP proxy on 127.0.0.1: every byte is delayed by half the round trip
     in each direction, and the server-to-client direction is paced to the
-    link rate (a token bucket of 16 KiB, so the server's own 16 KiB paced
-    pieces pass unchanged while a burst such as the manifest is paced)."""
+    link rate (a virtual link clock with at most 16 KiB of idle credit, so
+    the server's own paced 16 KiB pieces pass unchanged while a burst such
+    as the manifest is paced). ACKs are sent at once (TCP_QUICKACK)."""
 
     def __init__(self, upstream_port, rate_bytes, one_way_s):
         self.up = upstream_port
@@ -817,7 +818,11 @@ class LinkProxy:
                     return
 
         async def drain():
-            tokens, last = float(BUCKET), time.monotonic()
+            # The link's virtual clock: a chunk leaves when the link has
+            # sent everything before it; idle time is credited up to one
+            # bucket (16 KiB), and none at the start. Sleeping late does not
+            # move the clock, so scheduling delays do not add up.
+            clock = time.monotonic()
             while True:
                 due, data = await q.get()
                 if not data:
@@ -826,14 +831,10 @@ class LinkProxy:
                 if wait > 0:
                     await asyncio.sleep(wait)
                 if paced:
-                    now = time.monotonic()
-                    tokens = min(BUCKET, tokens + (now - last) * self.rate)
-                    last = now
-                    if tokens < len(data):
-                        await asyncio.sleep((len(data) - tokens) / self.rate)
-                        tokens, last = 0.0, time.monotonic()
-                    else:
-                        tokens -= len(data)
+                    clock = max(clock, time.monotonic() - BUCKET / self.rate) + len(data) / self.rate
+                    wait = clock - time.monotonic()
+                    if wait > 0:
+                        await asyncio.sleep(wait)
                 writer.write(data)
                 await writer.drain()
             try:
@@ -858,8 +859,11 @@ class LinkProxy:
         csock, usock = cwriter.get_extra_info("socket"), uwriter.get_extra_info("socket")
         for so in (csock, usock):
             quickack(so)
-        await asyncio.gather(self._pipe(creader, csock, uwriter, False),
-                             self._pipe(ureader, usock, cwriter, True), return_exceptions=True)
+        try:
+            await asyncio.gather(self._pipe(creader, csock, uwriter, False),
+                                 self._pipe(ureader, usock, cwriter, True), return_exceptions=True)
+        except asyncio.CancelledError:
+            pass
         for w in (uwriter, cwriter):
             w.close()
 

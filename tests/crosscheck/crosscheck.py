@@ -38,6 +38,10 @@ from pydicom.uid import (
     generate_uid,
 )
 
+from pydicom.pixels import get_encoder
+from pydicom.uid import JPEG2000Lossless, JPEGLSLossless
+
+COMPRESSED = [RLELossless, JPEG2000Lossless, JPEGLSLossless]
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0])
 results = {"passed": 0, "failed": 0}
 
@@ -347,9 +351,9 @@ def dicom_file(path, arr, pos, iop, ps, uid, series, instance, ts=ExplicitVRLitt
         ds.RescaleSlope, ds.RescaleIntercept = rescale
     dtype = "<i2" if signed else "<u2"
     ds.PixelData = arr.astype(dtype).tobytes()
-    if ts == RLELossless:
+    if ts in COMPRESSED:
         ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
-        ds.compress(RLELossless)
+        ds.compress(ts)
     elif ts == ExplicitVRBigEndian:
         ds.PixelData = arr.astype(">i2" if signed else ">u2").tobytes()
         ds["PixelData"].VR = "OW"
@@ -366,15 +370,20 @@ def gen_dicom(d):
         ("gen_dicom_rle", RLELossless, False, None),
         ("gen_dicom_bigendian", ExplicitVRBigEndian, False, None),
         ("gen_dicom_ct", ExplicitVRLittleEndian, True, (1.0, -1024.0)),
+        ("gen_dicom_j2k", JPEG2000Lossless, False, None),
+        ("gen_dicom_jpegls", JPEGLSLossless, False, None),
     ]:
+        if ts in COMPRESSED and not get_encoder(ts).is_available:
+            print(f"note: no {ts.name} encoder (pylibjpeg-openjpeg, pyjpegls): {name} skipped")
+            continue
         folder = d / name
         folder.mkdir(exist_ok=True)
         series = generate_uid()
         for k in range(5):
             if signed:
-                arr = rng.integers(-2000, 3000, size=(6, 7))
+                arr = rng.integers(-2000, 3000, size=(40, 50))
             else:
-                arr = rng.integers(0, 4095, size=(6, 7))
+                arr = rng.integers(0, 4095, size=(40, 50))
             # files written in an order that is not the slice order
             z = [3, 0, 4, 1, 2][k]
             dicom_file(folder / f"img{k:03d}.dcm", arr, [12.5 - 1.5 * z, -4.0, 7.0], iop, [0.8, 0.6],
@@ -424,6 +433,11 @@ def main():
                 files = sorted(src.glob("*.tif"), key=lambda f: int(f.stem[3:]))
                 data = np.stack([tifffile.imread(str(f)) for f in files], axis=-1).transpose(1, 0, 2)
                 compare(name, binary, src, data, None, None, None, work)
+            elif src.is_dir() and src.name == "gen_dicom_jpegls" and os.environ.get("VOLSTREAM_NO_JPEG_LS"):
+                # A build without the jpeg-ls feature (CharLS): a clean refusal.
+                p = subprocess.run([binary, "info", src], capture_output=True, text=True)
+                check(f"{name}: refused cleanly", p.returncode == 2 and "JPEG-LS" in p.stderr
+                      and len(p.stderr.strip().splitlines()) == 1, p.stderr)
             elif src.is_dir() and any(src.glob("*.dcm")):
                 files = sorted(src.glob("*.dcm"))
                 vol, spacing, ras, slope = dicom_source(files)

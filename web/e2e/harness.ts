@@ -1,9 +1,9 @@
 /**
- * E2E harness: a static server for the built page plus a MOCK volstream API
+ * E2E harness: `volstream serve` started on the bundled samples (the real
+ * suite), or a static server for the built page plus a MOCK volstream API
  * (manifest + framed stream from e2e/mock, decoder module built from
- * e2e/mock/mock_decoder_module.ts), and headless Debian Chromium through
- * playwright-core. Set VOLSTREAM_E2E_URL to run the same tests against a
- * real `volstream serve` instead (then nothing is mocked).
+ * e2e/mock/mock_decoder_module.ts; the mock suite), and headless Debian
+ * Chromium through playwright-core.
  */
 import { createReadStream, existsSync, mkdirSync, statSync } from 'node:fs';
 import { createServer, type Server, type ServerResponse } from 'node:http';
@@ -246,26 +246,56 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
 
 export interface RealServer {
   readonly url: string;
+  /** Ids of the datasets that finished ingest. */
   readonly datasets: string[];
+  /** The server's log (stderr) so far. */
+  log(): string;
   close(): Promise<void>;
 }
 
+export interface VolstreamOptions {
+  /** More `volstream serve` flags (`--max-rate`, `--max-streams`). */
+  readonly extra?: readonly string[];
+  /** Store cache to use (kept); by default a temporary one, removed on close. */
+  readonly cache?: string;
+  /** RUST_LOG for the server. */
+  readonly rustLog?: string;
+}
+
+/** `../target/release/volstream` unless VOLSTREAM_BIN names another. */
+export function volstreamBinary(): string {
+  const bin = process.env['VOLSTREAM_BIN'] ?? resolve(WEB_ROOT, '../target/release/volstream');
+  if (!existsSync(bin)) {
+    throw new Error(`${bin} not found: cargo build --release -p volstream-cli (or set VOLSTREAM_BIN)`);
+  }
+  return resolve(bin);
+}
+
+/** The bundled samples, or VOLSTREAM_REPO. */
+export const SAMPLES = process.env['VOLSTREAM_REPO'] ?? resolve(WEB_ROOT, '../data/samples');
+
 /**
- * Starts `volstream serve` (VOLSTREAM_BIN) on an ephemeral port over
- * REPO (default data/samples), waits until every dataset is ingested.
+ * Starts `volstream serve` on an ephemeral port over REPO (serving `dist/`
+ * at `/`) and waits until every dataset is ingested.
  */
-export async function startVolstream(bin: string, repo: string, extra: string[] = []): Promise<RealServer> {
+export async function startVolstream(
+  bin: string,
+  repo: string,
+  opts: VolstreamOptions = {},
+): Promise<RealServer> {
   const { spawn } = await import('node:child_process');
-  const cache = mkdtempSync(join(tmpdir(), 'volstream-e2e-cache-'));
+  const ownCache = opts.cache === undefined;
+  const cache = opts.cache ?? mkdtempSync(join(tmpdir(), 'volstream-e2e-cache-'));
   const child = spawn(
     bin,
-    ['serve', repo, '--addr', '127.0.0.1:0', '--cache', cache, '--web', DIST, ...extra],
+    ['serve', repo, '--addr', '127.0.0.1:0', '--cache', cache, '--web', DIST, ...(opts.extra ?? [])],
     {
       stdio: ['ignore', 'pipe', 'pipe'],
+      env: { ...process.env, ...(opts.rustLog ? { RUST_LOG: opts.rustLog } : {}) },
     },
   );
   let log = '';
-  child.stderr.on('data', (b: Buffer) => (log = (log + b.toString()).slice(-4000)));
+  child.stderr.on('data', (b: Buffer) => (log = (log + b.toString()).slice(-1_000_000)));
   const url = await new Promise<string>((resolveUrl, reject) => {
     let out = '';
     const t = setTimeout(() => reject(new Error(`volstream serve printed no address:\n${log}`)), 60_000);
@@ -286,15 +316,18 @@ export async function startVolstream(bin: string, repo: string, extra: string[] 
     ready = list.filter((d) => d.status === 'ready').map((d) => d.id);
     if (list.every((d) => d.status === 'ready' || d.status === 'failed')) break;
     if (Date.now() > deadline) throw new Error('datasets not ingested in time');
-    await sleep(500);
+    await sleep(250);
   }
   return {
     url,
     datasets: ready,
+    log: () => log,
     close: async () => {
-      child.kill('SIGTERM');
-      await new Promise<void>((r) => (child.exitCode !== null ? r() : child.once('exit', () => r())));
-      rmSync(cache, { recursive: true, force: true });
+      if (child.exitCode === null) {
+        child.kill('SIGTERM');
+        await new Promise<void>((r) => (child.exitCode !== null ? r() : child.once('exit', () => r())));
+      }
+      if (ownCache) rmSync(cache, { recursive: true, force: true });
     },
   };
 }

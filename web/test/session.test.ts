@@ -5,7 +5,7 @@ import { fullBox, levelDims } from '../src/base/roi';
 import { PacketTable } from '../src/base/schedule';
 import { encodeStream } from '../src/base/stream_frames';
 import type { Box, DatasetSummary, Manifest } from '../src/base/types';
-import type { VolumeSource } from '../src/backend/http_source';
+import { ServerError, type VolumeSource } from '../src/backend/http_source';
 import { Session } from '../src/backend/session';
 import { MockVolumeDecoder } from '../e2e/mock/mock_decoder';
 import { mockManifest, mockPacket } from '../e2e/mock/mock_store';
@@ -16,7 +16,13 @@ const manifest = parseManifest(raw, 'p');
 /** A source that serves the mock store, optionally stalling after some bytes. */
 class FakeSource implements VolumeSource {
   readonly opened: Array<{ roi: Box; level: number; context: number; signal: AbortSignal }> = [];
-  constructor(private readonly opts: { stallAfter?: number; cut?: boolean; chunk?: number } = {}) {}
+  /** 503 answers still to give before streaming. */
+  busy: number;
+  constructor(
+    private readonly opts: { stallAfter?: number; cut?: boolean; chunk?: number; busy?: number } = {},
+  ) {
+    this.busy = opts.busy ?? 0;
+  }
   listDatasets(): Promise<DatasetSummary[]> {
     return Promise.resolve([]);
   }
@@ -30,6 +36,17 @@ class FakeSource implements VolumeSource {
     context: number,
     signal: AbortSignal,
   ): Promise<ReadableStream<Uint8Array>> {
+    if (this.busy > 0) {
+      this.busy--;
+      return Promise.reject(
+        new ServerError(
+          'streaming p: HTTP 503',
+          503,
+          '1',
+          'too many concurrent streams (limit 1); retry shortly',
+        ),
+      );
+    }
     this.opened.push({ roi, level, context, signal });
     const order = new PacketTable(manifest).streamOrder(roi, level, context);
     const body = encodeStream(
@@ -59,10 +76,16 @@ class FakeSource implements VolumeSource {
   }
 }
 
-function run(source: FakeSource): { session: Session; posts: FromWorker[]; decoder: MockVolumeDecoder } {
+function run(
+  source: FakeSource,
+  sleep?: (ms: number, signal?: AbortSignal) => Promise<void>,
+): { session: Session; posts: FromWorker[]; decoder: MockVolumeDecoder } {
   const posts: FromWorker[] = [];
   const decoder = new MockVolumeDecoder(JSON.stringify(raw));
-  const session = new Session(manifest, decoder, source, (m) => posts.push(m), { extractIntervalMs: 0 });
+  const session = new Session(manifest, decoder, source, (m) => posts.push(m), {
+    extractIntervalMs: 0,
+    ...(sleep ? { sleep } : {}),
+  });
   return { session, posts, decoder };
 }
 
@@ -95,7 +118,7 @@ describe('worker session', () => {
   });
 
   it('a new request aborts the stream in flight and keeps what it had', async () => {
-    const source = new FakeSource({ stallAfter: 120000, chunk: 8192 });
+    const source = new FakeSource({ stallAfter: 76000, chunk: 8192 });
     const { session, posts, decoder } = run(source);
     const first = session.request({ requestId: 1, roi: [0, 0, 0, 30, 30, 30], roiLevel: 0, contextLevel: 1 });
     await new Promise((r) => setTimeout(r, 20));
@@ -110,7 +133,13 @@ describe('worker session', () => {
     });
     await first;
     expect(source.opened[0]!.signal.aborted).toBe(true);
-    expect(posts.some((p) => p.type === 'aborted' && p.requestId === 1)).toBe(true);
+    const ab = posts.find((p) => p.type === 'aborted' && p.requestId === 1);
+    expect(ab).toMatchObject({ phase: 'streaming', signalAborted: true });
+    // Mid-stream: some packets in, not all.
+    expect(ab && ab.type === 'aborted' && ab.received).toBeGreaterThan(0);
+    expect(ab && ab.type === 'aborted' && ab.received).toBeLessThan(
+      ab && ab.type === 'aborted' ? ab.total : 0,
+    );
     expect(posts.some((p) => p.type === 'error')).toBe(false);
     await new Promise((r) => setTimeout(r, 20));
     expect(source.opened).toHaveLength(2);
@@ -140,5 +169,45 @@ describe('worker session', () => {
     expect(last.requestId).toBe(2);
     expect(last.layer).toBe('roi');
     expect(last.level).toBe(0);
+  });
+
+  it('waits out 503 + Retry-After, telling the page, then streams', async () => {
+    const source = new FakeSource({ busy: 2 });
+    const slept: number[] = [];
+    const { session, posts } = run(source, (ms) => {
+      slept.push(ms);
+      return Promise.resolve();
+    });
+    await session.request({ requestId: 1, roi: [20, 20, 20, 60, 50, 40], roiLevel: 0, contextLevel: 1 });
+    expect(slept).toEqual([1000, 1000]);
+    const waits = posts.filter((p) => p.type === 'waiting');
+    expect(waits).toHaveLength(2);
+    expect(waits[0]).toMatchObject({ requestId: 1, what: 'stream', status: 503, attempt: 1, delayMs: 1000 });
+    expect(waits[0]!.type === 'waiting' && waits[0]!.reason).toMatch(/too many concurrent streams/);
+    expect(source.opened).toHaveLength(1);
+    expect(posts.some((p) => p.type === 'error')).toBe(false);
+    const end = posts.filter((p) => p.type === 'progress').pop()!;
+    expect(end.type === 'progress' && end.done).toBe(true);
+  });
+
+  it('a new request cancels a wait for a retry', async () => {
+    const source = new FakeSource({ busy: 1 });
+    const { session, posts } = run(source); // the real, abortable sleep (1 s)
+    const first = session.request({ requestId: 1, roi: [0, 0, 0, 30, 30, 30], roiLevel: 0, contextLevel: 1 });
+    await new Promise((r) => setTimeout(r, 20));
+    expect(posts.some((p) => p.type === 'waiting' && p.requestId === 1)).toBe(true);
+    const second = session.request({
+      requestId: 2,
+      roi: [50, 40, 30, 90, 80, 70],
+      roiLevel: 0,
+      contextLevel: 1,
+    });
+    await first;
+    const ab = posts.find((p) => p.type === 'aborted');
+    expect(ab).toMatchObject({ requestId: 1, phase: 'waiting', signalAborted: true });
+    await second;
+    expect(source.opened).toHaveLength(1);
+    expect(source.opened[0]!.roi).toEqual([50, 40, 30, 90, 80, 70]);
+    expect(posts.some((p) => p.type === 'error')).toBe(false);
   });
 });

@@ -226,6 +226,7 @@ fn info_json(i: &FileInfo) -> serde_json::Value {
             "directions": o.directions,
         })),
         "nifti": i.metadata.nifti.map(|x| json!({
+            "version": i.nifti_version,
             "qform_code": x.qform_code,
             "sform_code": x.sform_code,
             "qform": x.qform,
@@ -318,7 +319,9 @@ fn print_info(file: &Path, i: &FileInfo) {
         println!("scaling  value = {slope} * stored + {inter} (not applied)");
     }
     if let Some(o) = i.metadata.orientation {
-        let d = o.directions.map(|v| format!("({}, {}, {})", v[0], v[1], v[2]));
+        let d = o
+            .directions
+            .map(|v| format!("({}, {}, {})", v[0], v[1], v[2]));
         println!("axes     {} in {}", d.join(" "), o.space.name());
     }
     if let Some(d) = &i.dicom {

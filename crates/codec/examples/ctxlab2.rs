@@ -312,7 +312,12 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
 }
 /// Variant 10: LS prediction (all subbands), LS-fitted magnitude context.
 fn level_cost10(l: &Lvl) -> f64 {
-    fit(l);
+    if let Ok(wf) = std::env::var("WFILE") {
+        let w: Vec<Vec<f64>> = serde_json::from_str(&std::fs::read_to_string(wf).unwrap()).unwrap();
+        let mut ww = vec![[0f64; NF]; 8];
+        for s in 1..8 { for i in 0..NF { ww[s][i] = (w[s][i] * 256.0).round() / 256.0; } }
+        *W.lock().unwrap() = ww;
+    } else { fit(l); }
     let wts = W.lock().unwrap().clone();
     let h = l.h;
     let hn = vol(h);
@@ -636,7 +641,48 @@ fn coarse_cost(b: &[i32], n: [usize; 3]) -> f64 {
     c.bytes()
 }
 
+fn train_main(path: &str) {
+    let cur: Option<Vec<Vec<f64>>> = std::fs::read_to_string(path).ok().map(|t| serde_json::from_str(&t).unwrap());
+    let mut ata = vec![vec![vec![0f64; NF]; NF]; 8];
+    let mut atb = vec![vec![0f64; NF]; 8];
+    for f in nifti::shared_volumes() {
+        let v = nifti::read_nifti(&f).unwrap();
+        let d = v.dims().to_array();
+        let vals: Vec<i32> = match v.voxel() {
+            volstream_volume::VoxelType::U8 => v.data().iter().map(|&b| b as i32).collect(),
+            _ => v.data().chunks_exact(2).map(|c| i16::from_le_bytes([c[0], c[1]]) as i32).collect(),
+        };
+        let levels = volstream_codec::default_levels(v.dims());
+        let mut curb = vals;
+        let mut n = d;
+        for _ in 0..levels {
+            let h = n.map(|x: usize| x.div_ceil(2));
+            let mut out = vec![0; 8 * vol(h)];
+            forward_cycle(&curb, n, &mut out);
+            let l = Lvl { fine: &curb, nf: n, h, sub: &out };
+            for z in 0..h[2] { for y in 0..h[1] { for x in 0..h[0] {
+                if !(2 * x + 1 < l.nf[0] && 2 * y + 1 < l.nf[1] && 2 * z + 1 < l.nf[2]) { continue; }
+                let fe = feats(&l, x, y, z);
+                if fe.iter().all(|&v| v == 0.0) { continue; }
+                let p = (z * h[1] + y) * h[0] + x;
+                for s in 1..8 {
+                    let c = l.sub[s * vol(h) + p] as f64;
+                    let wt = match &cur { None => 1.0, Some(w) => { let pr: f64 = fe.iter().zip(&w[s]).map(|(a, b)| a * b).sum(); 1.0 / (c - pr).abs().max(1.0) } };
+                    for i in 0..NF { atb[s][i] += wt * fe[i] * c; for j in 0..NF { ata[s][i][j] += wt * fe[i] * fe[j]; } }
+                }
+            }}}
+            curb = out[..vol(h)].to_vec();
+            n = h;
+        }
+    }
+    let mut w = vec![vec![0f64; NF]; 8];
+    for s in 1..8 { w[s] = solve(ata[s].clone(), atb[s].clone()); }
+    std::fs::write(path, serde_json::to_string(&w).unwrap()).unwrap();
+    for s in 1..8 { println!("{:?}", w[s].iter().map(|v| (v * 256.0).round() as i32).collect::<Vec<_>>()); }
+}
+
 fn main() {
+    if let Ok(p) = std::env::var("TRAIN") { return train_main(&p); }
     let variant: u32 = std::env::var("V").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
     let mut files = nifti::shared_volumes();
     if let Ok(n) = std::env::var("FITONCE") { files.sort_by_key(|f| !f.to_string_lossy().contains(&n)); }

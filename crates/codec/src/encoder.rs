@@ -32,7 +32,7 @@
 
 use crate::geometry::{subband_extent, Geometry, PacketKey, PacketKind};
 use crate::manifest::{Histogram, HistogramSource};
-use crate::packet::encode_packet;
+use crate::packet::{encode_packet_with, CodecPolicy};
 use crate::transform::{forward_cycle, forward_cycle_from, half_dims};
 use crate::voxels::{histogram_offset, to_planar, Stats};
 use crate::CodecError;
@@ -53,6 +53,9 @@ pub struct EncodeOptions {
     /// Largest edge, in voxels, of a block read from the source at once
     /// (at least `B`; rounded down to `B·2^m`).
     pub max_block_edge: usize,
+    /// Which codec the packets use (default: per packet the smaller of
+    /// codec 1 and codec 2).
+    pub codec: CodecPolicy,
 }
 
 impl Default for EncodeOptions {
@@ -62,6 +65,7 @@ impl Default for EncodeOptions {
             brick: crate::geometry::DEFAULT_BRICK,
             zstd_level: DEFAULT_ZSTD_LEVEL,
             max_block_edge: 128,
+            codec: CodecPolicy::default(),
         }
     }
 }
@@ -193,6 +197,7 @@ struct Ctx<'a> {
     geom: Geometry,
     m: u32,
     zstd_level: i32,
+    policy: CodecPolicy,
     sink: Sink<'a>,
     progress: Progress<'a>,
     done: AtomicU64,
@@ -232,6 +237,7 @@ pub fn encode(
         geom,
         m,
         zstd_level: opts.zstd_level,
+        policy: opts.codec,
         sink,
         progress,
         done: AtomicU64::new(0),
@@ -264,7 +270,7 @@ pub fn encode(
             brick: [0; 3],
         };
         let flat: Vec<i32> = planes.concat();
-        ctx.emit(key, &flat)?;
+        ctx.emit(key, &flat, None)?;
     }
     let stats = ctx.stats.into_inner().unwrap_or_else(|e| e.into_inner());
     let source_kind = if voxel.components() > 1 {
@@ -321,7 +327,12 @@ fn volume(n: [usize; 3]) -> usize {
 }
 
 impl Ctx<'_> {
-    fn emit(&self, key: PacketKey, coeffs: &[i32]) -> Result<(), EncodeError> {
+    fn emit(
+        &self,
+        key: PacketKey,
+        coeffs: &[i32],
+        low: Option<&[&[i32]]>,
+    ) -> Result<(), EncodeError> {
         let e = self
             .geom
             .brick_box(&key)
@@ -329,12 +340,14 @@ impl Ctx<'_> {
             .to_array()
             .map(|v| v as u32);
         let odd = self.geom.odd_mask(&key);
-        let bytes = encode_packet(
+        let bytes = encode_packet_with(
             key,
             self.geom.components as u8,
             odd,
             e,
             coeffs,
+            low,
+            self.policy,
             self.zstd_level,
         );
         (self.sink)(EncodedPacket { key, bytes })
@@ -354,6 +367,19 @@ impl Ctx<'_> {
         let odd = self.geom.odd_mask(&key);
         let hn = volume(h);
         let mut coeffs = Vec::with_capacity(self.geom.coefficient_count(&key));
+        let mut lows: Vec<Vec<i32>> = Vec::new();
+        if self.policy != CodecPolicy::Zstd {
+            for out in outs {
+                let mut low = Vec::with_capacity(volume(e));
+                for z in 0..e[2] {
+                    for y in 0..e[1] {
+                        let i = ((at[2] + z) * h[1] + at[1] + y) * h[0] + at[0];
+                        low.extend_from_slice(&out[i..i + e[0]]);
+                    }
+                }
+                lows.push(low);
+            }
+        }
         for out in outs {
             for s in 1..8 {
                 let es = subband_extent(e, odd, s);
@@ -366,7 +392,8 @@ impl Ctx<'_> {
                 }
             }
         }
-        self.emit(key, &coeffs)
+        let low: Vec<&[i32]> = lows.iter().map(Vec::as_slice).collect();
+        self.emit(key, &coeffs, (!low.is_empty()).then_some(&low[..]))
     }
 
     fn top(&self, b: [usize; 3], p: Piece) -> Result<(), EncodeError> {
@@ -378,7 +405,7 @@ impl Ctx<'_> {
                     level: l,
                     brick: b.map(|v| v as u32),
                 };
-                self.emit(key, &p.planes.concat())
+                self.emit(key, &p.planes.concat(), None)
             }
             Some(coarse) => {
                 let cd = self.geom.coarse_dims();

@@ -10,15 +10,18 @@
 //!   Odd extents pass their last sample to the low band.
 //! * [`Geometry`]: levels, bands, bricks of `B³` positions and the
 //!   canonical packet order.
-//! * [`packet`]: one independently decodable packet per brick: header,
-//!   zigzag + byte-plane + zstd payload (codec 1), CRC32C. Parsing never
-//!   panics on arbitrary bytes.
+//! * [`packet`]: one packet per brick: header, payload, CRC32C. Codec 1
+//!   ([`entropy`]): zigzag + byte planes + zstd, decodable on its own.
+//!   Codec 2 ([`ctx`], [`rans`]): context modelling and adaptive rANS;
+//!   a detail packet also needs the low band of its brick, which coarser
+//!   packets give. Parsing never panics on arbitrary bytes.
 //! * [`Manifest`]: the serde description of a coded volume and its packet
 //!   index.
 //! * [`plan_keys`] / [`plan()`]: the packets an ROI at a level needs, coarse to
 //!   fine, with an optional whole-volume context level.
-//! * [`Reconstructor`]: takes packets in any order, tells which level is
-//!   available for a box and extracts the exact low band there.
+//! * [`Reconstructor`]: takes packets in any order (holding codec-2
+//!   packets until the coarser packets they need arrive), tells which level
+//!   is available for a box and extracts the exact low band there.
 //! * [`encode`] (feature `encode`): block-by-block encoding from a
 //!   [`volstream_volume::VoxelSource`] in bounded memory.
 //!
@@ -28,11 +31,13 @@
 
 #[cfg(feature = "encode")]
 pub mod encoder;
+pub mod ctx;
 pub mod entropy;
 pub mod geometry;
 pub mod manifest;
 pub mod packet;
 pub mod plan;
+pub mod rans;
 pub mod reconstruct;
 pub mod transform;
 pub mod voxels;
@@ -45,9 +50,10 @@ pub use encoder::{
 pub use geometry::{default_levels, Geometry, PacketKey, PacketKind, DEFAULT_BRICK};
 pub use manifest::{Histogram, HistogramSource, Manifest, ManifestError, PacketEntry};
 #[cfg(feature = "encode")]
-pub use packet::encode_packet;
+pub use packet::{encode_packet, encode_packet_with};
 pub use packet::{
-    decode_packet, decode_payload, Codec, Coeffs, DecodedPacket, PacketError, PacketHeader,
+    decode_packet, decode_payload, decode_payload_low, Codec, CodecPolicy, Coeffs, DecodedPacket,
+    PacketError, PacketHeader,
 };
 pub use plan::{plan, plan_keys, PlanError};
 pub use reconstruct::{ReconstructError, Reconstructor};

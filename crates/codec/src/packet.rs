@@ -7,11 +7,11 @@
 //! | 0 | 4 | magic `VSPK` |
 //! | 4 | 1 | format version, 1 |
 //! | 5 | 1 | kind: 0 coarse, 1 detail |
-//! | 6 | 1 | codec id: 1 zigzag + byte planes + zstd (2 is reserved for the context coder) |
+//! | 6 | 1 | codec id: 1 zigzag + byte planes + zstd, 2 context modelling + rANS |
 //! | 7 | 1 | components, 1 to 5 |
 //! | 8 | 1 | level |
 //! | 9 | 1 | odd mask (bit `a`: the last position along axis `a` has no high coefficient) |
-//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; 0 means every coefficient is 0) |
+//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; codec 2: 0 or 1; 0 means every coefficient is 0) |
 //! | 11 | 1 | reserved, 0 |
 //! | 12 | 12 | brick coordinates x, y, z (`u32` each) |
 //! | 24 | 12 | brick extent x, y, z in positions (`u32` each) |
@@ -44,12 +44,22 @@ pub const MAX_POSITIONS: usize = (MAX_BRICK as usize).pow(3);
 /// allocation.
 pub const ZSTD_MAX_RATIO: usize = 1 << 15;
 
+/// A codec-2 payload may describe at most this many positions (cells of a
+/// detail packet, band positions of a coarse packet, all components) per
+/// payload byte: its adaptive models cannot code a position in less than
+/// about 1/11000 of a byte, so a header claiming more is refused before
+/// anything is allocated.
+pub const CTX_MAX_POSITIONS_PER_BYTE: usize = 1 << 14;
+
 /// The entropy coders a packet may use.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 #[non_exhaustive]
 pub enum Codec {
     /// Zigzag, byte-plane split, one zstd frame (id 1).
     ZstdPlanes,
+    /// Context modelling and adaptive rANS (id 2); detail packets need the
+    /// low band of their brick (see [`crate::ctx`]).
+    Context,
 }
 
 impl Codec {
@@ -57,12 +67,14 @@ impl Codec {
     pub const fn id(self) -> u8 {
         match self {
             Codec::ZstdPlanes => 1,
+            Codec::Context => 2,
         }
     }
     /// The codec of an id.
     pub const fn from_id(id: u8) -> Option<Codec> {
         match id {
             1 => Some(Codec::ZstdPlanes),
+            2 => Some(Codec::Context),
             _ => None,
         }
     }
@@ -70,8 +82,28 @@ impl Codec {
     pub const fn name(self) -> &'static str {
         match self {
             Codec::ZstdPlanes => "zstd-planes",
+            Codec::Context => "ctx-rans",
         }
     }
+    /// The largest codec parameter (header byte 10).
+    pub const fn max_param(self) -> u8 {
+        match self {
+            Codec::ZstdPlanes => 4,
+            Codec::Context => 1,
+        }
+    }
+}
+
+/// Which codec the encoder writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub enum CodecPolicy {
+    /// Codec 1 only (zigzag, byte planes, zstd).
+    Zstd,
+    /// Codec 2 only (context modelling, rANS).
+    Context,
+    /// Per packet, the smaller of codec 1 and codec 2.
+    #[default]
+    Smallest,
 }
 
 /// Errors of parsing or decoding a packet.
@@ -97,9 +129,17 @@ pub enum PacketError {
         /// The value found.
         value: u64,
     },
-    /// Codec 2 (the context coder) or an unknown id.
-    #[error("packet codec {0} is not supported by this decoder (known: 1)")]
+    /// An unknown codec id.
+    #[error("packet codec {0} is not supported by this decoder (known: 1 zstd-planes, 2 ctx-rans)")]
     UnsupportedCodec(u8),
+    /// A codec-2 detail packet decoded without the low band of its brick.
+    #[error("packet of level {level} brick {brick:?} (codec 2) needs the level-{level} low band of its brick, reconstructed from coarser packets")]
+    NeedsLowBand {
+        /// Level.
+        level: u32,
+        /// Brick coordinates.
+        brick: [u32; 3],
+    },
     /// The header's coefficient count does not match its geometry.
     #[error("packet of level {level} brick {brick:?} claims {claimed} coefficients, its geometry has {expected}")]
     Count {
@@ -212,8 +252,8 @@ impl PacketHeader {
             return Err(field("odd mask", 9, odd_mask.into()));
         }
         let param = bytes[10];
-        if param > 4 {
-            return Err(field("byte planes", 10, param.into()));
+        if param > codec.max_param() {
+            return Err(field("codec parameter", 10, param.into()));
         }
         if bytes[11] != 0 {
             return Err(field("reserved", 11, bytes[11].into()));
@@ -261,9 +301,9 @@ impl PacketHeader {
                 computed,
             });
         }
-        // Codec 1 consistency: no planes iff no payload iff all zero.
+        // Both codecs: parameter 0 iff no payload iff all zero.
         if (param == 0) != (payload_len == 0) || (count == 0 && param != 0) {
-            return Err(field("byte planes", 10, param.into()));
+            return Err(field("codec parameter", 10, param.into()));
         }
         Ok(PacketHeader {
             key,
@@ -275,6 +315,12 @@ impl PacketHeader {
             count,
             payload_len,
         })
+    }
+
+    /// True when decoding the payload needs the low band of the packet's
+    /// brick at its level: a codec-2 detail packet that is not all zero.
+    pub fn needs_low_band(&self) -> bool {
+        self.codec == Codec::Context && self.key.kind == PacketKind::Detail && self.param != 0
     }
 
     /// The subband extents of this packet, in payload order (one entry for
@@ -344,6 +390,16 @@ impl Coeffs {
             Coeffs::I32(v) => dst.copy_from_slice(&v[start..end]),
         }
     }
+    /// The narrowest representation of `v`.
+    pub fn from_i32(v: Vec<i32>) -> Coeffs {
+        if v.iter().all(|&c| c == 0) {
+            Coeffs::Zero(v.len())
+        } else if v.iter().all(|&c| i16::try_from(c).is_ok()) {
+            Coeffs::I16(v.into_iter().map(|c| c as i16).collect())
+        } else {
+            Coeffs::I32(v)
+        }
+    }
     /// All coefficients as `i32`.
     pub fn to_vec(&self) -> Vec<i32> {
         let mut out = vec![0; self.len()];
@@ -378,7 +434,23 @@ pub fn decode_packet(bytes: &[u8]) -> Result<DecodedPacket, PacketError> {
 /// `planes * count` bytes; [`PacketError::Length`] when `bytes` is not the
 /// packet the header came from.
 pub fn decode_payload(header: &PacketHeader, bytes: &[u8]) -> Result<DecodedPacket, PacketError> {
-    decode_payload_with(header, bytes, crate::entropy::decompress)
+    decode_payload_with(header, bytes, None, crate::entropy::decompress)
+}
+
+/// As [`decode_payload`], with the level-`k` low band of the packet's brick
+/// per component (x-fastest over the brick's extent), which codec-2 detail
+/// packets need ([`PacketHeader::needs_low_band`]).
+///
+/// # Errors
+/// As [`decode_payload`]; [`PacketError::NeedsLowBand`] when the packet
+/// needs a low band and `low` is `None`, [`PacketError::Field`] when `low`
+/// does not match the packet's components and extent.
+pub fn decode_payload_low(
+    header: &PacketHeader,
+    bytes: &[u8],
+    low: Option<&[Vec<i32>]>,
+) -> Result<DecodedPacket, PacketError> {
+    decode_payload_with(header, bytes, low, crate::entropy::decompress)
 }
 
 /// As [`decode_payload`] but always with the pure-Rust zstd decoder (the one
@@ -390,12 +462,13 @@ pub fn decode_payload_pure(
     header: &PacketHeader,
     bytes: &[u8],
 ) -> Result<DecodedPacket, PacketError> {
-    decode_payload_with(header, bytes, crate::entropy::decompress_pure)
+    decode_payload_with(header, bytes, None, crate::entropy::decompress_pure)
 }
 
 fn decode_payload_with(
     header: &PacketHeader,
     bytes: &[u8],
+    low: Option<&[Vec<i32>]>,
     decompress: fn(&[u8], usize) -> Result<Vec<u8>, String>,
 ) -> Result<DecodedPacket, PacketError> {
     let count = header.count as usize;
@@ -412,6 +485,9 @@ fn decode_payload_with(
             header: *header,
             coeffs: Coeffs::Zero(count),
         });
+    }
+    if header.codec == Codec::Context {
+        return decode_context(header, &bytes[HEADER_LEN..HEADER_LEN + payload_len], low);
     }
     let expected = count * planes;
     let fail = |reason: String| PacketError::Payload {
@@ -434,7 +510,145 @@ fn decode_payload_with(
     })
 }
 
-/// Builds a packet from its coefficients in payload order.
+fn decode_context(
+    header: &PacketHeader,
+    payload: &[u8],
+    low: Option<&[Vec<i32>]>,
+) -> Result<DecodedPacket, PacketError> {
+    let key = header.key;
+    let count = header.count as usize;
+    let comps = usize::from(header.components);
+    let e = header.extent.map(|v| v as usize);
+    let positions = e[0] * e[1] * e[2] * comps;
+    let fail = |reason: String| PacketError::Payload {
+        level: key.level,
+        brick: key.brick,
+        expected: count as u64,
+        reason,
+    };
+    if positions > payload.len().saturating_mul(CTX_MAX_POSITIONS_PER_BYTE) {
+        return Err(fail(format!(
+            "{} payload bytes cannot code {positions} positions",
+            payload.len()
+        )));
+    }
+    let mut out = vec![0i32; count];
+    match key.kind {
+        PacketKind::Coarse => crate::ctx::decode_coarse(e, comps, payload, &mut out).map_err(fail)?,
+        PacketKind::Detail => {
+            let low = low.ok_or(PacketError::NeedsLowBand {
+                level: key.level,
+                brick: key.brick,
+            })?;
+            let n = e[0] * e[1] * e[2];
+            if low.len() != comps || low.iter().any(|l| l.len() != n) {
+                return Err(PacketError::Field {
+                    field: "low band",
+                    offset: 0,
+                    value: low.len() as u64,
+                });
+            }
+            let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
+            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out).map_err(fail)?;
+        }
+    }
+    Ok(DecodedPacket {
+        header: *header,
+        coeffs: Coeffs::from_i32(out),
+    })
+}
+
+/// Builds a packet with the codec `policy` chooses. `low` is the level-`k`
+/// low band of the brick per component (needed for codec 2 on detail
+/// packets; without it detail packets use codec 1).
+///
+/// # Panics
+/// When `coeffs.len()` or `low` do not match the geometry: the encoder's own
+/// bug, never input data.
+#[cfg(feature = "encode")]
+#[allow(clippy::too_many_arguments)]
+pub fn encode_packet_with(
+    key: PacketKey,
+    components: u8,
+    odd_mask: u8,
+    extent: [u32; 3],
+    coeffs: &[i32],
+    low: Option<&[&[i32]]>,
+    policy: CodecPolicy,
+    zstd_level: i32,
+) -> Vec<u8> {
+    let e = extent.map(|v| v as usize);
+    assert_eq!(
+        coeffs.len(),
+        components as usize * subband_total(key.kind, e, odd_mask),
+        "encode_packet: coefficient count for {key}"
+    );
+    let ctx_ok = key.kind == PacketKind::Coarse || low.is_some();
+    let policy = if ctx_ok { policy } else { CodecPolicy::Zstd };
+    if coeffs.iter().all(|&c| c == 0) || policy == CodecPolicy::Zstd {
+        return encode_packet(key, components, odd_mask, extent, coeffs, zstd_level);
+    }
+    let payload = match key.kind {
+        PacketKind::Coarse => crate::ctx::encode_coarse(e, components as usize, coeffs),
+        PacketKind::Detail => {
+            let low = low.expect("checked");
+            assert_eq!(low.len(), components as usize, "encode_packet: low band components");
+            crate::ctx::encode_detail(e, odd_mask, low, coeffs)
+        }
+    };
+    let positions = e[0] * e[1] * e[2] * components as usize;
+    let ctx_fits = positions <= payload.len() * CTX_MAX_POSITIONS_PER_BYTE;
+    let ctx = ctx_fits.then(|| assemble(key, Codec::Context, components, odd_mask, 1, extent, coeffs.len(), &payload));
+    match (policy, ctx) {
+        (CodecPolicy::Context, Some(p)) => p,
+        (CodecPolicy::Smallest, Some(p)) => {
+            let z = encode_packet(key, components, odd_mask, extent, coeffs, zstd_level);
+            if z.len() < p.len() {
+                z
+            } else {
+                p
+            }
+        }
+        _ => encode_packet(key, components, odd_mask, extent, coeffs, zstd_level),
+    }
+}
+
+#[cfg(feature = "encode")]
+#[allow(clippy::too_many_arguments)]
+fn assemble(
+    key: PacketKey,
+    codec: Codec,
+    components: u8,
+    odd_mask: u8,
+    param: u8,
+    extent: [u32; 3],
+    count: usize,
+    payload: &[u8],
+) -> Vec<u8> {
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len() + TRAILER_LEN);
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&[
+        VERSION,
+        key.kind.code(),
+        codec.id(),
+        components,
+        key.level as u8,
+        odd_mask,
+        param,
+        0,
+    ]);
+    for v in key.brick.iter().chain(extent.iter()) {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&(count as u32).to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.extend_from_slice(payload);
+    let crc = crc32c::crc32c(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// Builds a codec-1 packet from its coefficients in payload order.
 ///
 /// # Panics
 /// When `coeffs.len()` does not match the geometry (`extent`, `odd_mask`,
@@ -455,27 +669,16 @@ pub fn encode_packet(
         "encode_packet: coefficient count for {key}"
     );
     let (planes, payload) = crate::entropy::compress_planes(coeffs, zstd_level);
-    let mut out = Vec::with_capacity(HEADER_LEN + payload.len() + TRAILER_LEN);
-    out.extend_from_slice(&MAGIC);
-    out.extend_from_slice(&[
-        VERSION,
-        key.kind.code(),
-        Codec::ZstdPlanes.id(),
+    assemble(
+        key,
+        Codec::ZstdPlanes,
         components,
-        key.level as u8,
         odd_mask,
         planes,
-        0,
-    ]);
-    for v in key.brick.iter().chain(extent.iter()) {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out.extend_from_slice(&(coeffs.len() as u32).to_le_bytes());
-    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-    out.extend_from_slice(&payload);
-    let crc = crc32c::crc32c(&out);
-    out.extend_from_slice(&crc.to_le_bytes());
-    out
+        extent,
+        coeffs.len(),
+        &payload,
+    )
 }
 
 #[cfg(all(test, feature = "encode"))]
@@ -536,9 +739,61 @@ mod tests {
     }
 
     #[test]
-    fn codec_two_is_named() {
+    fn unknown_codecs_are_named() {
         let mut p = sample();
-        p[6] = 2;
-        assert_eq!(decode_packet(&p), Err(PacketError::UnsupportedCodec(2)));
+        p[6] = 3;
+        assert_eq!(decode_packet(&p), Err(PacketError::UnsupportedCodec(3)));
+    }
+
+    fn sample_ctx(kind: PacketKind) -> (Vec<u8>, Vec<i32>, Vec<Vec<i32>>) {
+        let key = PacketKey {
+            kind,
+            level: 2,
+            brick: [1, 0, 3],
+        };
+        let (e, odd) = ([3usize, 2, 2], if kind == PacketKind::Detail { 0b001 } else { 0 });
+        let n = subband_total(kind, e, odd);
+        let coeffs: Vec<i32> = (0..n as i32).map(|i| (i * 7919 % 601) - 300).collect();
+        let low = vec![(0..12).map(|i| i * 3).collect::<Vec<i32>>()];
+        let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
+        let p = encode_packet_with(
+            key,
+            1,
+            odd,
+            [3, 2, 2],
+            &coeffs,
+            Some(&lows),
+            CodecPolicy::Context,
+            3,
+        );
+        (p, coeffs, low)
+    }
+
+    #[test]
+    fn codec_two_round_trips_and_needs_its_low_band() {
+        for kind in [PacketKind::Detail, PacketKind::Coarse] {
+            let (p, coeffs, low) = sample_ctx(kind);
+            let h = PacketHeader::parse(&p).unwrap();
+            assert_eq!(h.codec, Codec::Context);
+            assert_eq!(h.needs_low_band(), kind == PacketKind::Detail);
+            let d = decode_payload_low(&h, &p, Some(&low)).unwrap();
+            assert_eq!(d.coeffs.to_vec(), coeffs);
+            if kind == PacketKind::Detail {
+                assert!(matches!(
+                    decode_packet(&p),
+                    Err(PacketError::NeedsLowBand { level: 2, .. })
+                ));
+                assert!(decode_payload_low(&h, &p, Some(&[vec![0; 11]])).is_err());
+            } else {
+                assert_eq!(decode_packet(&p).unwrap().coeffs.to_vec(), coeffs);
+            }
+            for i in 0..p.len() {
+                let mut q = p.clone();
+                q[i] ^= 0x10;
+                if let Ok(h) = PacketHeader::parse(&q) {
+                    let _ = decode_payload_low(&h, &q, Some(&low));
+                }
+            }
+        }
     }
 }

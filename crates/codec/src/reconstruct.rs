@@ -2,7 +2,7 @@
 
 use crate::geometry::{subband_extent, subband_total, Geometry, PacketKey, PacketKind};
 use crate::manifest::{Manifest, ManifestError};
-use crate::packet::{decode_payload, Coeffs, DecodedPacket, PacketError, PacketHeader};
+use crate::packet::{decode_payload_low, Coeffs, DecodedPacket, PacketError, PacketHeader};
 use crate::transform::{half_dims, inverse_cycle};
 use crate::voxels::write_row;
 use crate::CodecError;
@@ -63,24 +63,58 @@ pub enum ReconstructError {
     /// The output volume could not be built.
     #[error("output volume: {0}")]
     Volume(#[from] VolumeError),
+    /// A codec-2 packet cannot be decoded yet: the coarser packets that give
+    /// the low band of its brick have not all been received.
+    #[error("{key} cannot be decoded before the {needs}, which gives part of the low band of its brick")]
+    NotReady {
+        /// The packet.
+        key: PacketKey,
+        /// The first coarser packet missing.
+        needs: PacketKey,
+    },
+}
+
+/// What a reconstructor holds for one packet.
+#[derive(Clone, Debug, Default)]
+enum Slot {
+    /// Not received.
+    #[default]
+    Empty,
+    /// Received (header and CRC checked), waiting for the coarser packets
+    /// its decoding needs.
+    Pending(Box<[u8]>),
+    /// Decoded.
+    Ready(Coeffs),
 }
 
 /// Receives packets one at a time, in any order, and reconstructs boxes.
 ///
+/// A codec-2 detail packet of level `k` needs the level-`k` low band of its
+/// brick, which its ancestors give: the coarse packet and the detail
+/// bricks of levels `k+1..=L` that cover it. A packet that arrives before
+/// them is kept (bytes checked, not decoded) and decoded as soon as the
+/// last of them arrives; a packet's arrival decodes any waiting packets it
+/// completes, recursively.
+///
 /// Memory: the decoded coefficients of the packets received (2 bytes per
 /// coefficient where they fit 16 bits, 4 otherwise, none for all-zero
-/// packets) plus one slot per packet of the geometry. Extraction works tile
-/// by tile ([`TILE`]) and needs a few MiB of scratch besides its output.
+/// packets), the bytes of packets waiting for their ancestors, and one slot
+/// per packet of the geometry. Extraction works tile by tile ([`TILE`])
+/// and needs a few MiB of scratch besides its output.
 #[derive(Clone, Debug)]
 pub struct Reconstructor {
     geom: Geometry,
     voxel: VoxelType,
     spacing: Option<[f64; 3]>,
     origin: Option<[f64; 3]>,
-    coarse: Vec<Option<Coeffs>>,
-    details: Vec<Vec<Option<Coeffs>>>,
-    /// Received packets per slot: `0..L` detail levels `1..=L`, `L` coarse.
+    coarse: Vec<Slot>,
+    details: Vec<Vec<Slot>>,
+    /// Decoded packets per slot: `0..L` detail levels `1..=L`, `L` coarse.
     received: Vec<usize>,
+    /// Packets waiting for their ancestors.
+    pending: usize,
+    /// The same per detail level (index `k - 1`).
+    pending_at: Vec<usize>,
     heap: usize,
 }
 
@@ -99,9 +133,9 @@ impl Reconstructor {
 
     /// A reconstructor from a bare geometry.
     pub fn from_geometry(geom: Geometry, voxel: VoxelType) -> Self {
-        let coarse = vec![None; geom.packets_in(PacketKind::Coarse, geom.levels)];
+        let coarse = vec![Slot::Empty; geom.packets_in(PacketKind::Coarse, geom.levels)];
         let details = (1..=geom.levels)
-            .map(|k| vec![None; geom.packets_in(PacketKind::Detail, k)])
+            .map(|k| vec![Slot::Empty; geom.packets_in(PacketKind::Detail, k)])
             .collect();
         Reconstructor {
             geom,
@@ -111,6 +145,8 @@ impl Reconstructor {
             coarse,
             details,
             received: vec![0; geom.levels as usize + 1],
+            pending: 0,
+            pending_at: vec![0; geom.levels as usize],
             heap: 0,
         }
     }
@@ -139,29 +175,58 @@ impl Reconstructor {
         self.voxel
     }
 
-    /// Packets received so far.
+    /// Packets received so far (decoded or waiting for their ancestors).
     pub fn received(&self) -> usize {
-        self.received.iter().sum()
+        self.received.iter().sum::<usize>() + self.pending
     }
 
-    /// Heap bytes held by decoded coefficients.
+    /// Packets received but not decoded yet: codec-2 packets waiting for
+    /// coarser packets.
+    pub fn pending(&self) -> usize {
+        self.pending
+    }
+
+    /// Heap bytes held by decoded coefficients and waiting packets.
     pub fn coefficient_bytes(&self) -> usize {
         self.heap
     }
 
-    fn slot(&self, key: &PacketKey) -> Option<&Option<Coeffs>> {
+    fn slot_index(&self, key: &PacketKey) -> usize {
         let g = self.geom.grid(key.kind, key.level);
-        let i =
-            (key.brick[2] as usize * g[1] + key.brick[1] as usize) * g[0] + key.brick[0] as usize;
+        (key.brick[2] as usize * g[1] + key.brick[1] as usize) * g[0] + key.brick[0] as usize
+    }
+
+    fn slot(&self, key: &PacketKey) -> Option<&Slot> {
+        let i = self.slot_index(key);
         match key.kind {
             PacketKind::Coarse => self.coarse.get(i),
             PacketKind::Detail => self.details.get(key.level as usize - 1)?.get(i),
         }
     }
 
-    /// True when `key` has been received.
+    fn slot_mut(&mut self, key: &PacketKey) -> Option<&mut Slot> {
+        let i = self.slot_index(key);
+        match key.kind {
+            PacketKind::Coarse => self.coarse.get_mut(i),
+            PacketKind::Detail => self.details.get_mut(key.level as usize - 1)?.get_mut(i),
+        }
+    }
+
+    fn coeffs(&self, key: &PacketKey) -> Option<&Coeffs> {
+        match self.slot(key) {
+            Some(Slot::Ready(c)) => Some(c),
+            _ => None,
+        }
+    }
+
+    /// True when `key` has been received (decoded or waiting).
     pub fn has(&self, key: &PacketKey) -> bool {
-        self.geom.contains(key) && matches!(self.slot(key), Some(Some(_)))
+        self.geom.contains(key) && matches!(self.slot(key), Some(Slot::Ready(_) | Slot::Pending(_)))
+    }
+
+    /// True when `key` has been received and decoded.
+    pub fn is_decoded(&self, key: &PacketKey) -> bool {
+        self.geom.contains(key) && matches!(self.slot(key), Some(Slot::Ready(_)))
     }
 
     /// Checks a parsed header against the geometry.
@@ -205,10 +270,13 @@ impl Reconstructor {
     }
 
     /// Parses, checks, decodes and keeps one packet. A packet received
-    /// before is ignored (and not decoded again).
+    /// before is ignored (and not decoded again). A codec-2 detail packet
+    /// whose coarser packets have not all arrived is kept and decoded when
+    /// they have; a packet that completes waiting packets decodes them.
     ///
     /// # Errors
-    /// [`ReconstructError::Packet`] for damaged bytes,
+    /// [`ReconstructError::Packet`] for damaged bytes (of this packet, or of
+    /// a waiting packet it let decode: the error names that one),
     /// [`ReconstructError::Foreign`] for a packet of another volume.
     pub fn push_packet(&mut self, bytes: &[u8]) -> Result<PacketKey, ReconstructError> {
         let h = PacketHeader::parse(bytes)?;
@@ -216,33 +284,183 @@ impl Reconstructor {
         if self.has(&h.key) {
             return Ok(h.key);
         }
-        let p = decode_payload(&h, bytes)?;
+        if h.needs_low_band() && self.first_missing_ancestor(&h.key).is_some() {
+            let key = h.key;
+            self.heap += bytes.len();
+            self.pending += 1;
+            self.pending_at[key.level as usize - 1] += 1;
+            if let Some(slot) = self.slot_mut(&key) {
+                *slot = Slot::Pending(bytes.into());
+            }
+            return Ok(key);
+        }
+        let p = self.decode(&h, bytes)?;
         self.insert(p)
     }
 
-    /// Keeps a packet decoded elsewhere (e.g. on another thread).
+    /// Decodes a packet whose header [`PacketHeader::parse`] accepted and
+    /// [`Reconstructor::check_header`] found to fit, giving a codec-2
+    /// detail packet the low band of its brick from the packets decoded
+    /// so far. Takes `&self`, so packets of one level can be decoded in
+    /// parallel once the coarser levels are in.
     ///
     /// # Errors
-    /// As [`Reconstructor::check_header`].
+    /// [`ReconstructError::NotReady`] when a coarser packet it needs has
+    /// not been decoded; [`ReconstructError::Packet`] for a damaged payload.
+    pub fn decode(&self, h: &PacketHeader, bytes: &[u8]) -> Result<DecodedPacket, ReconstructError> {
+        if !h.needs_low_band() {
+            return Ok(decode_payload_low(h, bytes, None)?);
+        }
+        if let Some(needs) = self.first_missing_ancestor(&h.key) {
+            return Err(ReconstructError::NotReady { key: h.key, needs });
+        }
+        let low = self.low_band(&h.key);
+        Ok(decode_payload_low(h, bytes, Some(&low))?)
+    }
+
+    /// The first packet, coarse to fine, of those whose coefficients give
+    /// the level-`k` low band of detail brick `key`, that is not decoded:
+    /// the coarse brick and the detail bricks of levels `L..=k+1` covering
+    /// it. `None` when all are.
+    pub fn first_missing_ancestor(&self, key: &PacketKey) -> Option<PacketKey> {
+        if key.kind == PacketKind::Coarse || !self.geom.contains(key) {
+            return None;
+        }
+        let bx = self.geom.brick_box(key);
+        let l = self.geom.levels;
+        if let Err(k) = self.level_complete(PacketKind::Coarse, l, &bx.at_level(l - key.level)) {
+            return Some(k);
+        }
+        for j in ((key.level + 1)..=l).rev() {
+            if let Err(k) = self.level_complete(PacketKind::Detail, j, &bx.at_level(j - key.level))
+            {
+                return Some(k);
+            }
+        }
+        None
+    }
+
+    /// The level-`k` low band of detail brick `key`, per component, x
+    /// fastest over the brick (its ancestors are decoded).
+    fn low_band(&self, key: &PacketKey) -> Vec<Vec<i32>> {
+        let bx = self.geom.brick_box(key);
+        (0..self.geom.components)
+            .map(|c| self.reconstruct(c, &bx, key.level))
+            .collect()
+    }
+
+    /// Keeps a packet decoded elsewhere (e.g. on another thread), then
+    /// decodes any waiting packets it completes.
+    ///
+    /// # Errors
+    /// As [`Reconstructor::check_header`]; [`ReconstructError::Packet`]
+    /// naming a waiting packet whose payload turned out damaged.
     pub fn insert(&mut self, p: DecodedPacket) -> Result<PacketKey, ReconstructError> {
         self.check_header(&p.header)?;
         let key = p.header.key;
-        let g = self.geom.grid(key.kind, key.level);
-        let i =
-            (key.brick[2] as usize * g[1] + key.brick[1] as usize) * g[0] + key.brick[0] as usize;
-        let (slot, counter) = match key.kind {
-            PacketKind::Coarse => (&mut self.coarse[i], self.geom.levels as usize),
-            PacketKind::Detail => (
-                &mut self.details[key.level as usize - 1][i],
-                key.level as usize - 1,
-            ),
-        };
-        if slot.is_none() {
-            self.heap += p.coeffs.heap_bytes();
-            *slot = Some(p.coeffs);
-            self.received[counter] += 1;
-        }
+        self.put(key, p.coeffs);
+        self.decode_waiting(key)?;
         Ok(key)
+    }
+
+    fn put(&mut self, key: PacketKey, coeffs: Coeffs) {
+        let counter = match key.kind {
+            PacketKind::Coarse => self.geom.levels as usize,
+            PacketKind::Detail => key.level as usize - 1,
+        };
+        let heap = coeffs.heap_bytes();
+        let Some(slot) = self.slot_mut(&key) else {
+            return;
+        };
+        let was = std::mem::take(slot);
+        match was {
+            Slot::Ready(c) => {
+                *slot = Slot::Ready(c);
+                return;
+            }
+            Slot::Pending(b) => {
+                *slot = Slot::Ready(coeffs);
+                self.pending -= 1;
+                self.pending_at[key.level as usize - 1] -= 1;
+                self.heap -= b.len();
+            }
+            Slot::Empty => *slot = Slot::Ready(coeffs),
+        }
+        self.heap += heap;
+        self.received[counter] += 1;
+    }
+
+    /// The detail bricks of level `k-1` whose low band `key` (of level
+    /// `k`, or the coarse band) helps give.
+    fn children(&self, key: &PacketKey) -> Vec<PacketKey> {
+        let (level, lo, hi) = match key.kind {
+            PacketKind::Coarse => {
+                let l = self.geom.levels;
+                let g = self.geom.grid(PacketKind::Detail, l);
+                if self.geom.coarse_split() {
+                    (l, key.brick.map(|v| v as usize), key.brick.map(|v| v as usize + 1))
+                } else {
+                    (l, [0; 3], g)
+                }
+            }
+            PacketKind::Detail if key.level > 1 => {
+                let level = key.level - 1;
+                let g = self.geom.grid(PacketKind::Detail, level);
+                let lo = key.brick.map(|v| 2 * v as usize);
+                (level, lo, std::array::from_fn(|a| (lo[a] + 2).min(g[a])))
+            }
+            PacketKind::Detail => return Vec::new(),
+        };
+        let mut out = Vec::new();
+        for z in lo[2]..hi[2] {
+            for y in lo[1]..hi[1] {
+                for x in lo[0]..hi[0] {
+                    out.push(PacketKey {
+                        kind: PacketKind::Detail,
+                        level,
+                        brick: [x as u32, y as u32, z as u32],
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// Decodes the waiting packets that `key`'s arrival completes, and
+    /// those that they complete in turn.
+    fn decode_waiting(&mut self, key: PacketKey) -> Result<(), ReconstructError> {
+        if self.pending == 0 {
+            return Ok(());
+        }
+        let mut work = self.children(&key);
+        while let Some(k) = work.pop() {
+            match self.slot(&k) {
+                Some(Slot::Pending(_)) => {}
+                // Decoded (codec 1, or all zero): its descendants may now
+                // have all their ancestors.
+                Some(Slot::Ready(_)) => {
+                    if self.pending_at[..k.level as usize - 1].iter().any(|&n| n > 0) {
+                        work.extend(self.children(&k));
+                    }
+                    continue;
+                }
+                _ => continue,
+            }
+            if self.first_missing_ancestor(&k).is_some() {
+                continue;
+            }
+            let Some(Slot::Pending(bytes)) = self.slot_mut(&k).map(std::mem::take) else {
+                continue;
+            };
+            self.pending -= 1;
+            self.pending_at[k.level as usize - 1] -= 1;
+            self.heap -= bytes.len();
+            let h = PacketHeader::parse(&bytes)?;
+            let p = self.decode(&h, &bytes)?;
+            self.put(k, p.coeffs);
+            work.extend(self.children(&k));
+        }
+        Ok(())
     }
 
     fn level_complete(&self, kind: PacketKind, level: u32, region: &Box3) -> Result<(), PacketKey> {
@@ -254,7 +472,7 @@ impl Reconstructor {
             return Ok(());
         }
         for k in self.geom.bricks_intersecting(kind, level, region) {
-            if !matches!(self.slot(&k), Some(Some(_))) {
+            if !matches!(self.slot(&k), Some(Slot::Ready(_))) {
                 return Err(k);
             }
         }
@@ -460,7 +678,7 @@ impl Reconstructor {
     /// Copies subband `s` of component `c` of a received packet, where it
     /// meets `r`, into `dst` (laid out over `r`).
     fn copy_subband(&self, key: &PacketKey, c: usize, s: usize, r: &Box3, dst: &mut [i32]) {
-        let Some(Some(coeffs)) = self.slot(key) else {
+        let Some(coeffs) = self.coeffs(key) else {
             return;
         };
         let bb = self.geom.brick_box(key);

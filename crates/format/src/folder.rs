@@ -53,7 +53,12 @@ pub fn image_files(dir: &Path) -> Result<Vec<PathBuf>> {
         ));
     }
     names.sort_by(|a, b| natural_cmp(a, b));
-    let stem = |n: &str| Path::new(n).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = |n: &str| {
+        Path::new(n)
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
     let numbers: Option<Vec<u64>> = names.iter().map(|n| last_number(&stem(n))).collect();
     if let Some(nums) = numbers {
         for (k, w) in nums.windows(2).enumerate() {
@@ -90,8 +95,10 @@ fn png_error(path: &Path, e: png::DecodingError) -> FormatError {
 }
 
 fn name_of(path: &Path) -> String {
-    path.file_name()
-        .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
+    path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }
 
 /// Decodes one PNG to canonical bytes.
@@ -101,7 +108,9 @@ fn read_png(path: &Path) -> Result<(u32, u32, VoxelType, bool, Vec<u8>)> {
     dec.set_transformations(png::Transformations::EXPAND);
     let mut reader = dec.read_info().map_err(|e| png_error(path, e))?;
     let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).map_err(|e| png_error(path, e))?;
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| png_error(path, e))?;
     buf.truncate(info.buffer_size());
     let (w, h) = (info.width, info.height);
     use png::{BitDepth, ColorType};
@@ -115,26 +124,34 @@ fn read_png(path: &Path) -> Result<(u32, u32, VoxelType, bool, Vec<u8>)> {
         (ColorType::Rgb, BitDepth::Eight) => (
             VoxelType::Rgba8,
             true,
-            buf.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 255]).collect(),
+            buf.chunks_exact(3)
+                .flat_map(|p| [p[0], p[1], p[2], 255])
+                .collect(),
         ),
         (ColorType::Rgba, BitDepth::Eight) => (VoxelType::Rgba8, false, buf),
         (ColorType::GrayscaleAlpha, BitDepth::Eight) => (
             VoxelType::Rgba8,
             false,
-            buf.chunks_exact(2).flat_map(|p| [p[0], p[0], p[0], p[1]]).collect(),
+            buf.chunks_exact(2)
+                .flat_map(|p| [p[0], p[0], p[0], p[1]])
+                .collect(),
         ),
         (c, d) => {
             return Err(FormatError::Unsupported(format!(
-                "{}: PNG {c:?} at {d:?} bits is not read: supported are 8/16-bit grey and 8-bit colour",
-                name_of(path)
-            )))
+            "{}: PNG {c:?} at {d:?} bits is not read: supported are 8/16-bit grey and 8-bit colour",
+            name_of(path)
+        )))
         }
     };
     Ok((w, h, voxel, rgb, data))
 }
 
 fn read_image(path: &Path) -> Result<(u32, u32, VoxelType, bool, Vec<u8>)> {
-    if path.to_string_lossy().to_ascii_lowercase().ends_with(".png") {
+    if path
+        .to_string_lossy()
+        .to_ascii_lowercase()
+        .ends_with(".png")
+    {
         read_png(path)
     } else {
         let (h, data) = crate::tiff::read_single(path).map_err(|e| match e {
@@ -230,9 +247,26 @@ mod tests {
         assert_eq!(v.voxel_bytes(1, 0, 1), &[2, 1]);
         std::fs::remove_file(dir.path().join("slice5.png")).unwrap();
         let e = read(dir.path()).unwrap_err().to_string();
-        assert!(e.contains("1 image(s) missing between slice4.png and slice6.png"), "{e}");
-        png(&dir.path().join("slice05.png"), 2, 1, png::ColorType::Grayscale, png::BitDepth::Sixteen, &[0; 4]);
-        png(&dir.path().join("slice005.png"), 2, 1, png::ColorType::Grayscale, png::BitDepth::Sixteen, &[0; 4]);
+        assert!(
+            e.contains("1 image(s) missing between slice4.png and slice6.png"),
+            "{e}"
+        );
+        png(
+            &dir.path().join("slice05.png"),
+            2,
+            1,
+            png::ColorType::Grayscale,
+            png::BitDepth::Sixteen,
+            &[0; 4],
+        );
+        png(
+            &dir.path().join("slice005.png"),
+            2,
+            1,
+            png::ColorType::Grayscale,
+            png::BitDepth::Sixteen,
+            &[0; 4],
+        );
         let e = read(dir.path()).unwrap_err().to_string();
         assert!(e.contains("same number 5"), "{e}");
     }
@@ -240,13 +274,37 @@ mod tests {
     #[test]
     fn mismatched_images_are_refused() {
         let dir = tempfile::tempdir().unwrap();
-        png(&dir.path().join("a1.png"), 1, 1, png::ColorType::Rgb, png::BitDepth::Eight, &[1, 2, 3]);
-        png(&dir.path().join("a2.png"), 1, 1, png::ColorType::Rgb, png::BitDepth::Eight, &[4, 5, 6]);
+        png(
+            &dir.path().join("a1.png"),
+            1,
+            1,
+            png::ColorType::Rgb,
+            png::BitDepth::Eight,
+            &[1, 2, 3],
+        );
+        png(
+            &dir.path().join("a2.png"),
+            1,
+            1,
+            png::ColorType::Rgb,
+            png::BitDepth::Eight,
+            &[4, 5, 6],
+        );
         let (v, _) = read(dir.path()).unwrap();
         assert_eq!(v.data(), &[1, 2, 3, 255, 4, 5, 6, 255]);
         assert!(v.metadata().opaque_rgb);
-        png(&dir.path().join("a3.png"), 2, 1, png::ColorType::Rgb, png::BitDepth::Eight, &[0; 6]);
-        assert!(read(dir.path()).unwrap_err().to_string().contains("every image must match"));
+        png(
+            &dir.path().join("a3.png"),
+            2,
+            1,
+            png::ColorType::Rgb,
+            png::BitDepth::Eight,
+            &[0; 6],
+        );
+        assert!(read(dir.path())
+            .unwrap_err()
+            .to_string()
+            .contains("every image must match"));
         std::fs::write(dir.path().join("a3.png"), b"\x89PNG broken").unwrap();
         let e = read(dir.path()).unwrap_err().to_string();
         assert!(e.contains("a3.png") && !e.contains('\n'), "{e}");

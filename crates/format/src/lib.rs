@@ -86,8 +86,8 @@ impl FileFormat {
 pub struct FileInfo {
     /// The format.
     pub format: FileFormat,
-    /// `"v1"` or `"v2"` for VOL, `"nifti-1"` or `"nifti-2"`, `"attached"`
-    /// or `"detached"` for NRRD, `"series"` or `"file"` for DICOM.
+    /// `"v1"` or `"v2"` for VOL, `"attached"` or `"detached"` for NRRD,
+    /// `"series"` (a folder) or `"file"` for DICOM.
     pub variant: Option<&'static str>,
     /// The VOL flavor.
     pub flavor: Option<VolFlavor>,
@@ -111,6 +111,8 @@ pub struct FileInfo {
     pub metadata: Metadata,
     /// For DICOM: the series facts (never a patient attribute or a UID).
     pub dicom: Option<DicomSummary>,
+    /// 1 or 2 for NIfTI.
+    pub nifti_version: Option<u8>,
 }
 
 /// The de-identified facts of a DICOM series in [`FileInfo`].
@@ -256,6 +258,7 @@ pub fn probe_path(path: &Path, raw: Option<&RawSpec>) -> Result<FileInfo> {
         file_bytes,
         metadata,
         dicom: None,
+        nifti_version: None,
     };
     Ok(match format {
         FileFormat::Vol => {
@@ -277,12 +280,13 @@ pub fn probe_path(path: &Path, raw: Option<&RawSpec>) -> Result<FileInfo> {
                 file_bytes,
                 metadata: Metadata::default(),
                 dicom: None,
+                nifti_version: None,
             }
         }
         FileFormat::Nifti => {
             let h = nifti::probe(path)?;
             FileInfo {
-                variant: Some(if h.version == 2 { "nifti-2" } else { "nifti-1" }),
+                nifti_version: Some(h.version),
                 ..info(h.dims, h.voxel, h.spacing, h.origin, h.metadata)
             }
         }

@@ -136,7 +136,6 @@ struct RawHeader {
     quatern: [f64; 3],
     qoffset: [f64; 3],
     srow: Affine,
-    intent_name: [u8; 16],
 }
 
 fn raw_v1(f: &Fields<'_>) -> Result<RawHeader> {
@@ -151,8 +150,6 @@ fn raw_v1(f: &Fields<'_>) -> Result<RawHeader> {
             "not a NIfTI-1 file: magic is {magic:?}, expected \"n+1\\0\""
         )));
     }
-    let mut intent_name = [0u8; 16];
-    intent_name.copy_from_slice(&f.h[328..344]);
     Ok(RawHeader {
         version: 1,
         dim: std::array::from_fn(|i| i64::from(f.i16(40 + 2 * i))),
@@ -168,7 +165,6 @@ fn raw_v1(f: &Fields<'_>) -> Result<RawHeader> {
         quatern: [f.f32(256), f.f32(260), f.f32(264)],
         qoffset: [f.f32(268), f.f32(272), f.f32(276)],
         srow: std::array::from_fn(|r| std::array::from_fn(|c| f.f32(280 + 16 * r + 4 * c))),
-        intent_name,
     })
 }
 
@@ -189,8 +185,6 @@ fn raw_v2(f: &Fields<'_>) -> Result<RawHeader> {
         i16::try_from(v).map_err(|_| invalid(format!("transform code {v} is out of range")))
     };
     let intent = f.i32(504);
-    let mut intent_name = [0u8; 16];
-    intent_name.copy_from_slice(&f.h[508..524]);
     Ok(RawHeader {
         version: 2,
         dim: std::array::from_fn(|i| f.i64(16 + 8 * i)),
@@ -206,7 +200,6 @@ fn raw_v2(f: &Fields<'_>) -> Result<RawHeader> {
         quatern: [f.f64(352), f.f64(360), f.f64(368)],
         qoffset: [f.f64(376), f.f64(384), f.f64(392)],
         srow: std::array::from_fn(|r| std::array::from_fn(|c| f.f64(400 + 32 * r + 8 * c))),
-        intent_name,
     })
 }
 
@@ -249,7 +242,11 @@ pub fn parse_header(h: &[u8]) -> Result<NiftiHeader> {
         )));
     }
     let f = Fields { h, big };
-    let r = if version == 2 { raw_v2(&f)? } else { raw_v1(&f)? };
+    let r = if version == 2 {
+        raw_v2(&f)?
+    } else {
+        raw_v1(&f)?
+    };
     check(r, big)
 }
 
@@ -313,7 +310,9 @@ fn check(r: RawHeader, big_endian: bool) -> Result<NiftiHeader> {
         HEADER_LEN
     };
     let vox_offset = r.vox_offset;
-    if !vox_offset.is_finite() || vox_offset < min_offset as f64 || vox_offset > f64::from(1u32 << 30)
+    if !vox_offset.is_finite()
+        || vox_offset < min_offset as f64
+        || vox_offset > f64::from(1u32 << 30)
     {
         return Err(invalid(format!(
             "vox_offset is {vox_offset}, expected at least {min_offset}"
@@ -357,7 +356,6 @@ fn check(r: RawHeader, big_endian: bool) -> Result<NiftiHeader> {
         }),
         opaque_rgb: datatype == 128,
     };
-    let _ = r.intent_name; // the rgbab64 intent name is informative only
     Ok(NiftiHeader {
         version: r.version,
         dims: Dims::new(extent(1)?, extent(2)?, extent(3)?),
@@ -454,7 +452,7 @@ pub fn affine_to_quatern(m: &Affine) -> ([f64; 3], f64, [f64; 3]) {
     let (r21, r22, r23) = (r[1][0], r[1][1], r[1][2]);
     let (r31, r32, r33) = (r[2][0], r[2][1], r[2][2]);
     let t = r11 + r22 + r33 + 1.0;
-    let (mut a, mut b, mut c, mut d);
+    let (a, mut b, mut c, mut d);
     if t > 0.5 {
         a = 0.5 * t.sqrt();
         b = 0.25 * (r32 - r23) / a;
@@ -484,10 +482,8 @@ pub fn affine_to_quatern(m: &Affine) -> ([f64; 3], f64, [f64; 3]) {
             b = -b;
             c = -c;
             d = -d;
-            a = -a;
         }
     }
-    let _ = a;
     ([b, c, d], qfac, zooms)
 }
 
@@ -1049,7 +1045,11 @@ mod tests {
                 let pix = [qfac, 0.7, 1.1, 2.5, 1.0, 1.0, 1.0, 1.0];
                 let m = quatern_to_affine(q, [1.0, 2.0, 3.0], pix);
                 let (q2, qfac2, z) = affine_to_quatern(&m);
-                let m2 = quatern_to_affine(q2, [1.0, 2.0, 3.0], [qfac2, z[0], z[1], z[2], 1.0, 1.0, 1.0, 1.0]);
+                let m2 = quatern_to_affine(
+                    q2,
+                    [1.0, 2.0, 3.0],
+                    [qfac2, z[0], z[1], z[2], 1.0, 1.0, 1.0, 1.0],
+                );
                 for (a, b) in m.iter().flatten().zip(m2.iter().flatten()) {
                     assert!((a - b).abs() < 1e-9, "{q:?} {qfac}: {m:?} vs {m2:?}");
                 }
@@ -1145,6 +1145,9 @@ mod tests {
         b2[32..40].copy_from_slice(&i64::MAX.to_le_bytes());
         std::fs::write(&p, &b2).unwrap();
         assert!(read(&p).is_err());
-        assert!(parse_header(&b2[..500]).unwrap_err().to_string().contains("truncated"));
+        assert!(parse_header(&b2[..500])
+            .unwrap_err()
+            .to_string()
+            .contains("truncated"));
     }
 }

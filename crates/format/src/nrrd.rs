@@ -212,12 +212,15 @@ pub fn parse_header(bytes: &[u8]) -> Result<NrrdHeader> {
         )));
     }
     let magic = lines[0];
-    let version = magic
+    magic
         .strip_prefix("NRRD")
         .and_then(|v| v.parse::<u32>().ok())
         .filter(|v| (1..=5).contains(v))
-        .ok_or_else(|| invalid(format!("NRRD magic {magic:?}: expected NRRD0001 to NRRD0005")))?;
-    let _ = version;
+        .ok_or_else(|| {
+            invalid(format!(
+                "NRRD magic {magic:?}: expected NRRD0001 to NRRD0005"
+            ))
+        })?;
 
     let mut fields: Vec<(String, &str)> = Vec::new();
     let mut keys: Vec<(&str, &str)> = Vec::new();
@@ -242,11 +245,14 @@ pub fn parse_header(bytes: &[u8]) -> Result<NrrdHeader> {
         fields.push((name, line[c + 2..].trim()));
     }
     let get = |name: &str| fields.iter().find(|(n, _)| n == name).map(|(_, v)| *v);
-    let need = |name: &str| get(name).ok_or_else(|| invalid(format!("NRRD field {name:?} is missing")));
+    let need =
+        |name: &str| get(name).ok_or_else(|| invalid(format!("NRRD field {name:?} is missing")));
 
     let type_text = need("type")?;
     let mut voxel = type_of(&type_text.to_ascii_lowercase()).ok_or_else(|| {
-        FormatError::Unsupported(format!("NRRD type {type_text:?} is not read (64-bit integers and block are not)"))
+        FormatError::Unsupported(format!(
+            "NRRD type {type_text:?} is not read (64-bit integers and block are not)"
+        ))
     })?;
     let ndim: usize = need("dimension")?
         .parse()
@@ -264,11 +270,8 @@ pub fn parse_header(bytes: &[u8]) -> Result<NrrdHeader> {
             sizes.len()
         )));
     }
-    let kinds: Option<Vec<String>> = get("kinds").map(|k| {
-        k.split_whitespace()
-            .map(str::to_ascii_lowercase)
-            .collect()
-    });
+    let kinds: Option<Vec<String>> =
+        get("kinds").map(|k| k.split_whitespace().map(str::to_ascii_lowercase).collect());
     if let Some(k) = &kinds {
         if k.len() != ndim {
             return Err(invalid(format!(
@@ -277,15 +280,14 @@ pub fn parse_header(bytes: &[u8]) -> Result<NrrdHeader> {
             )));
         }
     }
-    let key = |name: &str| keys.iter().find(|(k, _)| k.trim() == name).map(|(_, v)| v.trim());
+    let key = |name: &str| {
+        keys.iter()
+            .find(|(k, _)| k.trim() == name)
+            .map(|(_, v)| v.trim())
+    };
 
     // Which axes are spatial: a leading component axis is allowed.
-    let spatial_kind = |k: &str| {
-        matches!(
-            k,
-            "domain" | "space" | "time" | "???" | "none"
-        )
-    };
+    let spatial_kind = |k: &str| matches!(k, "domain" | "space" | "time" | "???" | "none");
     let first_kind_spatial = kinds.as_ref().is_some_and(|k| spatial_kind(&k[0]));
     let component_axis = (ndim == 4 && !first_kind_spatial)
         || (ndim == 3
@@ -341,8 +343,16 @@ pub fn parse_header(bytes: &[u8]) -> Result<NrrdHeader> {
         Some("big") => true,
         Some("little") => false,
         None if voxel.component_bytes() == 1 || encoding == Encoding::Ascii => false,
-        None => return Err(invalid("NRRD field \"endian\" is missing (needed for multi-byte types)")),
-        Some(other) => return Err(invalid(format!("NRRD endian {other:?}: expected little or big"))),
+        None => {
+            return Err(invalid(
+                "NRRD field \"endian\" is missing (needed for multi-byte types)",
+            ))
+        }
+        Some(other) => {
+            return Err(invalid(format!(
+                "NRRD endian {other:?}: expected little or big"
+            )))
+        }
     };
 
     // Geometry.
@@ -376,7 +386,9 @@ pub fn parse_header(bytes: &[u8]) -> Result<NrrdHeader> {
             let v = parse_vector(part, "space directions")?;
             if i < first_spatial {
                 if v.is_some() {
-                    return Err(invalid("NRRD space directions: the component axis must be none"));
+                    return Err(invalid(
+                        "NRRD space directions: the component axis must be none",
+                    ));
                 }
                 continue;
             }
@@ -395,7 +407,11 @@ pub fn parse_header(bytes: &[u8]) -> Result<NrrdHeader> {
                 )));
             }
             s[a] = n;
-            dir[a] = [v[0] * signs[0] / n, v[1] * signs[1] / n, v[2] * signs[2] / n];
+            dir[a] = [
+                v[0] * signs[0] / n,
+                v[1] * signs[1] / n,
+                v[2] * signs[2] / n,
+            ];
         }
         if spatial.len() == 2 {
             // A 2-D image: its normal is the third direction.
@@ -477,7 +493,9 @@ pub fn parse_header(bytes: &[u8]) -> Result<NrrdHeader> {
     if byte_skip == -1 && encoding != Encoding::Raw {
         return Err(invalid("NRRD byte skip -1 needs raw encoding"));
     }
-    let data_file = get("data file").or_else(|| get("datafile")).map(str::to_owned);
+    let data_file = get("data file")
+        .or_else(|| get("datafile"))
+        .map(str::to_owned);
     if let Some(f) = &data_file {
         if f.starts_with("LIST") || f.split_whitespace().count() > 1 {
             return Err(FormatError::Unsupported(
@@ -622,7 +640,9 @@ fn data_reader(path: &Path, h: &NrrdHeader) -> Result<Box<dyn Read>> {
         let got = std::io::copy(&mut (&mut r).take(skip), &mut std::io::sink())
             .map_err(crate::nifti::gz_error)?;
         if got != skip {
-            return Err(invalid(format!("NRRD byte skip {skip}: the data ends first")));
+            return Err(invalid(format!(
+                "NRRD byte skip {skip}: the data ends first"
+            )));
         }
     }
     Ok(r)
@@ -643,7 +663,10 @@ fn decode_text(h: &NrrdHeader, mut r: Box<dyn Read>) -> Result<Vec<u8>> {
         .read_to_end(&mut text)?;
     match h.encoding {
         Encoding::Hex => {
-            let digits: Vec<u8> = text.into_iter().filter(|c| !c.is_ascii_whitespace()).collect();
+            let digits: Vec<u8> = text
+                .into_iter()
+                .filter(|c| !c.is_ascii_whitespace())
+                .collect();
             if (digits.len() as u64) < need * 2 {
                 return Err(truncated(h, need, digits.len() as u64 / 2));
             }
@@ -656,7 +679,8 @@ fn decode_text(h: &NrrdHeader, mut r: Box<dyn Read>) -> Result<Vec<u8>> {
             }
         }
         _ => {
-            let text = String::from_utf8(text).map_err(|_| invalid("NRRD ascii data is not text"))?;
+            let text =
+                String::from_utf8(text).map_err(|_| invalid("NRRD ascii data is not text"))?;
             let comp = if h.voxel == VoxelType::Rgba8 {
                 VoxelType::U8
             } else if h.voxel == VoxelType::Rgbab64 {
@@ -665,13 +689,16 @@ fn decode_text(h: &NrrdHeader, mut r: Box<dyn Read>) -> Result<Vec<u8>> {
                 h.voxel
             };
             let mut n = 0u64;
-            for word in text.split(|c: char| c.is_whitespace() || c == ',').filter(|w| !w.is_empty()) {
+            for word in text
+                .split(|c: char| c.is_whitespace() || c == ',')
+                .filter(|w| !w.is_empty())
+            {
                 if n == count {
                     break;
                 }
                 let v = parse_f64(word, "ascii data")?;
                 let (lo, hi) = comp.component_range();
-                if !comp.is_float() && !(v >= lo && v <= hi && v.fract() == 0.0) {
+                if !(comp.is_float() || (v >= lo && v <= hi && v.fract() == 0.0)) {
                     return Err(invalid(format!(
                         "NRRD ascii data: {word} does not fit {}",
                         type_name(comp)
@@ -689,7 +716,6 @@ fn decode_text(h: &NrrdHeader, mut r: Box<dyn Read>) -> Result<Vec<u8>> {
             return Ok(out);
         }
     }
-    let mut out = out;
     if h.big_endian {
         swap_components(&mut out, cb);
     }
@@ -771,7 +797,9 @@ pub fn header_text(vol: &Volume, encoding: Encoding, data_file: Option<&str>) ->
     }
     let geometry = meta.orientation.is_some() || vol.origin().is_some();
     if geometry {
-        let o = meta.orientation.unwrap_or(Orientation::identity(Space::Ras));
+        let o = meta
+            .orientation
+            .unwrap_or(Orientation::identity(Space::Ras));
         let space = match o.space {
             Space::Ras => "right-anterior-superior",
             Space::Lps => "left-posterior-superior",
@@ -842,7 +870,10 @@ fn write_data(vol: &Volume, w: &mut dyn Write) -> Result<()> {
         && vol.data().chunks_exact(4).all(|p| p[3] == 255);
     if rgb {
         for block in vol.data().chunks(4 << 16) {
-            let b: Vec<u8> = block.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+            let b: Vec<u8> = block
+                .chunks_exact(4)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect();
             w.write_all(&b)?;
         }
     } else {
@@ -946,7 +977,11 @@ mod tests {
         assert_eq!(vals, [1, -2, 300, -32768]);
 
         let p = dir.path().join("a.nrrd");
-        std::fs::write(&p, b"NRRD0001\ntype: float\ndimension: 2\nsizes: 3 1\nencoding: ascii\n\n1.5 -2\n 3e2\n").unwrap();
+        std::fs::write(
+            &p,
+            b"NRRD0001\ntype: float\ndimension: 2\nsizes: 3 1\nencoding: ascii\n\n1.5 -2\n 3e2\n",
+        )
+        .unwrap();
         let (v, _) = read(&p).unwrap();
         assert_eq!(v.dims(), Dims::new(3, 1, 1));
         let mut got = Vec::new();
@@ -961,7 +996,11 @@ mod tests {
         std::fs::write(&p, b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 1 1\nencoding: raw\nline skip: 1\nbyte skip: 2\ndata file: ./d.raw\n").unwrap();
         assert_eq!(read(&p).unwrap().0.data(), b"AB");
         std::fs::write(dir.path().join("h.txt"), b"0aff").unwrap();
-        std::fs::write(&p, b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 1 1\nencoding: hex\ndata file: h.txt\n").unwrap();
+        std::fs::write(
+            &p,
+            b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 1 1\nencoding: hex\ndata file: h.txt\n",
+        )
+        .unwrap();
         assert_eq!(read(&p).unwrap().0.data(), &[0x0a, 0xff]);
     }
 
@@ -983,7 +1022,8 @@ mod tests {
         }
         #[cfg(unix)]
         {
-            std::os::unix::fs::symlink(dir.path().join("secret.raw"), inner.join("link.raw")).unwrap();
+            std::os::unix::fs::symlink(dir.path().join("secret.raw"), inner.join("link.raw"))
+                .unwrap();
             std::fs::write(
                 &p,
                 "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 1 1\nencoding: raw\ndata file: link.raw\n",

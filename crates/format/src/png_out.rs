@@ -64,7 +64,11 @@ fn pixels(img: &Image2D, range: (f64, f64)) -> (png::ColorType, png::BitDepth, V
                 let mut v = f64::NAN;
                 img.voxel.for_each_component(c, |x| v = x);
                 let t = ((v - lo) * scale).round();
-                let g = if t.is_nan() { 0.0 } else { t.clamp(0.0, 65535.0) } as u16;
+                let g = if t.is_nan() {
+                    0.0
+                } else {
+                    t.clamp(0.0, 65535.0)
+                } as u16;
                 out.extend_from_slice(&g.to_be_bytes());
             }
             (png::ColorType::Grayscale, png::BitDepth::Sixteen, out)

@@ -97,8 +97,16 @@ fn page_spacing<R: Read + Seek>(d: &mut Decoder<R>) -> Result<[Option<f64>; 3]> 
         .flatten()
         .and_then(|v| v.into_string().ok())
         .unwrap_or_default();
-    let xres = d.find_tag(Tag::XResolution).ok().flatten().and_then(rational);
-    let yres = d.find_tag(Tag::YResolution).ok().flatten().and_then(rational);
+    let xres = d
+        .find_tag(Tag::XResolution)
+        .ok()
+        .flatten()
+        .and_then(rational);
+    let yres = d
+        .find_tag(Tag::YResolution)
+        .ok()
+        .flatten()
+        .and_then(rational);
     let unit = d
         .find_tag_unsigned::<u16>(Tag::ResolutionUnit)
         .ok()
@@ -107,7 +115,11 @@ fn page_spacing<R: Read + Seek>(d: &mut Decoder<R>) -> Result<[Option<f64>; 3]> 
     let per = |res: Option<f64>, mm: f64| res.filter(|r| *r > 0.0 && r.is_finite()).map(|r| mm / r);
     if description.starts_with("ImageJ=") {
         for k in ["channels", "frames"] {
-            if key_value(&description, k).and_then(|v| v.parse::<u32>().ok()).unwrap_or(1) > 1 {
+            if key_value(&description, k)
+                .and_then(|v| v.parse::<u32>().ok())
+                .unwrap_or(1)
+                > 1
+            {
                 return Err(FormatError::Unsupported(format!(
                     "ImageJ hyperstacks with several {k} are not read: save one channel and time point per stack"
                 )));
@@ -116,13 +128,20 @@ fn page_spacing<R: Read + Seek>(d: &mut Decoder<R>) -> Result<[Option<f64>; 3]> 
         let mm = key_value(&description, "unit").and_then(unit_mm);
         let z = key_value(&description, "spacing").and_then(|v| v.parse::<f64>().ok());
         if let Some(mm) = mm {
-            return Ok([per(xres, mm), per(yres, mm), z.filter(|z| *z > 0.0).map(|z| z * mm)]);
+            return Ok([
+                per(xres, mm),
+                per(yres, mm),
+                z.filter(|z| *z > 0.0).map(|z| z * mm),
+            ]);
         }
     }
     if description.contains("<OME") {
         let size = |axis: &str| {
-            let v: f64 = xml_attr(&description, &format!("PhysicalSize{axis}"))?.parse().ok()?;
-            let mm = xml_attr(&description, &format!("PhysicalSize{axis}Unit")).map_or(Some(1e-3), unit_mm)?;
+            let v: f64 = xml_attr(&description, &format!("PhysicalSize{axis}"))?
+                .parse()
+                .ok()?;
+            let mm = xml_attr(&description, &format!("PhysicalSize{axis}Unit"))
+                .map_or(Some(1e-3), unit_mm)?;
             (v > 0.0).then_some(v * mm)
         };
         return Ok([size("X"), size("Y"), size("Z")]);
@@ -324,8 +343,10 @@ mod tests {
         let p = dir.path().join("c.tif");
         {
             let mut enc = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
-            enc.write_image::<colortype::RGB8>(2, 1, &[1, 2, 3, 4, 5, 6]).unwrap();
-            enc.write_image::<colortype::RGB8>(2, 1, &[7, 8, 9, 10, 11, 12]).unwrap();
+            enc.write_image::<colortype::RGB8>(2, 1, &[1, 2, 3, 4, 5, 6])
+                .unwrap();
+            enc.write_image::<colortype::RGB8>(2, 1, &[7, 8, 9, 10, 11, 12])
+                .unwrap();
         }
         let (v, _) = read(&p).unwrap();
         assert_eq!(v.voxel(), VoxelType::Rgba8);
@@ -334,8 +355,10 @@ mod tests {
         let p = dir.path().join("f.tif");
         {
             let mut enc = TiffEncoder::new(std::fs::File::create(&p).unwrap()).unwrap();
-            enc.write_image::<colortype::Gray32Float>(1, 1, &[1.5]).unwrap();
-            enc.write_image::<colortype::Gray32Float>(2, 1, &[1.5, 2.5]).unwrap();
+            enc.write_image::<colortype::Gray32Float>(1, 1, &[1.5])
+                .unwrap();
+            enc.write_image::<colortype::Gray32Float>(2, 1, &[1.5, 2.5])
+                .unwrap();
         }
         let e = read(&p).unwrap_err().to_string();
         assert!(e.contains("page 2 is 2x1"), "{e}");
@@ -350,22 +373,35 @@ mod tests {
             for _ in 0..2 {
                 let mut img = enc.new_image::<colortype::Gray8>(2, 2).unwrap();
                 img.encoder()
-                    .write_tag(Tag::ImageDescription, "ImageJ=1.53t\nimages=2\nslices=2\nunit=micron\nspacing=2.5\n")
+                    .write_tag(
+                        Tag::ImageDescription,
+                        "ImageJ=1.53t\nimages=2\nslices=2\nunit=micron\nspacing=2.5\n",
+                    )
                     .unwrap();
-                img.resolution(tiff::tags::ResolutionUnit::None, tiff::encoder::Rational { n: 4, d: 1 });
+                img.resolution(
+                    tiff::tags::ResolutionUnit::None,
+                    tiff::encoder::Rational { n: 4, d: 1 },
+                );
                 img.write_data(&[1, 2, 3, 4]).unwrap();
             }
         }
         let (_, h) = read(&p).unwrap();
         let s = h.spacing.unwrap();
-        assert!((s[0] - 0.25e-3).abs() < 1e-12 && (s[2] - 2.5e-3).abs() < 1e-12, "{s:?}");
+        assert!(
+            (s[0] - 0.25e-3).abs() < 1e-12 && (s[2] - 2.5e-3).abs() < 1e-12,
+            "{s:?}"
+        );
     }
 
     #[test]
     fn garbage_fails_cleanly() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("g.tif");
-        for bytes in [&b"II*\0\xff\xff\xff\x7f"[..], b"MM\0*\0\0\0\x08\0\x01", b"not a tiff"] {
+        for bytes in [
+            &b"II*\0\xff\xff\xff\x7f"[..],
+            b"MM\0*\0\0\0\x08\0\x01",
+            b"not a tiff",
+        ] {
             std::fs::write(&p, bytes).unwrap();
             let e = read(&p).unwrap_err().to_string();
             assert!(!e.contains('\n'), "{e}");

@@ -31,14 +31,21 @@ fn expected(slices: &[Slice]) -> Vec<u8> {
 }
 
 fn u16s(v: &Volume) -> Vec<u16> {
-    v.data().chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect()
+    v.data()
+        .chunks_exact(2)
+        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+        .collect()
 }
 
 #[test]
 fn a_shuffled_series_sorts_by_position() {
     let dir = tempfile::tempdir().unwrap();
     let slices = axial("2.25.100");
-    write_series(dir.path(), &slices, &["e.dcm", "b.dcm", "d.dcm", "a.dcm", "c.dcm"]);
+    write_series(
+        dir.path(),
+        &slices,
+        &["e.dcm", "b.dcm", "d.dcm", "a.dcm", "c.dcm"],
+    );
     let v = read_path(dir.path()).unwrap();
     assert_eq!(v.dims().to_array(), [3, 2, 5]);
     assert_eq!(v.voxel(), VoxelType::U16);
@@ -47,7 +54,10 @@ fn a_shuffled_series_sorts_by_position() {
     assert_eq!(v.origin(), Some([-20.0, 10.0, 10.0]));
     let o = v.metadata().orientation.unwrap();
     assert_eq!(o.space, Space::Lps);
-    assert_eq!(o.directions, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    assert_eq!(
+        o.directions,
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    );
     let info = probe_path(dir.path(), None).unwrap();
     let d = info.dicom.unwrap();
     assert_eq!((d.series_count, d.files, d.images), (1, 5, 5));
@@ -96,7 +106,11 @@ fn eight_bit_signed_and_rgb_samples() {
     std::fs::write(dir.path().join("b.dcm"), s.bytes()).unwrap();
     let v = read_path(&dir.path().join("b.dcm")).unwrap();
     assert_eq!(v.voxel(), VoxelType::I16);
-    let vals: Vec<i16> = v.data().chunks_exact(2).map(|c| i16::from_le_bytes([c[0], c[1]])).collect();
+    let vals: Vec<i16> = v
+        .data()
+        .chunks_exact(2)
+        .map(|c| i16::from_le_bytes([c[0], c[1]]))
+        .collect();
     assert_eq!(vals, [-2048, -1, 0, 1, 2047, -100]);
 
     let mut s = Slice::new("2.25.104", 0.0, 1);
@@ -118,7 +132,11 @@ fn rescale_is_metadata_when_common_and_applied_when_not() {
     for s in &mut slices {
         s.rescale = Some((1.0, -1024.0));
     }
-    write_series(&dir.path().join("common"), &slices, &["1", "2", "3", "4", "5"]);
+    write_series(
+        &dir.path().join("common"),
+        &slices,
+        &["1", "2", "3", "4", "5"],
+    );
     let v = read_path(&dir.path().join("common")).unwrap();
     assert_eq!(v.voxel(), VoxelType::U16);
     let s = v.metadata().scaling.unwrap();
@@ -127,7 +145,11 @@ fn rescale_is_metadata_when_common_and_applied_when_not() {
     assert_eq!(info.scaling, Some((1.0, -1024.0)));
 
     slices[2].rescale = Some((2.0, -1000.0));
-    write_series(&dir.path().join("varying"), &slices, &["1", "2", "3", "4", "5"]);
+    write_series(
+        &dir.path().join("varying"),
+        &slices,
+        &["1", "2", "3", "4", "5"],
+    );
     let v = read_path(&dir.path().join("varying")).unwrap();
     assert_eq!(v.voxel(), VoxelType::I32);
     assert!(v.metadata().scaling.is_none());
@@ -137,9 +159,16 @@ fn rescale_is_metadata_when_common_and_applied_when_not() {
         .chunks_exact(2)
         .map(|c| u16::from_le_bytes([c[0], c[1]]))
         .collect();
-    let vals: Vec<i32> = v.data().chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let vals: Vec<i32> = v
+        .data()
+        .chunks_exact(4)
+        .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
     assert_eq!(vals[4 * 6], 2 * i32::from(stored[0]) - 1000);
-    assert_eq!(vals[0], i32::from(u16s(&read_path(&dir.path().join("common")).unwrap())[0]) - 1024);
+    assert_eq!(
+        vals[0],
+        i32::from(u16s(&read_path(&dir.path().join("common")).unwrap())[0]) - 1024
+    );
 }
 
 #[test]
@@ -157,7 +186,7 @@ fn multi_frame_files() {
     let vals = u16s(&v);
     assert_eq!(&vals[..6], &[60, 70, 80, 90, 100, 110]); // frame 2 (z = 0)
     assert_eq!(&vals[12..], &[0, 10, 20, 30, 40, 50]); // frame 1 (z = 4)
-    // Legacy: frames stacked along the normal by SliceThickness.
+                                                       // Legacy: frames stacked along the normal by SliceThickness.
     let mut s = Slice::new("2.25.107", 5.0, 1);
     s.legacy_frames = Some(3);
     s.pixels = (0..18u16).flat_map(|v| v.to_le_bytes()).collect();
@@ -165,6 +194,12 @@ fn multi_frame_files() {
     let v = read_path(&dir.path().join("legacy.dcm")).unwrap();
     assert_eq!(v.dims().to_array(), [3, 2, 3]);
     assert_eq!(v.spacing(), Some([0.6, 0.8, 2.5]));
+    assert_eq!(u16s(&v), (0..18).collect::<Vec<u16>>());
+    // Legacy without any step: frame order, spacing 1.
+    s.thickness = None;
+    std::fs::write(dir.path().join("legacy2.dcm"), s.bytes()).unwrap();
+    let v = read_path(&dir.path().join("legacy2.dcm")).unwrap();
+    assert_eq!(v.spacing(), Some([0.6, 0.8, 1.0]));
     assert_eq!(u16s(&v), (0..18).collect::<Vec<u16>>());
     // RLE multi-frame.
     let mut s = Slice::new("2.25.108", 0.0, 1);
@@ -192,19 +227,36 @@ fn gaps_duplicates_and_inconsistencies_are_reported() {
     let gap = root.path().join("gap");
     write_series(&gap, &slices[1..], &names[1..]);
     let e = err(&gap);
-    assert!(e.contains("gap") && e.contains("1 slice(s) missing between e.dcm") && e.contains("and c.dcm"), "{e}");
+    assert!(
+        e.contains("gap")
+            && e.contains("1 slice(s) missing between e.dcm")
+            && e.contains("and c.dcm"),
+        "{e}"
+    );
     let dup = root.path().join("dup");
     write_series(&dup, &slices, &names);
     std::fs::write(dup.join("f.dcm"), slices[4].bytes()).unwrap();
     let e = err(&dup);
-    assert!(e.contains("duplicated") && e.contains("e.dcm and f.dcm"), "{e}");
+    assert!(
+        e.contains("duplicated") && e.contains("e.dcm and f.dcm"),
+        "{e}"
+    );
     for (what, change) in [
-        ("rows", Box::new(|s: &mut Slice| {
-            s.rows = 3;
-            s.pixels.extend_from_slice(&[0; 6]);
-        }) as Box<dyn Fn(&mut Slice)>),
-        ("PixelSpacing", Box::new(|s: &mut Slice| s.spacing = Some([0.8, 0.61]))),
-        ("Orientation", Box::new(|s: &mut Slice| s.orientation = Some([1.0, 0.0, 0.0, 0.0, 0.0, -1.0]))),
+        (
+            "rows",
+            Box::new(|s: &mut Slice| {
+                s.rows = 3;
+                s.pixels.extend_from_slice(&[0; 6]);
+            }) as Box<dyn Fn(&mut Slice)>,
+        ),
+        (
+            "PixelSpacing",
+            Box::new(|s: &mut Slice| s.spacing = Some([0.8, 0.61])),
+        ),
+        (
+            "Orientation",
+            Box::new(|s: &mut Slice| s.orientation = Some([1.0, 0.0, 0.0, 0.0, 0.0, -1.0])),
+        ),
         ("bits", Box::new(|s: &mut Slice| s.bits_stored = 16)),
     ] {
         let dir = root.path().join(what);
@@ -212,7 +264,10 @@ fn gaps_duplicates_and_inconsistencies_are_reported() {
         change(&mut s[2]);
         write_series(&dir, &s, &names);
         let e = err(&dir);
-        assert!(e.contains("inconsistent") && e.contains("c.dcm"), "{what}: {e}");
+        assert!(
+            e.contains("inconsistent") && e.contains("c.dcm"),
+            "{what}: {e}"
+        );
         if what == "rows" {
             assert!(e.contains("3x3 (columns x rows)"), "{e}");
         }
@@ -232,7 +287,9 @@ fn several_series_are_listed_and_picked_without_their_uids() {
     let mut b = axial("2.25.7777777702");
     for s in &mut b {
         s.modality = "CT";
-        s.pixels.iter_mut().for_each(|p| *p = p.wrapping_add(1) & 0x0f);
+        s.pixels
+            .iter_mut()
+            .for_each(|p| *p = p.wrapping_add(1) & 0x0f);
     }
     write_series(dir.path(), &a, &["a1", "a2", "a3", "a4", "a5"]);
     write_series(dir.path(), &b, &["b1", "b2", "b3", "b4", "b5"]);
@@ -243,7 +300,10 @@ fn several_series_are_listed_and_picked_without_their_uids() {
     let e = read_path(dir.path()).unwrap_err();
     assert!(matches!(e, FormatError::Usage(_)));
     let msg = e.to_string();
-    assert!(msg.contains("2 DICOM series") && msg.contains(&list[0].id), "{msg}");
+    assert!(
+        msg.contains("2 DICOM series") && msg.contains(&list[0].id),
+        "{msg}"
+    );
     assert!(!msg.contains("7777777701"), "{msg}");
     let path2 = std::path::PathBuf::from(format!("{}#2", dir.path().display()));
     let by_id = std::path::PathBuf::from(format!("{}#{}", dir.path().display(), list[1].id));
@@ -253,7 +313,10 @@ fn several_series_are_listed_and_picked_without_their_uids() {
     assert_eq!(info.dicom.as_ref().unwrap().series_count, 2);
     assert_eq!(info.dicom.as_ref().unwrap().series_index, 2);
     let bad = std::path::PathBuf::from(format!("{}#9", dir.path().display()));
-    assert!(read_path(&bad).unwrap_err().to_string().contains("no DICOM series \"9\""));
+    assert!(read_path(&bad)
+        .unwrap_err()
+        .to_string()
+        .contains("no DICOM series \"9\""));
 }
 
 #[test]
@@ -270,10 +333,21 @@ fn nothing_identifying_leaves_the_reader() {
         format!("{info:?}"),
         format!("{list:?}"),
         read_path(&dir.path().join("bad")).unwrap_err().to_string(),
-        format!("{:?}", read_path(&dir.path().join("ok")).unwrap().metadata()),
+        format!(
+            "{:?}",
+            read_path(&dir.path().join("ok")).unwrap().metadata()
+        ),
     ];
     for t in &texts {
-        for secret in [PATIENT_NAME, "Testperson", PATIENT_ID, INSTITUTION, "8888888801", "2.25.4242", "19450317"] {
+        for secret in [
+            PATIENT_NAME,
+            "Testperson",
+            PATIENT_ID,
+            INSTITUTION,
+            "8888888801",
+            "2.25.4242",
+            "19450317",
+        ] {
             assert!(!t.contains(secret), "{secret} in {t}");
         }
     }
@@ -333,7 +407,10 @@ fn malformed_files_fail_cleanly() {
         ("lying-length", {
             let mut b = good.clone();
             // the pixel data element's length, near the end
-            let at = b.windows(4).rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00]).unwrap();
+            let at = b
+                .windows(4)
+                .rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00])
+                .unwrap();
             b[at + 8..at + 12].copy_from_slice(&0x7fff_fff0u32.to_le_bytes());
             b
         }),
@@ -353,7 +430,9 @@ fn malformed_files_fail_cleanly() {
         std::fs::write(&p, &bytes).unwrap();
         let e = read_path(&p).unwrap_err().to_string();
         assert!(!e.contains('\n') && e.contains(name), "{name}: {e}");
-        let e = dicom::read_memory(&[(name.to_string(), bytes)]).unwrap_err().to_string();
+        let e = dicom::read_memory(&[(name.to_string(), bytes)])
+            .unwrap_err()
+            .to_string();
         assert!(!e.is_empty());
     }
 }

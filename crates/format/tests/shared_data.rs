@@ -25,12 +25,16 @@ fn check_nifti(path: &Path) {
     let mut bytes = Vec::new();
     let f = std::fs::File::open(path).unwrap();
     if path.to_string_lossy().ends_with(".gz") {
-        flate2::read::MultiGzDecoder::new(f).read_to_end(&mut bytes).unwrap();
+        flate2::read::MultiGzDecoder::new(f)
+            .read_to_end(&mut bytes)
+            .unwrap();
     } else {
         std::io::BufReader::new(f).read_to_end(&mut bytes).unwrap();
     }
     assert_eq!(i32::from_le_bytes(bytes[0..4].try_into().unwrap()), 348);
-    let dims: Vec<usize> = (1..4).map(|i| le_i16(&bytes, 40 + 2 * i) as usize).collect();
+    let dims: Vec<usize> = (1..4)
+        .map(|i| le_i16(&bytes, 40 + 2 * i) as usize)
+        .collect();
     let datatype = le_i16(&bytes, 70);
     let pixdim: Vec<f64> = (1..4).map(|i| le_f32(&bytes, 76 + 4 * i)).collect();
     let vox_offset = le_f32(&bytes, 108) as usize;
@@ -40,14 +44,21 @@ fn check_nifti(path: &Path) {
         4 => VoxelType::I16,
         512 => VoxelType::U16,
         16 => VoxelType::F32,
-        other => panic!("{}: datatype {other} not covered by this test", path.display()),
+        other => panic!(
+            "{}: datatype {other} not covered by this test",
+            path.display()
+        ),
     };
     let n = dims.iter().product::<usize>() * voxel.bytes_per_voxel();
     let v = read_path(path).unwrap();
     let name = path.display();
     assert_eq!(v.dims().to_array().to_vec(), dims, "{name}");
     assert_eq!(v.voxel(), voxel, "{name}");
-    assert_eq!(v.data(), &bytes[vox_offset..vox_offset + n], "{name}: voxels");
+    assert_eq!(
+        v.data(),
+        &bytes[vox_offset..vox_offset + n],
+        "{name}: voxels"
+    );
     assert_eq!(v.spacing().unwrap().to_vec(), pixdim, "{name}: spacing");
     let info = probe_path(path, None).unwrap();
     if slope != 0.0 && slope != 1.0 {
@@ -61,9 +72,22 @@ fn check_dicom(dir: &Path) {
     for entry in std::fs::read_dir(dir).unwrap() {
         let p = entry.unwrap().path();
         let obj = dicom_object::open_file(&p).unwrap();
-        let ipp = obj.element(tags::IMAGE_POSITION_PATIENT).unwrap().to_multi_float64().unwrap();
-        let ps = obj.element(tags::PIXEL_SPACING).unwrap().to_multi_float64().unwrap();
-        let px = obj.element(tags::PIXEL_DATA).unwrap().to_bytes().unwrap().into_owned();
+        let ipp = obj
+            .element(tags::IMAGE_POSITION_PATIENT)
+            .unwrap()
+            .to_multi_float64()
+            .unwrap();
+        let ps = obj
+            .element(tags::PIXEL_SPACING)
+            .unwrap()
+            .to_multi_float64()
+            .unwrap();
+        let px = obj
+            .element(tags::PIXEL_DATA)
+            .unwrap()
+            .to_bytes()
+            .unwrap()
+            .into_owned();
         slices.push((ipp, ps, px));
     }
     // These slices are axial (ImageOrientationPatient ~ identity): z sorts them.
@@ -73,12 +97,24 @@ fn check_dicom(dir: &Path) {
     assert_eq!(v.dims().z, slices.len(), "{name}");
     let plane = v.dims().x * v.dims().y * 2;
     for (z, s) in slices.iter().enumerate() {
-        assert_eq!(&v.data()[z * plane..(z + 1) * plane], &s.2[..plane], "{name}: slice {z}");
+        assert_eq!(
+            &v.data()[z * plane..(z + 1) * plane],
+            &s.2[..plane],
+            "{name}: slice {z}"
+        );
     }
     let dz = (slices[1].0[2] - slices[0].0[2]).abs();
     let sp = v.spacing().unwrap();
-    assert_eq!([sp[0], sp[1]], [slices[0].1[1], slices[0].1[0]], "{name}: pixel spacing");
-    assert!((sp[2] - dz).abs() < 1e-6, "{name}: slice spacing {} vs {dz}", sp[2]);
+    assert_eq!(
+        [sp[0], sp[1]],
+        [slices[0].1[1], slices[0].1[0]],
+        "{name}: pixel spacing"
+    );
+    assert!(
+        (sp[2] - dz).abs() < 1e-6,
+        "{name}: slice spacing {} vs {dz}",
+        sp[2]
+    );
     assert_eq!(v.origin().unwrap().to_vec(), slices[0].0, "{name}: origin");
     round_trips(&v, &dir.file_name().unwrap().to_string_lossy());
 }
@@ -95,12 +131,19 @@ fn round_trips(v: &Volume, name: &str) {
         let back = read_path(&p).unwrap();
         assert_eq!(back.data(), v.data(), "{name} via {ext}");
         if ext != "vols" {
-            assert_eq!(back.spacing().map(|s| s.map(|x| x as f32)), v.spacing().map(|s| s.map(|x| x as f32)), "{name} via {ext}");
+            assert_eq!(
+                back.spacing().map(|s| s.map(|x| x as f32)),
+                v.spacing().map(|s| s.map(|x| x as f32)),
+                "{name} via {ext}"
+            );
             let (a, b) = (back.affine(Space::Ras), v.affine(Space::Ras));
             for (x, y) in a.iter().flatten().zip(b.iter().flatten()) {
                 assert!((x - y).abs() < 1e-3, "{name} via {ext}: {a:?} vs {b:?}");
             }
-            assert_eq!(back.metadata().scaling.map(|s| s.slope as f32), v.metadata().scaling.map(|s| s.slope as f32));
+            assert_eq!(
+                back.metadata().scaling.map(|s| s.slope as f32),
+                v.metadata().scaling.map(|s| s.slope as f32)
+            );
         }
     }
 }

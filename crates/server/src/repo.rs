@@ -225,7 +225,11 @@ mod tests {
         std::fs::create_dir_all(&one).unwrap();
         std::fs::create_dir_all(&two).unwrap();
         for z in ["1", "2", "3"] {
-            std::fs::write(one.join(format!("im{z}.dcm")), dicom("1.2.3.4", z, "Doe^Jane")).unwrap();
+            std::fs::write(
+                one.join(format!("im{z}.dcm")),
+                dicom("1.2.3.4", z, "Doe^Jane"),
+            )
+            .unwrap();
             std::fs::write(two.join(format!("a{z}")), dicom("1.2.3.5", z, "Doe^Jane")).unwrap();
             std::fs::write(two.join(format!("b{z}")), dicom("1.2.3.6", z, "Doe^Jane")).unwrap();
         }
@@ -251,7 +255,10 @@ mod tests {
         for entry in &e {
             assert!(!entry.id.contains("1.2.3") && !entry.name.contains("1.2.3"));
             assert!(!entry.id.contains("Doe"));
-            assert!(entry.id.chars().all(|c| c.is_ascii_alphanumeric() || "._-~".contains(c)));
+            assert!(entry
+                .id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "._-~".contains(c)));
         }
         let picked = e.iter().find(|x| x.id == format!("two~{a}")).unwrap();
         let info = volstream_format::probe_path(&picked.path, None).unwrap();

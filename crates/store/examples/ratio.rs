@@ -2,13 +2,15 @@
 //! (default: the NIfTI files of the shared data folder).
 //!
 //! `cargo run -p volstream-store --release --example ratio [-- FILE.nii.gz ...]`
-//! Environment: `VOLSTREAM_ZSTD_LEVEL` (packet zstd level), `VOLSTREAM_BRICK`.
+//! Environment: `VOLSTREAM_ZSTD_LEVEL` (packet zstd level), `VOLSTREAM_BRICK`,
+//! `VOLSTREAM_CODEC` (`zstd`, `context` or `smallest`, the default).
 
 #[path = "../tests/common/nifti.rs"]
 mod nifti;
 
 use std::path::PathBuf;
 use std::time::Instant;
+use volstream_codec::CodecPolicy;
 use volstream_store::{encode_to_store, EncodeOptions, Store};
 
 fn main() {
@@ -31,9 +33,14 @@ fn main() {
     {
         opts.brick = b;
     }
+    match std::env::var("VOLSTREAM_CODEC").as_deref() {
+        Ok("zstd") => opts.codec = CodecPolicy::Zstd,
+        Ok("context") => opts.codec = CodecPolicy::Context,
+        _ => {}
+    }
     println!(
-        "{:<55} {:>10} {:>9} {:>9} {:>8} {:>8} {:>9}",
-        "volume", "bytes", "store", "zstd-19", "ratio", "z19", "enc s"
+        "{:<55} {:>10} {:>9} {:>9} {:>8} {:>8} {:>9} {:>9}",
+        "volume", "bytes", "store", "zstd-19", "ratio", "z19", "enc s", "dec s"
     );
     for f in files {
         let vol = match nifti::read_nifti(&f) {
@@ -48,19 +55,22 @@ fn main() {
         let m = encode_to_store(&vol, &dir, &opts, &|_, _| {}).expect("encode");
         let enc = t.elapsed().as_secs_f64();
         let store = Store::open(&dir).expect("open");
+        let t = Instant::now();
         let back = store.decode(0, None).expect("decode");
+        let dec = t.elapsed().as_secs_f64();
         assert_eq!(back.data(), vol.data(), "round trip of {}", f.display());
         let z19 = zstd::bulk::compress(vol.data(), 19).expect("zstd").len();
         let orig = vol.data().len();
         println!(
-            "{:<55} {:>10} {:>9} {:>9} {:>8.3} {:>8.3} {:>9.2}",
+            "{:<55} {:>10} {:>9} {:>9} {:>8.3} {:>8.3} {:>9.2} {:>9.3}",
             f.file_name().unwrap().to_string_lossy(),
             orig,
             m.compressed_bytes,
             z19,
             orig as f64 / m.compressed_bytes as f64,
             orig as f64 / z19 as f64,
-            enc
+            enc,
+            dec
         );
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -30,8 +30,8 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use volstream_codec::{
-    decode_payload, encode, EncodeError, Geometry, ManifestError, PacketEntry, PacketError,
-    PacketHeader, PacketKey, PacketKind, PlanError, ReconstructError, Reconstructor,
+    encode, Codec, EncodeError, Geometry, ManifestError, PacketEntry, PacketHeader, PacketKey,
+    PacketKind, PlanError, ReconstructError, Reconstructor,
 };
 use volstream_volume::{Box3, Volume, VoxelSource};
 
@@ -287,7 +287,11 @@ pub fn encode_to_store(
             entries: Vec::new(),
         }));
     }
+    let codec_used = std::sync::atomic::AtomicU8::new(Codec::ZstdPlanes.id());
     let sink = |p: volstream_codec::EncodedPacket| -> Result<(), volstream_codec::SinkError> {
+        if let Some(&id) = p.bytes.get(6) {
+            codec_used.fetch_max(id, std::sync::atomic::Ordering::Relaxed);
+        }
         let slot = match p.key.kind {
             PacketKind::Coarse => levels as usize,
             PacketKind::Detail => p.key.level as usize - 1,
@@ -347,6 +351,9 @@ pub fn encode_to_store(
     out.sync_all().map_err(io_err("syncing", &packets_tmp))?;
     drop(out);
 
+    // The manifest names the newest codec any packet uses: a reader that
+    // knows it reads every packet (codec 2 readers read codec 1 too).
+    let codec = Codec::from_id(codec_used.into_inner()).unwrap_or(Codec::ZstdPlanes);
     let mut manifest = Manifest {
         format: volstream_codec::manifest::FORMAT_NAME.into(),
         version: volstream_codec::manifest::MANIFEST_VERSION,
@@ -357,8 +364,8 @@ pub fn encode_to_store(
         levels,
         brick: g.brick,
         coarse_split: g.coarse_split(),
-        codec: volstream_codec::Codec::ZstdPlanes.id(),
-        codec_name: volstream_codec::Codec::ZstdPlanes.name().into(),
+        codec: codec.id(),
+        codec_name: codec.name().into(),
         value_range: summary.value_range,
         histogram: summary.histogram,
         bytes_per_level,
@@ -543,12 +550,13 @@ impl Store {
             .with_origin(self.manifest.origin)
     }
 
-    /// Reads, checks and decodes packet `index` for `rec`.
-    fn load(
+    /// Reads packet `index` and checks its header against the index and
+    /// the geometry (and its CRC).
+    fn read_checked(
         &self,
         rec: &Reconstructor,
         index: usize,
-    ) -> Result<volstream_codec::DecodedPacket, StoreError> {
+    ) -> Result<(PacketHeader, Vec<u8>), StoreError> {
         let bytes = self.read_packet(index)?;
         let e = self.manifest.packets[index];
         let damaged = |source: ReconstructError| StoreError::Packet {
@@ -565,26 +573,71 @@ impl Store {
             }));
         }
         rec.check_header(&h).map_err(damaged)?;
-        decode_payload(&h, &bytes).map_err(|p: PacketError| damaged(p.into()))
+        Ok((h, bytes))
     }
 
-    /// Reads and decodes the given packets into `rec` (in parallel).
+    /// Reads, checks and decodes packet `index` for `rec` (whose coarser
+    /// packets are in, for codec-2 detail packets).
+    fn load(
+        &self,
+        rec: &Reconstructor,
+        index: usize,
+    ) -> Result<volstream_codec::DecodedPacket, StoreError> {
+        let (h, bytes) = self.read_checked(rec, index)?;
+        let e = self.manifest.packets[index];
+        rec.decode(&h, &bytes).map_err(|source| StoreError::Packet {
+            index,
+            key: e.key(),
+            offset: e.offset,
+            source,
+        })
+    }
+
+    /// Groups packet indices by kind and level, coarse first, then detail
+    /// level `L` down to 1: the order in which codec-2 packets can be
+    /// decoded (each level needs the coarser ones).
+    fn by_level(&self, indices: &[usize]) -> Vec<Vec<usize>> {
+        let l = self.geom.levels as usize;
+        let mut groups = vec![Vec::new(); l + 1];
+        for &i in indices {
+            if let Some(e) = self.manifest.packets.get(i) {
+                let g = match e.kind {
+                    PacketKind::Coarse => 0,
+                    PacketKind::Detail => l + 1 - e.level as usize,
+                };
+                groups[g.min(l)].push(i);
+            } else {
+                groups[0].push(i);
+            }
+        }
+        groups.retain(|g| !g.is_empty());
+        groups
+    }
+
+    /// Reads and decodes the given packets into `rec`, level by level,
+    /// coarse first (each level in parallel).
     ///
     /// # Errors
     /// The first damaged packet or I/O error.
     pub fn load_into(&self, rec: &mut Reconstructor, indices: &[usize]) -> Result<(), StoreError> {
-        let decoded: Vec<_> = indices
-            .par_iter()
-            .filter(|&&i| {
+        let todo: Vec<usize> = indices
+            .iter()
+            .copied()
+            .filter(|&i| {
                 self.manifest
                     .packets
                     .get(i)
                     .is_none_or(|e| !rec.has(&e.key()))
             })
-            .map(|&i| self.load(rec, i))
-            .collect::<Result<_, _>>()?;
-        for d in decoded {
-            rec.insert(d)?;
+            .collect();
+        for group in self.by_level(&todo) {
+            let decoded: Vec<_> = group
+                .par_iter()
+                .map(|&i| self.load(rec, i))
+                .collect::<Result<_, _>>()?;
+            for d in decoded {
+                rec.insert(d)?;
+            }
         }
         Ok(())
     }
@@ -618,31 +671,65 @@ impl Store {
             .metadata()
             .map_err(io_err("reading", &ppath))?
             .len();
-        let rec = self.reconstructor();
+        // Coarse first, then level L down to 1, so that codec-2 packets get
+        // the low band they need; a packet whose coarser packets are
+        // damaged is checked as far as it can be (header, CRC).
+        let mut rec = self.reconstructor();
         let n = self.manifest.packets.len();
-        let mut damaged: Vec<Damage> = (0..n)
-            .into_par_iter()
-            .filter_map(|i| {
-                let e = self.manifest.packets[i];
-                let err = if e.offset + u64::from(e.length) > actual {
-                    Some(format!(
-                        "it ends at {} beyond the file's {actual} bytes",
-                        e.offset + u64::from(e.length)
-                    ))
-                } else {
-                    self.load(&rec, i).err().map(|err| match err {
-                        StoreError::Packet { source, .. } => source.to_string(),
-                        other => other.to_string(),
-                    })
-                };
-                err.map(|error| Damage {
-                    index: i,
-                    key: e.key(),
-                    offset: e.offset,
-                    error,
+        let all: Vec<usize> = (0..n).collect();
+        let mut damaged: Vec<Damage> = Vec::new();
+        for group in self.by_level(&all) {
+            let results: Vec<(usize, Result<Option<volstream_codec::DecodedPacket>, String>)> = group
+                .par_iter()
+                .map(|&i| {
+                    let e = self.manifest.packets[i];
+                    if e.offset + u64::from(e.length) > actual {
+                        return (
+                            i,
+                            Err(format!(
+                                "it ends at {} beyond the file's {actual} bytes",
+                                e.offset + u64::from(e.length)
+                            )),
+                        );
+                    }
+                    let r = match self.load(&rec, i) {
+                        Ok(d) => Ok(Some(d)),
+                        Err(StoreError::Packet {
+                            source: ReconstructError::NotReady { .. },
+                            ..
+                        }) => Ok(None),
+                        Err(StoreError::Packet { source, .. }) => Err(source.to_string()),
+                        Err(other) => Err(other.to_string()),
+                    };
+                    (i, r)
                 })
-            })
-            .collect();
+                .collect();
+            for (i, r) in results {
+                match r {
+                    Ok(Some(d)) => {
+                        if let Err(err) = rec.insert(d) {
+                            let e = self.manifest.packets[i];
+                            damaged.push(Damage {
+                                index: i,
+                                key: e.key(),
+                                offset: e.offset,
+                                error: err.to_string(),
+                            });
+                        }
+                    }
+                    Ok(None) => {}
+                    Err(error) => {
+                        let e = self.manifest.packets[i];
+                        damaged.push(Damage {
+                            index: i,
+                            key: e.key(),
+                            offset: e.offset,
+                            error,
+                        });
+                    }
+                }
+            }
+        }
         if actual != self.manifest.compressed_bytes && damaged.is_empty() {
             damaged.push(Damage {
                 index: n,

@@ -4,16 +4,27 @@
  */
 import { parseDatasetList, parseManifestText } from '../base/manifest';
 import { formatBox } from '../base/roi';
+import type { Retryable } from '../base/retry';
 import type { Box, DatasetSummary, Manifest } from '../base/types';
 
 export class ServerError extends Error {
   constructor(
     message: string,
     readonly status: number,
+    /** `Retry-After` of a 503 / 429 answer, as sent. */
+    readonly retryAfter: string | null = null,
+    /** The server's own message (`{"error": ...}`), without the request context. */
+    readonly detail = '',
   ) {
     super(message);
     this.name = 'ServerError';
   }
+}
+
+/** A 503 or 429 answer is worth waiting for (ingest in progress, too many streams). */
+export function retryableServerError(e: unknown): Retryable | null {
+  if (!(e instanceof ServerError) || (e.status !== 503 && e.status !== 429)) return null;
+  return { status: e.status, retryAfter: e.retryAfter, reason: e.detail || `HTTP ${e.status}` };
 }
 
 /** Where voxels come from. */
@@ -48,6 +59,8 @@ async function failure(r: Response, what: string): Promise<ServerError> {
   return new ServerError(
     `${what}: HTTP ${r.status} ${r.statusText}${detail ? ` — ${detail}` : ''}`,
     r.status,
+    r.headers.get('retry-after'),
+    detail,
   );
 }
 

@@ -11,7 +11,8 @@ import { boxAtLevel, boxEquals, boxSize, boxToLevel0, fullBox } from '../base/ro
 import { PacketTable } from '../base/schedule';
 import { StreamParser } from '../base/stream_frames';
 import type { Box, Manifest } from '../base/types';
-import type { VolumeSource } from './http_source';
+import { withRetry, type RetryPolicy } from '../base/retry';
+import { retryableServerError, type VolumeSource } from './http_source';
 import { packTexture } from './texture_pack';
 
 export interface SessionRequest {
@@ -28,6 +29,17 @@ export interface SessionOptions {
   readonly now?: () => number;
   /** Minimum milliseconds between two extractions of the same layer while streaming. */
   readonly extractIntervalMs?: number;
+  /** Waits and retries on 503 / 429 (tests shorten them). */
+  readonly retry?: RetryPolicy;
+  readonly sleep?: (ms: number, signal?: AbortSignal) => Promise<void>;
+}
+
+interface InFlight {
+  readonly req: SessionRequest;
+  readonly abort: AbortController;
+  phase: 'streaming' | 'waiting' | 'done';
+  received: number;
+  total: number;
 }
 
 interface Sent {
@@ -38,11 +50,12 @@ interface Sent {
 export class Session {
   readonly table: PacketTable;
   private readonly held: Uint8Array;
-  private current: { req: SessionRequest; abort: AbortController } | null = null;
+  private current: InFlight | null = null;
   private sent: Record<Layer, Sent | null> = { context: null, roi: null };
   private lastExtract: Record<Layer, number> = { context: -Infinity, roi: -Infinity };
   private readonly now: () => number;
   private readonly interval: number;
+  private readonly opts: SessionOptions;
 
   constructor(
     readonly manifest: Manifest,
@@ -55,6 +68,7 @@ export class Session {
     this.held = new Uint8Array(manifest.packets.length);
     this.now = opts.now ?? (() => performance.now());
     this.interval = opts.extractIntervalMs ?? 120;
+    this.opts = opts;
   }
 
   isHeld = (i: number): boolean => this.held[i] === 1;
@@ -64,11 +78,20 @@ export class Session {
     if (this.current) {
       const old = this.current;
       old.abort.abort();
-      this.post({ type: 'aborted', requestId: old.req.requestId });
+      this.post({
+        type: 'aborted',
+        requestId: old.req.requestId,
+        phase: old.phase,
+        received: old.received,
+        total: old.total,
+        signalAborted: old.abort.signal.aborted,
+      });
     }
     const abort = new AbortController();
-    this.current = { req, abort };
-    return this.run(req, abort.signal).catch((e: unknown) => {
+    const flight: InFlight = { req, abort, phase: 'streaming', received: 0, total: 0 };
+    this.current = flight;
+    return this.run(flight, abort.signal).catch((e: unknown) => {
+      flight.phase = 'done';
       if (abort.signal.aborted) return;
       const message = e instanceof Error ? e.message : String(e);
       const source =
@@ -87,7 +110,8 @@ export class Session {
     this.decoder.dispose();
   }
 
-  private async run(req: SessionRequest, signal: AbortSignal): Promise<void> {
+  private async run(flight: InFlight, signal: AbortSignal): Promise<void> {
+    const req = flight.req;
     const whole = fullBox(this.manifest.dims);
     // What we hold may already answer the request (a ROI moved back, say).
     this.update(req, false, true);
@@ -96,11 +120,27 @@ export class Session {
       .concat(this.table.needed(whole, req.contextLevel))
       .some((i) => !this.isHeld(i));
     if (!missing) {
+      flight.phase = 'done';
       this.update(req, true, true);
       this.progress(req, 0, 0, 0, 0, 0, true);
       return;
     }
-    const body = await this.source.stream(this.manifest.id, req.roi, req.roiLevel, req.contextLevel, signal);
+    const body = await withRetry(
+      () => {
+        flight.phase = 'streaming';
+        return this.source.stream(this.manifest.id, req.roi, req.roiLevel, req.contextLevel, signal);
+      },
+      {
+        retryable: retryableServerError,
+        signal,
+        ...(this.opts.retry ? { policy: this.opts.retry } : {}),
+        ...(this.opts.sleep ? { sleep: this.opts.sleep } : {}),
+        onWait: (w) => {
+          flight.phase = 'waiting';
+          this.post({ type: 'waiting', requestId: req.requestId, what: 'stream', ...w });
+        },
+      },
+    );
     let total = 0;
     let packetsTotal = 0;
     let packets = 0;
@@ -109,6 +149,7 @@ export class Session {
     const parser = new StreamParser({
       header: (h) => {
         total = h.totalBytes;
+        flight.total = total;
         packetsTotal = h.packets.length;
       },
       packet: (index, bytes) => {
@@ -132,6 +173,7 @@ export class Session {
         if (signal.aborted) return;
         if (eof) break;
         parser.push(value);
+        flight.received = parser.packetBytes;
         const t = this.now();
         rateWindow.push([t, value.byteLength]);
         while (rateWindow.length > 1 && t - rateWindow[0]![0] > 1000) rateWindow.shift();
@@ -149,6 +191,7 @@ export class Session {
       reader.releaseLock();
     }
     if (signal.aborted) return;
+    flight.phase = 'done';
     this.update(req, done, true);
     this.progress(req, parser.packetBytes, total, 0, packets, packetsTotal, done);
   }

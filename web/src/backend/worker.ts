@@ -6,7 +6,8 @@
  */
 import type { FromWorker, ToWorker } from '../base/messages';
 import { createModuleDecoder } from './decoder_loader';
-import { HttpSource } from './http_source';
+import { withRetry } from '../base/retry';
+import { HttpSource, retryableServerError } from './http_source';
 import { Session } from './session';
 
 declare const self: DedicatedWorkerGlobalScope;
@@ -14,6 +15,8 @@ declare const self: DedicatedWorkerGlobalScope;
 let session: Session | null = null;
 let opening: Promise<Session | null> | null = null;
 let generation = 0;
+/** Aborts the manifest wait of the dataset being opened. */
+let openAbort: AbortController | null = null;
 
 function post(m: FromWorker, transfer: Transferable[] = []): void {
   self.postMessage(m, transfer);
@@ -31,11 +34,19 @@ self.onmessage = (ev: MessageEvent<ToWorker>): void => {
     case 'open': {
       session?.close();
       session = null;
+      openAbort?.abort();
+      const abort = new AbortController();
+      openAbort = abort;
       const gen = ++generation;
       const source = new HttpSource(msg.apiBase);
       opening = (async () => {
         try {
-          const manifest = await source.manifest(msg.datasetId);
+          // 503 + Retry-After while the dataset is queued or being ingested: wait.
+          const manifest = await withRetry(() => source.manifest(msg.datasetId, abort.signal), {
+            retryable: retryableServerError,
+            signal: abort.signal,
+            onWait: (w) => post({ type: 'waiting', requestId: null, what: 'manifest', ...w }),
+          });
           const decoder = await createModuleDecoder(msg.decoderUrl, manifest);
           if (gen !== generation) {
             decoder.dispose();
@@ -60,6 +71,7 @@ self.onmessage = (ev: MessageEvent<ToWorker>): void => {
     }
     case 'close': {
       generation++;
+      openAbort?.abort();
       session?.close();
       session = null;
       return;

@@ -65,11 +65,37 @@ export interface ProgressMessage {
   readonly done: boolean;
 }
 
+/** A request was superseded: its stream's AbortController fired. */
+export interface AbortedMessage {
+  readonly type: 'aborted';
+  readonly requestId: number;
+  /** What the request was doing: reading its stream, waiting to retry, or already done. */
+  readonly phase: 'streaming' | 'waiting' | 'done';
+  /** Packet bytes it had received, and the stream's total (0 before the header). */
+  readonly received: number;
+  readonly total: number;
+  /** `AbortSignal.aborted` of the request's fetch, read after abort(). */
+  readonly signalAborted: boolean;
+}
+
+/** The server answered 503 / 429 (ingest running, too many streams): waiting to retry. */
+export interface WaitingMessage {
+  readonly type: 'waiting';
+  /** The request (null while opening the dataset). */
+  readonly requestId: number | null;
+  readonly what: 'manifest' | 'stream';
+  readonly status: number;
+  readonly reason: string;
+  readonly attempt: number;
+  readonly delayMs: number;
+}
+
 export type FromWorker =
   | { readonly type: 'manifest'; readonly manifest: Manifest }
   | VolumeMessage
   | ProgressMessage
-  | { readonly type: 'aborted'; readonly requestId: number }
+  | AbortedMessage
+  | WaitingMessage
   | {
       readonly type: 'error';
       readonly requestId: number | null;

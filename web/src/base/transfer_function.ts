@@ -43,7 +43,7 @@ export const PRESETS: Readonly<Record<PresetId, Preset>> = {
     id: 'ct-bone',
     label: 'CT bone',
     hu: { width: 1800, center: 700 },
-    quantiles: [0.55, 1],
+    quantiles: [0.75, 1],
     points: [
       cp(0, '000000', 0),
       cp(0.07, '000000', 0),
@@ -124,9 +124,14 @@ export function isPresetId(s: string): s is PresetId {
   return (PRESET_IDS as readonly string[]).includes(s);
 }
 
-/** The preset a dataset opens with. */
-export function defaultPreset(modality: Modality): PresetId {
-  return modality === 'ct' ? 'ct-bone' : modality === 'mr' ? 'mr' : 'grey';
+/**
+ * The preset a dataset opens with: by modality, else by what its name says
+ * ("ct" in the name: CT bone over the histogram's quantiles), else grey.
+ */
+export function defaultPreset(modality: Modality, hint: 'ct' | 'mr' | null = null): PresetId {
+  if (modality === 'ct') return 'ct-bone';
+  if (modality === 'mr') return 'mr';
+  return hint === 'ct' ? 'ct-bone' : hint === 'mr' ? 'mr' : 'grey';
 }
 
 /** The window a preset implies for a dataset. */

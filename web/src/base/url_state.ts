@@ -62,7 +62,7 @@ export const DEFAULT_STATE: ViewState = {
   dataset: null,
   mode: 'raycast',
   transparency: 'scalar',
-  opacity: 0.03,
+  opacity: 0.15,
   threshold: null,
   tf: null,
   tfPoints: null,

@@ -23,6 +23,58 @@ export function detectModality(m: Pick<Manifest, 'modality' | 'voxel' | 'valueRa
   return 'generic';
 }
 
+/**
+ * What a dataset's name says it is, for defaults only (NIfTI and raw files
+ * carry no modality): "ct" or "mr" as a word of the name (ct_chest.nii,
+ * head-MRI-T1), else null.
+ */
+export function modalityHint(name: string | null | undefined): 'ct' | 'mr' | null {
+  const words = (name ?? '').toLowerCase().split(/[^a-z0-9]+/);
+  if (words.includes('ct') || words.includes('cta')) return 'ct';
+  if (words.some((w) => ['mr', 'mri', 't1', 't2', 't1w', 't2w', 'flair'].includes(w))) return 'mr';
+  return null;
+}
+
+/**
+ * Otsu's threshold of a histogram (the value that best splits it into two
+ * classes), leaving out a background bin that holds most voxels: on CT the
+ * skin (air against tissue) or, when the skin is windowed away, dense
+ * tissue against soft; used as the default iso / alpha-test threshold.
+ */
+export function otsuThreshold(histogram: readonly number[], valueRange: readonly [number, number]): number {
+  const h = withoutBackground(histogram);
+  const [lo, hi] = valueRange;
+  const total = h.reduce((a, b) => a + b, 0);
+  if (total <= 0 || h.length < 2) return lo + 0.5 * (hi - lo);
+  let sumAll = 0;
+  for (let i = 0; i < h.length; i++) sumAll += i * h[i]!;
+  let wb = 0;
+  let sb = 0;
+  let best = -1;
+  let bestT = Math.floor(h.length / 2);
+  for (let t = 0; t < h.length - 1; t++) {
+    wb += h[t]!;
+    sb += t * h[t]!;
+    const wf = total - wb;
+    if (wb === 0) continue;
+    if (wf === 0) break;
+    const d = sb / wb - (sumAll - sb) / wf;
+    const v = wb * wf * d * d;
+    if (v > best) {
+      best = v;
+      bestT = t;
+    }
+  }
+  // The upper edge of the last bin of the lower class.
+  return lo + ((bestT + 1) / h.length) * (hi - lo);
+}
+
+/** The histogram with a first bin that holds over 30 % of voxels (air, padding) emptied. */
+function withoutBackground(histogram: readonly number[]): readonly number[] {
+  const total = histogram.reduce((a, b) => a + b, 0);
+  return histogram.length > 1 && histogram[0]! > 0.3 * total ? [0, ...histogram.slice(1)] : histogram;
+}
+
 /** The window as [low, high] value bounds. */
 export function windowBounds(wl: WindowLevel): [number, number] {
   return [wl.center - wl.width / 2, wl.center + wl.width / 2];
@@ -128,10 +180,36 @@ export function defaultDisplayWindow(
   if (modality === 'ct') return { width: 1600, center: 300 };
   // A background bin holding most voxels (air, padding) would pull the
   // window down to it: leave it out.
-  const total = histogram.reduce((a, b) => a + b, 0);
-  const h = histogram.length > 1 && histogram[0]! > 0.3 * total ? [0, ...histogram.slice(1)] : histogram;
+  const h = withoutBackground(histogram);
   const lo = histogramQuantile(h, valueRange, 0.01);
   const hi = histogramQuantile(h, valueRange, 0.995);
   const w = Math.max(hi - lo, (valueRange[1] - valueRange[0]) / 100, 1e-6);
   return { width: w, center: lo + w / 2 };
+}
+
+/** Mean of the windowed value (0..1) over the whole volume, from its histogram. */
+export function meanWindowed(
+  histogram: readonly number[],
+  valueRange: readonly [number, number],
+  wl: WindowLevel,
+): number {
+  const total = histogram.reduce((a, b) => a + b, 0);
+  if (total <= 0 || histogram.length === 0) return 0.5;
+  const [lo, hi] = valueRange;
+  let s = 0;
+  for (let i = 0; i < histogram.length; i++) {
+    const v = lo + ((i + 0.5) / histogram.length) * (hi - lo);
+    s += histogram[i]! * applyWindow(v, wl);
+  }
+  return s / total;
+}
+
+/**
+ * The simulated X-ray's exposure for a window: the film response
+ * 1 - exp(-gain * mean) puts a ray of the volume's mean density at about
+ * 30 % grey (dense paths brighter), whatever the data's sparsity.
+ */
+export function xrayGain(histogram: readonly number[], valueRange: readonly [number, number], wl: WindowLevel): number {
+  const m = meanWindowed(histogram, valueRange, wl);
+  return Math.min(60, Math.max(0.5, 0.35 / Math.max(m, 1e-3)));
 }

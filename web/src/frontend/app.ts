@@ -5,7 +5,14 @@
  */
 import * as THREE from 'three';
 import { formatBytes, formatDims, formatRate } from '../base/format';
-import type { FromWorker, ProgressMessage, ToWorker, VolumeMessage } from '../base/messages';
+import type {
+  AbortedMessage,
+  FromWorker,
+  ProgressMessage,
+  ToWorker,
+  VolumeMessage,
+  WaitingMessage,
+} from '../base/messages';
 import {
   boxAtLevel,
   boxContains,
@@ -28,8 +35,11 @@ import {
   defaultDisplayWindow,
   detectModality,
   dragWindow,
+  modalityHint,
+  otsuThreshold,
   valueToTexture,
   windowInTextureUnits,
+  xrayGain,
 } from '../base/window_level';
 import { HttpSource } from '../backend/http_source';
 import { attachInput, type DragKind, type GestureHandler } from './input';
@@ -85,6 +95,14 @@ export class App {
   private roiFace: { axis: number; side: 0 | 1; move: boolean; box: number[] } | null = null;
   private roiDrawStart: THREE.Vector3 | null = null;
   private lastStatus = '';
+  /** The server said 503 / 429: what we wait for, and until when. */
+  private waiting: (WaitingMessage & { until: number }) | null = null;
+  private waitTimer = 0;
+  /** 503 / 429 answers waited out for this dataset. */
+  private retries = 0;
+  /** Requests whose stream was cancelled mid-way (a new ROI, say). */
+  private abortedStreams = 0;
+  private lastAborted: AbortedMessage | null = null;
 
   constructor() {
     const parsed = parseUrlState(location.search);
@@ -215,6 +233,10 @@ export class App {
     this.req = null;
     this.progress = null;
     this.failed = false;
+    this.retries = 0;
+    this.abortedStreams = 0;
+    this.lastAborted = null;
+    this.setWaiting(null);
     $('empty').hidden = true;
     $('spinner').hidden = false;
     $('title').textContent = this.datasets.find((d) => d.id === id)?.name ?? id;
@@ -237,15 +259,25 @@ export class App {
   private onWorker(m: FromWorker): void {
     switch (m.type) {
       case 'manifest':
+        this.setWaiting(null);
         this.onManifest(m.manifest);
         return;
       case 'volume':
         this.onVolume(m);
         return;
       case 'progress':
+        if (this.waiting && m.requestId === this.req?.id) this.setWaiting(null);
         this.onProgress(m);
         return;
+      case 'waiting':
+        if (m.requestId !== null && m.requestId !== this.req?.id) return;
+        this.retries++;
+        this.setWaiting(m);
+        return;
       case 'aborted':
+        if (m.phase !== 'done') this.abortedStreams++;
+        this.lastAborted = m;
+        this.updateStatus();
         return;
       case 'error': {
         const what =
@@ -261,7 +293,8 @@ export class App {
     this.modality = detectModality(m);
     this.viewer?.setDataset(m);
     const s = this.state;
-    if (s.tf === null) s.tf = defaultPreset(this.modality);
+    const summary = this.datasets.find((d) => d.id === m.id);
+    if (s.tf === null) s.tf = defaultPreset(this.modality, modalityHint(summary?.name ?? m.name ?? m.id));
     if (s.windowLevel === null)
       s.windowLevel = defaultDisplayWindow(this.modality, m.histogram, m.histogramRange);
     if (s.threshold === null) s.threshold = this.defaultThreshold();
@@ -328,6 +361,7 @@ export class App {
     };
     this.progress = null;
     this.failed = false;
+    this.setWaiting(null);
     this.post({
       type: 'request',
       requestId: id,
@@ -339,6 +373,30 @@ export class App {
     this.updateStatus();
   }
 
+  /** Shows (or clears) "the server is busy, retrying in N s" in the progress line. */
+  private setWaiting(m: WaitingMessage | null): void {
+    clearInterval(this.waitTimer);
+    this.waiting = m ? { ...m, until: performance.now() + m.delayMs } : null;
+    const el = $('progress');
+    el.classList.toggle('waiting', m !== null);
+    if (m) {
+      const what =
+        m.what === 'manifest' ? 'The dataset is not ready yet' : 'The server cannot start the stream yet';
+      const draw = (): void => {
+        const w = this.waiting;
+        if (!w) return;
+        const left = Math.max(0, Math.ceil((w.until - performance.now()) / 1000));
+        el.querySelector<HTMLElement>('.text')!.textContent =
+          `${what} (${w.status}: ${w.reason}) · retrying in ${left} s · attempt ${w.attempt + 1}`;
+      };
+      clearTimeout(this.progressHideTimer);
+      el.hidden = false;
+      draw();
+      this.waitTimer = window.setInterval(draw, 250);
+    }
+    this.updateStatus();
+  }
+
   // ---- state ---------------------------------------------------------------
 
   private presetWindow(id: PresetId): WindowLevel {
@@ -346,12 +404,13 @@ export class App {
     return presetWindow(PRESETS[id], this.modality, m.histogram, m.histogramRange);
   }
 
+  /** Bone for CT in HU; otherwise Otsu's split of the histogram (skin, or dense tissue). */
   private defaultThreshold(): number {
     const m = this.manifest!;
     if (this.modality === 'ct') return 300;
-    if (m.voxel === 'u8' && m.valueRange[1] <= 255)
-      return Math.round(m.valueRange[0] + 0.55 * (m.valueRange[1] - m.valueRange[0]));
-    return m.valueRange[0] + 0.5 * (m.valueRange[1] - m.valueRange[0]);
+    const t = otsuThreshold(m.histogram, m.histogramRange);
+    const span = m.valueRange[1] - m.valueRange[0];
+    return span >= 20 ? Math.round(t) : t;
   }
 
   private points(): readonly ControlPoint[] {
@@ -401,6 +460,7 @@ export class App {
       threshold: valueToTexture(s.threshold ?? 0, texRange),
       window: win,
       tfWindow: tfWin,
+      xrayGain: xrayGain(m.histogram, m.histogramRange, wl),
       lut: buildLut(this.points()),
       shade: s.shade,
       seed: s.seed,
@@ -715,8 +775,15 @@ export class App {
     el.dataset['fps'] = String(fps);
     el.dataset['fading'] = tx?.fading ? '1' : '0';
     el.dataset['frames'] = String(this.viewer?.frames ?? 0);
+    el.dataset['waiting'] = this.waiting ? `${this.waiting.what} ${this.waiting.status}` : '';
+    el.dataset['retries'] = String(this.retries);
+    el.dataset['aborted'] = String(this.abortedStreams);
+    const la = this.lastAborted;
+    el.dataset['lastAborted'] = la
+      ? `${la.requestId}:${la.phase}:${la.received}/${la.total}:${la.signalAborted ? 'signal' : 'nosignal'}`
+      : '';
     const text = [
-      state,
+      this.waiting ? `${state}, waiting for the server` : state,
       level >= 0 ? `level ${level}` : '',
       `${formatBytes(this.bytesReceived)} received`,
       fps > 0 ? `${fps.toFixed(1)} fps` : '',
@@ -754,6 +821,7 @@ export class App {
 
   private fatal(text: string): void {
     this.failed = true;
+    if (this.waiting) this.setWaiting(null);
     $('spinner').hidden = true;
     this.notice(text, true);
     this.setStatus('error');

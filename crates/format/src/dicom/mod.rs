@@ -230,10 +230,9 @@ pub fn split_selector(path: &Path) -> (PathBuf, Option<String>) {
     }
     let text = path.to_string_lossy();
     match text.rfind('#') {
-        Some(i) if i > 0 && Path::new(&text[..i]).exists() => (
-            PathBuf::from(&text[..i]),
-            Some(text[i + 1..].to_owned()),
-        ),
+        Some(i) if i > 0 && Path::new(&text[..i]).exists() => {
+            (PathBuf::from(&text[..i]), Some(text[i + 1..].to_owned()))
+        }
         _ => (path.to_path_buf(), None),
     }
 }
@@ -296,8 +295,10 @@ fn group_value<T>(
 }
 
 fn name_of(path: &Path) -> String {
-    path.file_name()
-        .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
+    path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }
 
 fn dicom_error(name: &str, e: impl std::fmt::Display) -> FormatError {
@@ -350,7 +351,14 @@ fn read_header(path: &Path, file: usize) -> Result<Option<FileHeader>> {
     let name = name_of(path);
     let (bytes, found) = header_bytes(path).map_err(|e| prefix_error(&name, e))?;
     let file_len = std::fs::metadata(path)?.len();
-    header_from(&bytes, found, name, file_len, file, Source::File(path.to_path_buf()))
+    header_from(
+        &bytes,
+        found,
+        name,
+        file_len,
+        file,
+        Source::File(path.to_path_buf()),
+    )
 }
 
 /// The facts of a file held in memory.
@@ -360,7 +368,14 @@ fn memory_header(name: &str, bytes: &[u8], file: usize) -> Result<Option<FileHea
     }
     let found = walk::check(bytes, true).map_err(|e| prefix_error(name, e))?;
     let source = Source::Memory(bytes.into());
-    header_from(bytes, found, name.to_owned(), bytes.len() as u64, file, source)
+    header_from(
+        bytes,
+        found,
+        name.to_owned(),
+        bytes.len() as u64,
+        file,
+        source,
+    )
 }
 
 fn header_from(
@@ -382,11 +397,16 @@ fn header_from(
     let obj = OpenFileOptions::new()
         .read_preamble(ReadPreamble::Always)
         .read_until(tags::PIXEL_DATA)
-        .from_reader(&bytes[..])
+        .from_reader(bytes)
         .map_err(|e| dicom_error(&name, e))?;
-    let ts = obj.meta().transfer_syntax().trim_end_matches(['\0', ' ']).to_owned();
+    let ts = obj
+        .meta()
+        .transfer_syntax()
+        .trim_end_matches(['\0', ' '])
+        .to_owned();
     let need = |tag: Tag, what: &str| {
-        uint(&obj, tag).ok_or_else(|| invalid(format!("{name}: DICOM {what} is missing or not a number")))
+        uint(&obj, tag)
+            .ok_or_else(|| invalid(format!("{name}: DICOM {what} is missing or not a number")))
     };
     let rows = need(tags::ROWS, "Rows")?;
     let columns = need(tags::COLUMNS, "Columns")?;
@@ -396,11 +416,11 @@ fn header_from(
     let signed = uint(&obj, tags::PIXEL_REPRESENTATION).unwrap_or(0) == 1;
     let frames = match obj.get(tags::NUMBER_OF_FRAMES) {
         None => 1,
-        Some(e) => e
-            .to_int::<u32>()
-            .ok()
-            .filter(|&n| n >= 1)
-            .ok_or_else(|| invalid(format!("{name}: DICOM NumberOfFrames is not a positive number")))?,
+        Some(e) => e.to_int::<u32>().ok().filter(|&n| n >= 1).ok_or_else(|| {
+            invalid(format!(
+                "{name}: DICOM NumberOfFrames is not a positive number"
+            ))
+        })?,
     };
     let small = |v: u32, what: &str, max: u32| {
         u16::try_from(v)
@@ -432,8 +452,8 @@ fn header_from(
         signed,
     };
     format.voxel().map_err(|e| prefix_error(&name, e))?;
-    let photometric = code_string(&obj, tags::PHOTOMETRIC_INTERPRETATION)
-        .unwrap_or_else(|| "MONOCHROME2".into());
+    let photometric =
+        code_string(&obj, tags::PHOTOMETRIC_INTERPRETATION).unwrap_or_else(|| "MONOCHROME2".into());
     let encapsulated = pixel_len.is_none();
     match (samples, photometric.as_str()) {
         (1, "MONOCHROME1" | "MONOCHROME2") | (3, "RGB") => {}
@@ -546,7 +566,10 @@ fn header_from(
             match v {
                 None => Ok(None),
                 Some(v) if v.len() == 3 => Ok(Some([v[0], v[1], v[2]])),
-                Some(v) => Err(invalid(format!("{name}: DICOM {what} has {} values, expected 3", v.len()))),
+                Some(v) => Err(invalid(format!(
+                    "{name}: DICOM {what} has {} values, expected 3",
+                    v.len()
+                ))),
             }
         };
         let mut position = vec3(pos, "ImagePositionPatient")?;
@@ -569,7 +592,10 @@ fn header_from(
                 )))
             }
         };
-        if per_frame.is_none() && f > 0 {
+        if per_frame.is_none() && frames > 1 && step.is_none() {
+            // Legacy multi-frame without a step: stacked in frame order.
+            position = None;
+        } else if per_frame.is_none() && f > 0 {
             // Legacy multi-frame: frames stacked along the normal.
             position = match (images.first().and_then(|i: &Image| i.position), step) {
                 (Some(p0), Some(s)) => {
@@ -708,7 +734,10 @@ pub fn assemble(images: &[Image]) -> Result<Stack> {
     let n = cross(r, c);
     let with_pos = images.iter().filter(|i| i.position.is_some()).count();
     if with_pos != 0 && with_pos != images.len() {
-        let missing = images.iter().find(|i| i.position.is_none()).map_or("", |i| &i.label);
+        let missing = images
+            .iter()
+            .find(|i| i.position.is_none())
+            .map_or("", |i| &i.label);
         return Err(invalid(format!(
             "inconsistent DICOM series: {missing} has no ImagePositionPatient while others do"
         )));
@@ -809,7 +838,9 @@ pub fn assemble(images: &[Image]) -> Result<Stack> {
         (stored, scaling, false)
     } else {
         let (lo, hi) = stored_range(first.format);
-        let integral = rescales.iter().all(|(s, i)| s.fract() == 0.0 && i.fract() == 0.0);
+        let integral = rescales
+            .iter()
+            .all(|(s, i)| s.fract() == 0.0 && i.fract() == 0.0);
         let fits = rescales.iter().all(|(s, i)| {
             let (a, b) = (s * lo + i, s * hi + i);
             a.min(b) >= f64::from(i32::MIN) && a.max(b) <= f64::from(i32::MAX)
@@ -876,12 +907,16 @@ fn headers_of(files: &[PathBuf]) -> Result<Vec<FileHeader>> {
             out.push(h);
         }
     }
-    if out.is_empty() {
+    non_empty(out)
+}
+
+fn non_empty(headers: Vec<FileHeader>) -> Result<Vec<FileHeader>> {
+    if headers.is_empty() {
         return Err(invalid(
             "no DICOM images found (no file with DICM magic and pixel data)",
         ));
     }
-    Ok(out)
+    Ok(headers)
 }
 
 /// Files grouped by series, series in the order of their first file.
@@ -910,7 +945,10 @@ fn ts_name(uid: &str) -> String {
 }
 
 fn describe(index: usize, files: &[FileHeader]) -> SeriesInfo {
-    let images: Vec<Image> = files.iter().flat_map(|f| f.images.iter().cloned()).collect();
+    let images: Vec<Image> = files
+        .iter()
+        .flat_map(|f| f.images.iter().cloned())
+        .collect();
     let (stack, problem) = match assemble(&images) {
         Ok(s) => (Some(s), None),
         Err(e) => (None, Some(e.to_string())),
@@ -1036,7 +1074,11 @@ fn select(path: &Path) -> Result<(Vec<FileHeader>, SeriesInfo, usize)> {
 }
 
 fn select_files(files: &[PathBuf]) -> Result<(Vec<FileHeader>, SeriesInfo, usize)> {
-    let headers = headers_of(files)?;
+    one_series(headers_of(files)?)
+}
+
+/// The only series of a list of files.
+fn one_series(headers: Vec<FileHeader>) -> Result<(Vec<FileHeader>, SeriesInfo, usize)> {
     let groups = group_series(headers);
     if groups.len() > 1 {
         return Err(invalid(format!(
@@ -1099,19 +1141,7 @@ pub fn read_memory(files: &[(String, Vec<u8>)]) -> Result<(Volume, DicomHeader)>
             headers.push(h);
         }
     }
-    if headers.is_empty() {
-        return Err(invalid(
-            "no DICOM images found (no file with DICM magic and pixel data)",
-        ));
-    }
-    let groups = group_series(headers);
-    if groups.len() > 1 {
-        return Err(invalid(format!(
-            "the files belong to {} DICOM series, expected one",
-            groups.len()
-        )));
-    }
-    let (files, info, count) = pick(groups, None)?;
+    let (files, info, count) = one_series(non_empty(headers)?)?;
     let header = header_of(info, count)?;
     let vol = decode(&files, &header)?;
     Ok((vol, header))
@@ -1237,8 +1267,11 @@ fn convert_frame(
     }
     let sb = format.sample_bytes();
     let bits = u32::from(format.bits_stored);
-    let width = u32::from(format.bits_allocated);
-    let mask: u32 = if bits >= 32 { u32::MAX } else { (1u32 << bits) - 1 };
+    let mask: u32 = if bits >= 32 {
+        u32::MAX
+    } else {
+        (1u32 << bits) - 1
+    };
     let value = |c: &[u8]| -> i64 {
         let raw = match sb {
             1 => u32::from(c[0]),
@@ -1252,7 +1285,6 @@ fn convert_frame(
             i64::from(v)
         }
     };
-    let _ = width;
     let obpv = stack.voxel.bytes_per_voxel();
     for (c, o) in src.chunks_exact(sb).zip(dst.chunks_exact_mut(obpv)) {
         let v = value(c);
@@ -1319,10 +1351,18 @@ mod tests {
 
     #[test]
     fn gaps_duplicates_and_inconsistencies_are_named() {
-        let e = assemble(&[image(0.0, "a"), image(2.5, "b"), image(7.5, "c"), image(10.0, "d")])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("gap") && e.contains("1 slice(s) missing between b") && e.contains("and c"), "{e}");
+        let e = assemble(&[
+            image(0.0, "a"),
+            image(2.5, "b"),
+            image(7.5, "c"),
+            image(10.0, "d"),
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("gap") && e.contains("1 slice(s) missing between b") && e.contains("and c"),
+            "{e}"
+        );
         let e = assemble(&[image(0.0, "a"), image(2.5, "b"), image(2.5, "b2")])
             .unwrap_err()
             .to_string();
@@ -1337,19 +1377,29 @@ mod tests {
         assert!(e.contains("b is 3x5 (columns x rows), a is 3x4"), "{e}");
         let mut odd = image(2.5, "b");
         odd.pixel_spacing = Some([0.5, 0.3]);
-        assert!(assemble(&[image(0.0, "a"), odd]).unwrap_err().to_string().contains("PixelSpacing"));
+        assert!(assemble(&[image(0.0, "a"), odd])
+            .unwrap_err()
+            .to_string()
+            .contains("PixelSpacing"));
         let mut odd = image(2.5, "b");
         odd.orientation = Some([0.0, 1.0, 0.0, 1.0, 0.0, 0.0]);
-        assert!(assemble(&[image(0.0, "a"), odd]).unwrap_err().to_string().contains("Orientation"));
+        assert!(assemble(&[image(0.0, "a"), odd])
+            .unwrap_err()
+            .to_string()
+            .contains("Orientation"));
         let mut odd = image(2.5, "b");
         odd.position = Some([-9.0, 5.0, 2.5]);
-        let e = assemble(&[image(0.0, "a"), odd, image(5.0, "c")]).unwrap_err().to_string();
+        let e = assemble(&[image(0.0, "a"), odd, image(5.0, "c")])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("one line"), "{e}");
     }
 
     #[test]
     fn tilt_gives_sheared_directions_and_rescale_is_kept_or_applied() {
-        let mut ims: Vec<Image> = (0..3).map(|k| image(2.0 * k as f64, &format!("i{k}"))).collect();
+        let mut ims: Vec<Image> = (0..3)
+            .map(|k| image(2.0 * k as f64, &format!("i{k}")))
+            .collect();
         for (k, im) in ims.iter_mut().enumerate() {
             im.position = Some([-10.0, 5.0 + 0.5 * k as f64, 2.0 * k as f64]);
             im.rescale = Some((1.0, -1024.0));
@@ -1358,7 +1408,13 @@ mod tests {
         let d = s.orientation.directions[2];
         assert!(d[1] > 0.2 && d[2] > 0.9);
         assert!((s.spacing[2] - (4.25f64).sqrt()).abs() < 1e-12);
-        assert_eq!(s.scaling, Some(Scaling { slope: 1.0, inter: -1024.0 }));
+        assert_eq!(
+            s.scaling,
+            Some(Scaling {
+                slope: 1.0,
+                inter: -1024.0
+            })
+        );
         ims[1].rescale = Some((2.0, -1000.0));
         let s = assemble(&ims).unwrap();
         assert!(s.rescaled && s.voxel == VoxelType::I32 && s.scaling.is_none());
@@ -1395,7 +1451,10 @@ mod tests {
             ..stack
         };
         convert_frame(&src, f, false, &s, (1.0, 0.0), &mut dst);
-        let v: Vec<i16> = dst.chunks_exact(2).map(|c| i16::from_le_bytes([c[0], c[1]])).collect();
+        let v: Vec<i16> = dst
+            .chunks_exact(2)
+            .map(|c| i16::from_le_bytes([c[0], c[1]]))
+            .collect();
         assert_eq!(v, [-2048, 2047, -1, 1]);
     }
 }

@@ -97,8 +97,19 @@ fn truncated(pos: usize) -> FormatError {
 fn long_length(vr: &[u8; 2]) -> bool {
     matches!(
         vr,
-        b"OB" | b"OD" | b"OF" | b"OL" | b"OV" | b"OW" | b"SQ" | b"SV" | b"UC" | b"UN" | b"UR"
-            | b"UT" | b"UV"
+        b"OB"
+            | b"OD"
+            | b"OF"
+            | b"OL"
+            | b"OV"
+            | b"OW"
+            | b"SQ"
+            | b"SV"
+            | b"UC"
+            | b"UN"
+            | b"UR"
+            | b"UT"
+            | b"UV"
     )
 }
 
@@ -130,16 +141,13 @@ impl Walker<'_> {
             let group = self.c.u16();
             let element = self.c.u16();
             if group == 0xFFFE {
-                let len = self.c.u32();
-                match element {
-                    0xE00D if !top => return Ok(true), // item delimiter
-                    _ => {
-                        let _ = len;
-                        return Err(invalid(format!(
-                            "DICOM delimiter ({group:04X},{element:04X}) out of place at byte {at}"
-                        )));
-                    }
+                self.c.pos += 4; // the delimiter's length
+                if element == 0xE00D && !top {
+                    return Ok(true); // end of an undefined-length item
                 }
+                return Err(invalid(format!(
+                    "DICOM delimiter ({group:04X},{element:04X}) out of place at byte {at}"
+                )));
             }
             let (vr, len) = if self.implicit {
                 (None, self.c.u32())
@@ -318,7 +326,9 @@ pub(crate) fn check(bytes: &[u8], header_only: bool) -> Result<Found> {
         c.pos += len as usize;
     }
     if ts.is_empty() {
-        return Err(invalid("DICOM meta group has no transfer syntax (0002,0010)"));
+        return Err(invalid(
+            "DICOM meta group has no transfer syntax (0002,0010)",
+        ));
     }
     let syntax = Syntax::of(&ts);
     let start = c.pos;
@@ -388,7 +398,10 @@ mod tests {
             "1.2.840.10008.1.2.1",
             b"\x09\x00\x10\x00OB\x00\x00\xf0\xff\xff\xff",
         );
-        assert!(check(&bad, false).unwrap_err().to_string().contains("claims more"));
+        assert!(check(&bad, false)
+            .unwrap_err()
+            .to_string()
+            .contains("claims more"));
         // Implicit VR: a sequence (dictionary) with a defined length whose
         // item claims more than the sequence holds.
         let mut body = b"\x08\x00\x15\x11".to_vec(); // (0008,1115) SQ

@@ -49,7 +49,9 @@ pub struct Slice {
 impl Slice {
     /// A 3x2 u16 (12 bits stored) axial slice at z.
     pub fn new(series: &str, z: f64, seed: u16) -> Self {
-        let pixels = (0..6u16).flat_map(|i| ((seed * 37 + i * 101) % 4096).to_le_bytes()).collect();
+        let pixels = (0..6u16)
+            .flat_map(|i| ((seed * 37 + i * 101) % 4096).to_le_bytes())
+            .collect();
         Slice {
             rows: 2,
             columns: 3,
@@ -83,22 +85,74 @@ impl Slice {
             )
         };
         let uid = format!("2.25.{}{}", self.instance, self.series.len() * 7 + 1000);
-        o.put(DataElement::new(tags::SOP_CLASS_UID, VR::UI, PrimitiveValue::from("1.2.840.10008.5.1.4.1.1.4")));
-        o.put(DataElement::new(tags::SOP_INSTANCE_UID, VR::UI, PrimitiveValue::from(uid.as_str())));
-        o.put(DataElement::new(tags::STUDY_DATE, VR::DA, PrimitiveValue::from("19700101")));
-        o.put(DataElement::new(tags::MODALITY, VR::CS, PrimitiveValue::from(self.modality)));
-        o.put(DataElement::new(tags::INSTITUTION_NAME, VR::LO, PrimitiveValue::from(INSTITUTION)));
-        o.put(DataElement::new(tags::PATIENT_NAME, VR::PN, PrimitiveValue::from(PATIENT_NAME)));
-        o.put(DataElement::new(tags::PATIENT_ID, VR::LO, PrimitiveValue::from(PATIENT_ID)));
-        o.put(DataElement::new(tags::PATIENT_BIRTH_DATE, VR::DA, PrimitiveValue::from("19450317")));
-        o.put(DataElement::new(tags::STUDY_INSTANCE_UID, VR::UI, PrimitiveValue::from("2.25.4242")));
-        o.put(DataElement::new(tags::SERIES_INSTANCE_UID, VR::UI, PrimitiveValue::from(self.series.as_str())));
-        o.put(DataElement::new(tags::INSTANCE_NUMBER, VR::IS, PrimitiveValue::from(self.instance.to_string())));
+        o.put(DataElement::new(
+            tags::SOP_CLASS_UID,
+            VR::UI,
+            PrimitiveValue::from("1.2.840.10008.5.1.4.1.1.4"),
+        ));
+        o.put(DataElement::new(
+            tags::SOP_INSTANCE_UID,
+            VR::UI,
+            PrimitiveValue::from(uid.as_str()),
+        ));
+        o.put(DataElement::new(
+            tags::STUDY_DATE,
+            VR::DA,
+            PrimitiveValue::from("19700101"),
+        ));
+        o.put(DataElement::new(
+            tags::MODALITY,
+            VR::CS,
+            PrimitiveValue::from(self.modality),
+        ));
+        o.put(DataElement::new(
+            tags::INSTITUTION_NAME,
+            VR::LO,
+            PrimitiveValue::from(INSTITUTION),
+        ));
+        o.put(DataElement::new(
+            tags::PATIENT_NAME,
+            VR::PN,
+            PrimitiveValue::from(PATIENT_NAME),
+        ));
+        o.put(DataElement::new(
+            tags::PATIENT_ID,
+            VR::LO,
+            PrimitiveValue::from(PATIENT_ID),
+        ));
+        o.put(DataElement::new(
+            tags::PATIENT_BIRTH_DATE,
+            VR::DA,
+            PrimitiveValue::from("19450317"),
+        ));
+        o.put(DataElement::new(
+            tags::STUDY_INSTANCE_UID,
+            VR::UI,
+            PrimitiveValue::from("2.25.4242"),
+        ));
+        o.put(DataElement::new(
+            tags::SERIES_INSTANCE_UID,
+            VR::UI,
+            PrimitiveValue::from(self.series.as_str()),
+        ));
+        o.put(DataElement::new(
+            tags::INSTANCE_NUMBER,
+            VR::IS,
+            PrimitiveValue::from(self.instance.to_string()),
+        ));
         if let Some(p) = self.position {
-            o.put(DataElement::new(tags::IMAGE_POSITION_PATIENT, VR::DS, ds(&p)));
+            o.put(DataElement::new(
+                tags::IMAGE_POSITION_PATIENT,
+                VR::DS,
+                ds(&p),
+            ));
         }
         if let Some(r) = self.orientation {
-            o.put(DataElement::new(tags::IMAGE_ORIENTATION_PATIENT, VR::DS, ds(&r)));
+            o.put(DataElement::new(
+                tags::IMAGE_ORIENTATION_PATIENT,
+                VR::DS,
+                ds(&r),
+            ));
         }
         if let Some(s) = self.spacing {
             o.put(DataElement::new(tags::PIXEL_SPACING, VR::DS, ds(&s)));
@@ -110,17 +164,53 @@ impl Slice {
             o.put(DataElement::new(tags::RESCALE_SLOPE, VR::DS, ds(&[s])));
             o.put(DataElement::new(tags::RESCALE_INTERCEPT, VR::DS, ds(&[i])));
         }
-        o.put(DataElement::new(tags::SAMPLES_PER_PIXEL, VR::US, PrimitiveValue::from(self.samples)));
-        let pi = if self.samples == 3 { "RGB" } else { "MONOCHROME2" };
-        o.put(DataElement::new(tags::PHOTOMETRIC_INTERPRETATION, VR::CS, PrimitiveValue::from(pi)));
+        o.put(DataElement::new(
+            tags::SAMPLES_PER_PIXEL,
+            VR::US,
+            PrimitiveValue::from(self.samples),
+        ));
+        let pi = if self.samples == 3 {
+            "RGB"
+        } else {
+            "MONOCHROME2"
+        };
+        o.put(DataElement::new(
+            tags::PHOTOMETRIC_INTERPRETATION,
+            VR::CS,
+            PrimitiveValue::from(pi),
+        ));
         if self.samples == 3 {
-            o.put(DataElement::new(tags::PLANAR_CONFIGURATION, VR::US, PrimitiveValue::from(0u16)));
+            o.put(DataElement::new(
+                tags::PLANAR_CONFIGURATION,
+                VR::US,
+                PrimitiveValue::from(0u16),
+            ));
         }
-        o.put(DataElement::new(tags::ROWS, VR::US, PrimitiveValue::from(self.rows)));
-        o.put(DataElement::new(tags::COLUMNS, VR::US, PrimitiveValue::from(self.columns)));
-        o.put(DataElement::new(tags::BITS_ALLOCATED, VR::US, PrimitiveValue::from(self.bits_allocated)));
-        o.put(DataElement::new(tags::BITS_STORED, VR::US, PrimitiveValue::from(self.bits_stored)));
-        o.put(DataElement::new(tags::HIGH_BIT, VR::US, PrimitiveValue::from(self.bits_stored - 1)));
+        o.put(DataElement::new(
+            tags::ROWS,
+            VR::US,
+            PrimitiveValue::from(self.rows),
+        ));
+        o.put(DataElement::new(
+            tags::COLUMNS,
+            VR::US,
+            PrimitiveValue::from(self.columns),
+        ));
+        o.put(DataElement::new(
+            tags::BITS_ALLOCATED,
+            VR::US,
+            PrimitiveValue::from(self.bits_allocated),
+        ));
+        o.put(DataElement::new(
+            tags::BITS_STORED,
+            VR::US,
+            PrimitiveValue::from(self.bits_stored),
+        ));
+        o.put(DataElement::new(
+            tags::HIGH_BIT,
+            VR::US,
+            PrimitiveValue::from(self.bits_stored - 1),
+        ));
         o.put(DataElement::new(
             tags::PIXEL_REPRESENTATION,
             VR::US,
@@ -132,7 +222,11 @@ impl Slice {
             .map(|f| f.len() as u32)
             .or(self.legacy_frames);
         if let Some(n) = nframes {
-            o.put(DataElement::new(tags::NUMBER_OF_FRAMES, VR::IS, PrimitiveValue::from(n.to_string())));
+            o.put(DataElement::new(
+                tags::NUMBER_OF_FRAMES,
+                VR::IS,
+                PrimitiveValue::from(n.to_string()),
+            ));
         }
         if let Some(frames) = &self.frames {
             let mut shared = InMemDicomObject::new_empty();
@@ -143,21 +237,49 @@ impl Slice {
                 ds(&self.orientation.unwrap_or([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])),
             ));
             let mut pm = InMemDicomObject::new_empty();
-            pm.put(DataElement::new(tags::PIXEL_SPACING, VR::DS, ds(&self.spacing.unwrap_or([1.0, 1.0]))));
-            shared.put(DataElement::new(tags::PLANE_ORIENTATION_SEQUENCE, VR::SQ, Value::from(DataSetSequence::from(vec![po]))));
-            shared.put(DataElement::new(tags::PIXEL_MEASURES_SEQUENCE, VR::SQ, Value::from(DataSetSequence::from(vec![pm]))));
-            o.put(DataElement::new(tags::SHARED_FUNCTIONAL_GROUPS_SEQUENCE, VR::SQ, Value::from(DataSetSequence::from(vec![shared]))));
+            pm.put(DataElement::new(
+                tags::PIXEL_SPACING,
+                VR::DS,
+                ds(&self.spacing.unwrap_or([1.0, 1.0])),
+            ));
+            shared.put(DataElement::new(
+                tags::PLANE_ORIENTATION_SEQUENCE,
+                VR::SQ,
+                Value::from(DataSetSequence::from(vec![po])),
+            ));
+            shared.put(DataElement::new(
+                tags::PIXEL_MEASURES_SEQUENCE,
+                VR::SQ,
+                Value::from(DataSetSequence::from(vec![pm])),
+            ));
+            o.put(DataElement::new(
+                tags::SHARED_FUNCTIONAL_GROUPS_SEQUENCE,
+                VR::SQ,
+                Value::from(DataSetSequence::from(vec![shared])),
+            ));
             let per: Vec<InMemDicomObject> = frames
                 .iter()
                 .map(|p| {
                     let mut pp = InMemDicomObject::new_empty();
-                    pp.put(DataElement::new(tags::IMAGE_POSITION_PATIENT, VR::DS, ds(p)));
+                    pp.put(DataElement::new(
+                        tags::IMAGE_POSITION_PATIENT,
+                        VR::DS,
+                        ds(p),
+                    ));
                     let mut f = InMemDicomObject::new_empty();
-                    f.put(DataElement::new(tags::PLANE_POSITION_SEQUENCE, VR::SQ, Value::from(DataSetSequence::from(vec![pp]))));
+                    f.put(DataElement::new(
+                        tags::PLANE_POSITION_SEQUENCE,
+                        VR::SQ,
+                        Value::from(DataSetSequence::from(vec![pp])),
+                    ));
                     f
                 })
                 .collect();
-            o.put(DataElement::new(tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE, VR::SQ, Value::from(DataSetSequence::from(per))));
+            o.put(DataElement::new(
+                tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE,
+                VR::SQ,
+                Value::from(DataSetSequence::from(per)),
+            ));
         }
         if self.ts == RLE {
             let frame = usize::from(self.rows) * usize::from(self.columns);
@@ -165,7 +287,13 @@ impl Slice {
             let fragments: Vec<Vec<u8>> = self
                 .pixels
                 .chunks(frame * sb)
-                .map(|f| rle_frame(f, usize::from(self.bits_allocated / 8), usize::from(self.samples)))
+                .map(|f| {
+                    rle_frame(
+                        f,
+                        usize::from(self.bits_allocated / 8),
+                        usize::from(self.samples),
+                    )
+                })
                 .collect();
             o.put(DataElement::new(
                 tags::PIXEL_DATA,
@@ -173,14 +301,22 @@ impl Slice {
                 Value::PixelSequence(PixelFragmentSequence::new(Vec::<u32>::new(), fragments)),
             ));
         } else if self.bits_allocated == 8 {
-            o.put(DataElement::new(tags::PIXEL_DATA, VR::OB, PrimitiveValue::from(self.pixels.clone())));
+            o.put(DataElement::new(
+                tags::PIXEL_DATA,
+                VR::OB,
+                PrimitiveValue::from(self.pixels.clone()),
+            ));
         } else {
             let words: Vec<u16> = self
                 .pixels
                 .chunks_exact(2)
                 .map(|c| u16::from_le_bytes([c[0], c[1]]))
                 .collect();
-            o.put(DataElement::new(tags::PIXEL_DATA, VR::OW, PrimitiveValue::U16(words.into())));
+            o.put(DataElement::new(
+                tags::PIXEL_DATA,
+                VR::OW,
+                PrimitiveValue::U16(words.into()),
+            ));
         }
         let file = o
             .with_meta(
@@ -204,7 +340,9 @@ fn rle_frame(frame: &[u8], bytes: usize, samples: usize) -> Vec<u8> {
     let mut segments = Vec::new();
     for s in 0..samples {
         for b in (0..bytes).rev() {
-            let plane: Vec<u8> = (0..n).map(|i| frame[(i * samples + s) * bytes + b]).collect();
+            let plane: Vec<u8> = (0..n)
+                .map(|i| frame[(i * samples + s) * bytes + b])
+                .collect();
             let mut seg = Vec::new();
             for run in plane.chunks(128) {
                 seg.push((run.len() - 1) as u8);

@@ -125,6 +125,7 @@ uniform float uRefStep;     // opacity reference step
 uniform float uSeed;
 uniform bool uShade;
 uniform vec3 uIsoColor;
+uniform float uXrayGain;
 
 float hash12(vec2 p) {
   vec3 p3 = fract(vec3(p.xyx) * 0.1031 + uSeed * 0.013);
@@ -183,7 +184,9 @@ void main() {
 #elif defined(MODE_XRAY)
   // Mean windowed intensity along the ray over a fixed length (the box's
   // largest extent), shown through an exponential film response: thick or
-  // dense paths are bright, like the paper's simulated X-ray.
+  // dense paths are bright, like the paper's simulated X-ray. The exposure
+  // (uXrayGain) follows the volume's mean windowed value, so a sparse chest
+  // and a dense head both land mid-grey.
   float sum = 0.0;
   for (int i = 0; i < 4096; i++) {
     if (i >= maxSteps || tt > t.y) break;
@@ -192,7 +195,7 @@ void main() {
     tt += uStep;
   }
   float mean = sum * uStep / max(max(uScaleMC.x, uScaleMC.y), uScaleMC.z);
-  float g = 1.0 - exp(-3.0 * mean);
+  float g = 1.0 - exp(-uXrayGain * mean);
   outColor = vec4(vec3(g), g);
 #elif defined(MODE_ISO)
   float prev = sampleScalar(origin + dir * tt + 0.5);
@@ -230,7 +233,7 @@ in vec3 vPosMCVSOutput;
 out vec4 outColor;
 uniform bool uBinary;
 uniform float uAlpha;       // scalar transparency: one opacity per slice
-uniform float uAlphaRoi;    // the same, corrected for the ROI's denser slices
+uniform float uRoiDensity;  // the ROI's slices per coarse slice (>= 1)
 uniform bool uShade;
 uniform vec3 uCameraMC;
 void main() {
@@ -245,7 +248,12 @@ void main() {
     if (uShade) col = shade(col, gradientAt(p), vPosMCVSOutput - uCameraMC);
     outColor = vec4(col, 1.0);
   } else {
-    float a = inRoi(p) ? uAlphaRoi : uAlpha;
+    // An intensity texture modulated by the slice's one opacity (OpenGL's
+    // GL_INTENSITY + GL_MODULATE): a texel's windowed grey is also its
+    // coverage, so air is clear and bright tissue dense. The ROI's extra
+    // slices get the opacity corrected for their spacing.
+    float a = min(g * uAlpha, 0.999);
+    if (inRoi(p)) a = 1.0 - pow(1.0 - a, 1.0 / uRoiDensity);
     outColor = vec4(vec3(g) * a, a);   // premultiplied
   }
 }

@@ -31,6 +31,8 @@ export interface RenderParams {
   readonly window: readonly [number, number];
   /** Range the transfer function spans, in texture units. */
   readonly tfWindow: readonly [number, number];
+  /** X-ray exposure: the film response is 1 - exp(-gain * mean windowed value). */
+  readonly xrayGain: number;
   readonly lut: Uint8Array;
   readonly shade: boolean;
   readonly seed: number;
@@ -218,6 +220,7 @@ export class Viewer {
           uIsoColor: { value: new THREE.Color(0xefe6d6) },
           uLightDirMC: { value: new THREE.Vector3(0, 0, 1) },
           uScaleMC: { value: this.extent },
+          uXrayGain: { value: 3 },
         },
         vertexShader: glsl_boxVertex,
         fragmentShader: glsl_volumeUniforms + glsl_sampleVolume + glsl_lighting + glsl_raycastFragment,
@@ -243,11 +246,12 @@ export class Viewer {
           ...this.textures!.uniforms,
           uBinary: { value: false },
           uAlpha: { value: 0.05 },
-          uAlphaRoi: { value: 0.05 },
+          uRoiDensity: { value: 1 },
           uShade: { value: true },
           uCameraMC: { value: new THREE.Vector3() },
           uLightDirMC: { value: new THREE.Vector3(0, 0, 1) },
           uScaleMC: { value: this.extent },
+          uXrayGain: { value: 3 },
         },
         vertexShader: glsl_boxVertex,
         fragmentShader: glsl_volumeUniforms + glsl_sampleVolume + glsl_lighting + glsl_slicesFragment,
@@ -401,7 +405,7 @@ export class Viewer {
       const binary = p.transparency === 'binary';
       mat.uniforms['uBinary']!.value = binary;
       mat.uniforms['uAlpha']!.value = p.opacity;
-      mat.uniforms['uAlphaRoi']!.value = 1 - (1 - Math.min(p.opacity, 0.999)) ** (1 / st.roiDensity);
+      mat.uniforms['uRoiDensity']!.value = st.roiDensity;
       mat.uniforms['uShade']!.value = p.shade;
       (mat.uniforms['uCameraMC']!.value as THREE.Vector3).copy(camMC);
       (mat.uniforms['uLightDirMC']!.value as THREE.Vector3).copy(lightMC);
@@ -432,6 +436,7 @@ export class Viewer {
       mat.uniforms['uStep']!.value = 1 / samples;
       mat.uniforms['uSeed']!.value = p.seed;
       mat.uniforms['uShade']!.value = p.shade;
+      mat.uniforms['uXrayGain']!.value = p.xrayGain;
     }
     this.roiLines.visible = p.showRoi && p.roi !== null;
     if (p.roi) this.placeRoiLines(p.roi);

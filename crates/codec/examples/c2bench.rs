@@ -1,0 +1,66 @@
+//! Codec-2 timing: encode a volume into memory, then decode every packet
+//! on one thread (in plan order) and reconstruct.
+//!
+//! `cargo run -p volstream-codec --release --example c2bench [-- FILE.nii.gz ...]`
+#[path = "../../store/tests/common/nifti.rs"]
+mod nifti;
+
+use std::sync::Mutex;
+use std::time::Instant;
+use volstream_codec::{encode, CodecPolicy, EncodeOptions, Geometry, Reconstructor};
+
+fn main() {
+    let args: Vec<std::path::PathBuf> = std::env::args_os().skip(1).map(Into::into).collect();
+    let files = if args.is_empty() { nifti::shared_volumes() } else { args };
+    let policy = match std::env::var("VOLSTREAM_CODEC").as_deref() {
+        Ok("zstd") => CodecPolicy::Zstd,
+        Ok("smallest") => CodecPolicy::Smallest,
+        _ => CodecPolicy::Context,
+    };
+    let reps: usize = std::env::var("REPS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
+    for f in files {
+        let vol = nifti::read_nifti(&f).unwrap();
+        let opts = EncodeOptions { codec: policy, ..EncodeOptions::default() };
+        let packets = Mutex::new(Vec::new());
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let t = Instant::now();
+        let summary = pool
+            .install(|| {
+                encode(
+                    &vol,
+                    &opts,
+                    &|p| {
+                        packets.lock().unwrap().push(p);
+                        Ok(())
+                    },
+                    &|_, _| {},
+                )
+            })
+            .unwrap();
+        let enc = t.elapsed().as_secs_f64();
+        let mut packets = packets.into_inner().unwrap();
+        let g: Geometry = summary.geometry;
+        packets.sort_by_key(|p| g.key_index(&p.key));
+        let bytes: usize = packets.iter().map(|p| p.bytes.len()).sum();
+        let n = vol.data().len();
+        let mut best = f64::MAX;
+        for _ in 0..reps {
+            let t = Instant::now();
+            let mut rec = Reconstructor::from_geometry(g, vol.voxel());
+            for p in &packets {
+                rec.push_packet(&p.bytes).unwrap();
+            }
+            let dec = t.elapsed().as_secs_f64();
+            best = best.min(dec);
+            let out = pool.install(|| rec.extract(&vol.dims().full_box(), 0)).unwrap();
+            assert_eq!(out.data(), vol.data());
+        }
+        println!(
+            "{:<52} ratio {:>6.3}  encode {:>7.1} MB/s  packet decode {:>7.1} MB/s (1 thread)",
+            f.file_name().unwrap().to_string_lossy(),
+            n as f64 / bytes as f64,
+            n as f64 / enc / 1e6,
+            n as f64 / best / 1e6
+        );
+    }
+}

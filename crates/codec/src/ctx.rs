@@ -1,0 +1,873 @@
+//! Entropy coding v2 (codec id 2, `ctx-rans`): context modelling and
+//! adaptive rANS ([`crate::rans`]).
+//!
+//! **Detail packets** are coded cell by cell: a cell is one level-`k`
+//! position of the brick, i.e. one 2×2×2 group of level-`k-1` samples
+//! with its low value `L` (from the level-`k` low band, which the decoder
+//! reconstructs from coarser packets before it decodes this one) and its
+//! up to seven detail coefficients. Cells go in raster order (x fastest),
+//! component by component. Per cell:
+//!
+//! 1. a **zero flag** (binary; context: how many of the left, upper and
+//!    previous-slice cells were non-zero, and the low-band class) says
+//!    whether every coefficient of the cell is 0;
+//! 2. otherwise each coefficient, in the order of subbands 4, 2, 6, 1, 3,
+//!    5, 7, is **predicted** by a fixed linear combination ([`PRED_W`]) of
+//!    41 features: the 26 low-band neighbours of the cell, the 12
+//!    level-`k-1` samples of the three faces the cell shares with cells
+//!    decoded before it, and three edge-preserving "tendencies" of the low
+//!    band, all relative to `L`;
+//! 3. the residual's magnitude is coded as a token of an adaptive
+//!    16-symbol model chosen by a **magnitude context** (a fixed linear
+//!    estimate [`MAG_W`] of the expected magnitude from the residuals of
+//!    the neighbouring cells and of the cell's earlier coefficients, the
+//!    prediction and the low-band activity), with raw low bits; its sign
+//!    with a binary model (context: subband, sign of the prediction, sign of
+//!    the cell's first coefficient).
+//!
+//! Everything the contexts use lies inside the packet's brick: neighbours
+//! outside it count as equal to `L` (low band, faces) or as zero
+//! (residuals), so a packet needs only its own bytes and the low band of its
+//! own brick. **Coarse packets** use a clamped 3-D planar predictor on the
+//! band itself with an activity context. `docs/codec.md` section 5 is the
+//! normative description.
+
+use crate::rans::{Cdf, Decoder, Encoder};
+
+/// Prediction features.
+pub const NF: usize = 41;
+/// Magnitude buckets.
+pub const NB: usize = 32;
+/// Low-band classes.
+pub const NL: usize = 6;
+/// Coding order of the subbands inside a cell.
+pub const ORDER: [usize; 7] = [4, 2, 6, 1, 3, 5, 7];
+/// Adaptation rate of every model.
+pub const RATE: u8 = 4;
+
+/// Prediction weights (units of 1/256) per subband 1..=7 for the features
+/// in the order of [`features`]: 26 low-band neighbours (dz, dy, dx in
+/// -1..=1, z slowest, the centre left out), 12 face samples (for `a`, `b`
+/// in 0..2: x-face `(2i-1, 2j+a, 2k+b)`, y-face `(2i+a, 2j-1, 2k+b)`,
+/// z-face `(2i+a, 2j+b, 2k-1)`), tendencies along x, y, z.
+pub const PRED_W: [[i16; NF]; 7] = [
+    [
+        -4, 1, 4, 22, 6, -27, -1, 1, -1, 4, 5, -11, 50, 40, -2, 2, 0, 1, -1, -1, -1, 3, -1, 0, 1,
+        -1, -22, -1, -46, -34, -33, -65, -20, -1, 41, -39, 35, 62, 86, 2, 0,
+    ],
+    [
+        -3, 20, -1, 2, 6, 0, 1, -27, 0, 5, 48, -3, 3, 4, -11, 41, -2, 0, -1, 0, -1, 5, -1, 1, -2,
+        0, -8, -22, -49, -25, -31, 45, 9, -21, -55, 26, -39, 53, 3, 85, 2,
+    ],
+    [
+        -4, 4, 3, -1, 3, 2, 6, -3, -10, -7, 11, -7, 17, 4, -6, 1, 18, -1, 0, 1, 1, -1, 1, -1, 3,
+        -3, 13, 9, 85, 27, 42, -94, -19, -14, -103, -46, -52, 106, 9, 9, 0,
+    ],
+    [
+        -3, 10, -1, 9, 86, -3, -1, -3, 0, 2, 1, 1, 5, 4, 0, 5, 0, 1, -12, 0, -16, 45, -2, 1, -3,
+        0, -18, -18, -42, 19, 17, -44, -25, -22, -43, 25, 23, -46, 0, 2, 75,
+    ],
+    [
+        -2, 3, 2, -13, 24, -4, 1, 0, -1, 2, 1, -2, 27, -3, -1, 1, 1, 1, -2, -4, -2, 0, 20, 0, 1,
+        -2, 30, 19, 26, -46, -28, 24, 32, -32, -43, -47, 41, -42, 26, 1, 11,
+    ],
+    [
+        -1, -13, 1, 1, 26, -1, 3, -6, 0, 1, 22, -1, 3, 2, -4, 1, 0, 2, -3, 0, -4, 3, 0, -3, 17,
+        -1, 22, 28, 27, -33, -40, -43, -32, 33, 25, 44, -47, -42, 1, 20, 14,
+    ],
+    [
+        5, -2, -1, -4, 6, 1, 0, 0, -3, -4, 3, 0, 9, -1, -1, 0, 3, -1, 1, -2, -1, 0, 3, -2, 2, 2,
+        -44, -41, -59, 49, 52, 60, 50, 46, 58, -64, -60, -68, 5, 4, 3,
+    ],
+];
+
+/// Magnitude-estimate features.
+pub const NM: usize = 10;
+/// Magnitude-estimate weights (units of 1/64, giving four times the
+/// expected magnitude) for: the residual magnitude of the same subband in
+/// the left, upper and previous-slice cells; the mean residual magnitude of
+/// those three cells; the mean residual magnitude of the cell's
+/// coefficients coded so far; the magnitude of the prediction; the
+/// low-band range; the face activity.
+pub const MAG_W: [u32; NM] = [64, 64, 64, 38, 38, 38, 77, 51, 13, 13];
+
+/// The bucket of a magnitude estimate `a` (four times the expected
+/// magnitude): 0 for 0, then two buckets per power of two.
+#[inline(always)]
+pub fn bucket(a: u32) -> usize {
+    if a == 0 {
+        return 0;
+    }
+    let l = 32 - a.leading_zeros();
+    let half = (a >> l.saturating_sub(2)) & 1;
+    ((2 * l - 1 + half) as usize).min(NB - 1)
+}
+
+/// Raw low bits below the token for bucket `b`.
+#[inline(always)]
+pub fn kshift(b: usize) -> u32 {
+    (b.saturating_sub(12) / 2) as u32
+}
+
+/// The token of a magnitude (after the shift): 0..=3 themselves; 4..=13
+/// exponent 2..=6 and the bit below the leading one; 14 for 128..=255; 15
+/// an escape (5 raw bits of exponent, then the bits below the leading one).
+#[inline(always)]
+pub fn token(hi: u32) -> usize {
+    if hi < 4 {
+        hi as usize
+    } else if hi < 128 {
+        let e = 31 - hi.leading_zeros();
+        (4 + 2 * (e - 2) + ((hi >> (e - 1)) & 1)) as usize
+    } else if hi < 256 {
+        14
+    } else {
+        15
+    }
+}
+
+/// The edge-preserving tendency of the low band across three neighbours
+/// `b`, `a`, `n` (previous, current, next), as in JPEG XL's squeeze: zero
+/// unless monotone, then about a quarter of the slope, bounded so that the
+/// implied samples stay between the neighbours.
+#[inline(always)]
+pub fn tendency(b: i32, a: i32, n: i32) -> i32 {
+    let (b, a, n) = (i64::from(b), i64::from(a), i64::from(n));
+    let mut diff = 0i64;
+    if b >= a && a >= n {
+        diff = (4 * b - 3 * n - a + 6) / 12;
+        if diff - (diff & 1) > 2 * (b - a) {
+            diff = 2 * (b - a) + 1;
+        }
+        if diff + (diff & 1) > 2 * (a - n) {
+            diff = 2 * (a - n);
+        }
+    } else if b <= a && a <= n {
+        diff = (4 * b - 3 * n - a - 6) / 12;
+        if diff + (diff & 1) < 2 * (b - a) {
+            diff = 2 * (b - a) - 1;
+        }
+        if diff - (diff & 1) < 2 * (a - n) {
+            diff = 2 * (a - n);
+        }
+    }
+    diff as i32
+}
+
+/// Initial frequencies of the token models: bucket `b` starts from a
+/// geometric distribution whose mean grows with `b`.
+fn token_init(b: usize) -> [u32; 16] {
+    // Ratio of successive token weights, in 1/256, per bucket.
+    let r = (40 + 12 * b.min(17) as u32).min(245);
+    let mut f = [0u32; 16];
+    let mut w = 1u32 << 20;
+    for v in &mut f {
+        *v = w.max(1);
+        w = (w * r) >> 8;
+    }
+    f
+}
+
+/// Every adaptive model of one packet.
+pub struct Models {
+    tok: Vec<Cdf>,
+    zero: Vec<Cdf>,
+    sign: Vec<Cdf>,
+    ctok: Vec<Cdf>,
+    csign: Cdf,
+}
+
+impl Models {
+    /// The initial state of every packet's models.
+    pub fn new() -> Models {
+        let tok = (0..NB * NL)
+            .map(|i| Cdf::new(&token_init(i / NL), RATE))
+            .collect();
+        let zero = (0..4 * NL)
+            .map(|i| {
+                let lctx = i % NL;
+                let nz = i / NL;
+                // P(all zero) high where the low band is flat and the
+                // neighbours are zero.
+                let p = match (lctx, nz) {
+                    (0, 0) => 31,
+                    (0, _) | (1, 0) => 24,
+                    (_, 0) => 12,
+                    _ => 4,
+                };
+                Cdf::new(&[32 - p, p], RATE)
+            })
+            .collect();
+        let sign = (0..63).map(|_| Cdf::uniform(2, RATE)).collect();
+        let ctok = (0..NB).map(|b| Cdf::new(&token_init(b), RATE)).collect();
+        Models {
+            tok,
+            zero,
+            sign,
+            ctok,
+            csign: Cdf::uniform(2, RATE),
+        }
+    }
+}
+
+impl Default for Models {
+    fn default() -> Self {
+        Models::new()
+    }
+}
+
+/// One side of the coder: the encoder returns the values it is given, the
+/// decoder ignores them and returns what it reads.
+pub(crate) trait Io {
+    fn sym(&mut self, m: &mut Cdf, s: usize) -> usize;
+    fn bits(&mut self, v: u32, n: u32) -> u32;
+}
+
+impl Io for Encoder {
+    #[inline(always)]
+    fn sym(&mut self, m: &mut Cdf, s: usize) -> usize {
+        self.put(m, s);
+        s
+    }
+    #[inline(always)]
+    fn bits(&mut self, v: u32, n: u32) -> u32 {
+        Encoder::bits(self, v, n);
+        v
+    }
+}
+
+impl Io for Decoder<'_> {
+    #[inline(always)]
+    fn sym(&mut self, m: &mut Cdf, _s: usize) -> usize {
+        self.get(m)
+    }
+    #[inline(always)]
+    fn bits(&mut self, _v: u32, n: u32) -> u32 {
+        Decoder::bits(self, n)
+    }
+}
+
+#[inline(always)]
+fn mask(n: u32) -> u32 {
+    if n >= 32 {
+        u32::MAX
+    } else {
+        (1u32 << n) - 1
+    }
+}
+
+/// Codes a magnitude with token model `m` and `k` raw low bits.
+#[inline(always)]
+fn magnitude<I: Io>(io: &mut I, m: &mut Cdf, k: u32, mag: u32) -> u32 {
+    let hi_enc = mag >> k;
+    let t = io.sym(m, token(hi_enc));
+    let hi = match t {
+        0..=3 => t as u32,
+        4..=13 => {
+            let e = (t as u32 - 4) / 2 + 2;
+            let mb = (t as u32 - 4) & 1;
+            let raw = io.bits(hi_enc & mask(e - 1), e - 1);
+            (1 << e) | (mb << (e - 1)) | raw
+        }
+        14 => 128 | io.bits(hi_enc & 127, 7),
+        _ => {
+            let e_enc = 31 - hi_enc.max(1).leading_zeros();
+            let e = io.bits(e_enc, 5);
+            (1u32 << e) | io.bits(hi_enc & mask(e), e)
+        }
+    };
+    let lo = if k > 0 { io.bits(mag & mask(k), k) } else { 0 };
+    hi.wrapping_shl(k) | lo
+}
+
+/// Codes a signed value: magnitude, then (if non-zero) the sign.
+#[inline(always)]
+fn signed<I: Io>(io: &mut I, tok: &mut Cdf, sign: &mut Cdf, k: u32, v: i32) -> i32 {
+    let mag = magnitude(io, tok, k, v.unsigned_abs());
+    if mag == 0 {
+        return 0;
+    }
+    let neg = io.sym(sign, usize::from(v < 0)) == 1;
+    if neg {
+        (mag as i32).wrapping_neg()
+    } else {
+        mag as i32
+    }
+}
+
+/// Layout of one detail packet: extents of the brick and of each subband,
+/// and where each subband starts in a component's coefficients.
+#[derive(Clone, Copy, Debug)]
+pub struct DetailLayout {
+    /// Brick extent (level-`k` positions).
+    pub e: [usize; 3],
+    /// Odd mask.
+    pub odd: u8,
+    /// Subband extents, index 1..=7.
+    pub es: [[usize; 3]; 8],
+    /// Subband starts inside a component, index 1..=7.
+    pub base: [usize; 8],
+    /// Coefficients per component.
+    pub per_comp: usize,
+}
+
+impl DetailLayout {
+    /// The layout of a brick of extent `e` and odd mask `odd`.
+    pub fn new(e: [usize; 3], odd: u8) -> DetailLayout {
+        let mut es = [[0; 3]; 8];
+        let mut base = [0; 8];
+        let mut acc = 0;
+        for s in 1..8 {
+            es[s] = crate::geometry::subband_extent(e, odd, s);
+            base[s] = acc;
+            acc += es[s][0] * es[s][1] * es[s][2];
+        }
+        DetailLayout {
+            e,
+            odd,
+            es,
+            base,
+            per_comp: acc,
+        }
+    }
+}
+
+/// `(sum * 37) >> 8`, about a seventh, saturated to `u16`.
+#[inline(always)]
+fn mean7(sum: u32) -> u16 {
+    ((u64::from(sum) * 37) >> 8).min(65535) as u16
+}
+
+/// Residual state of one cell, for its neighbours' contexts.
+#[derive(Clone, Copy, Default)]
+struct CellState {
+    /// Magnitude of each subband's residual (index 1..=7), saturated.
+    r: [u16; 8],
+    /// Mean residual magnitude of the cell.
+    mean: u16,
+    /// The cell has a non-zero coefficient.
+    nz: bool,
+}
+
+/// Inverse S-transform of one cell: `c[s]` the low value (s = 0) and the
+/// details, `n[a]` 1 or 2 samples per axis; returns samples at
+/// `dx + 2dy + 4dz`.
+#[inline(always)]
+fn inverse_cell(c: &[i32; 8], n: [usize; 3]) -> [i32; 8] {
+    let mut t = *c;
+    // z step: pairs (s, s + 4)
+    if n[2] == 2 {
+        for i in 0..4 {
+            let (s, d) = (t[i], t[i + 4]);
+            let a = s.wrapping_sub(d >> 1);
+            t[i] = a;
+            t[i + 4] = a.wrapping_add(d);
+        }
+    }
+    if n[1] == 2 {
+        for i in [0, 1, 4, 5] {
+            let (s, d) = (t[i], t[i + 2]);
+            let a = s.wrapping_sub(d >> 1);
+            t[i] = a;
+            t[i + 2] = a.wrapping_add(d);
+        }
+    }
+    if n[0] == 2 {
+        for i in [0, 2, 4, 6] {
+            let (s, d) = (t[i], t[i + 1]);
+            let a = s.wrapping_sub(d >> 1);
+            t[i] = a;
+            t[i + 1] = a.wrapping_add(d);
+        }
+    }
+    t
+}
+
+/// The 41 prediction features of a cell (see [`PRED_W`]), relative to the
+/// cell's low value, and the low-band range and face activity.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn features(
+    low: &[i32],
+    e: [usize; 3],
+    p: [usize; 3],
+    lc: i32,
+    fine: &Fine,
+    f: &mut [i32; NF],
+) -> (u32, u32) {
+    let [ex, ey, ez] = e;
+    let [x, y, z] = p;
+    let mut k = 0;
+    let mut rng = 0u32;
+    let interior = x > 0 && y > 0 && z > 0 && x + 1 < ex && y + 1 < ey && z + 1 < ez;
+    let idx = (z * ey + y) * ex + x;
+    if interior {
+        for dz in 0..3 {
+            for dy in 0..3 {
+                let row = idx + dz * ex * ey + dy * ex - ex * ey - ex - 1;
+                for dx in 0..3 {
+                    if dz == 1 && dy == 1 && dx == 1 {
+                        continue;
+                    }
+                    let d = low[row + dx].wrapping_sub(lc);
+                    rng = rng.max(d.unsigned_abs());
+                    f[k] = d;
+                    k += 1;
+                }
+            }
+        }
+    } else {
+        for dz in -1isize..=1 {
+            for dy in -1isize..=1 {
+                for dx in -1isize..=1 {
+                    if dz == 0 && dy == 0 && dx == 0 {
+                        continue;
+                    }
+                    let (qx, qy, qz) = (x as isize + dx, y as isize + dy, z as isize + dz);
+                    let d = if qx < 0
+                        || qy < 0
+                        || qz < 0
+                        || qx as usize >= ex
+                        || qy as usize >= ey
+                        || qz as usize >= ez
+                    {
+                        0
+                    } else {
+                        low[(qz as usize * ey + qy as usize) * ex + qx as usize].wrapping_sub(lc)
+                    };
+                    rng = rng.max(d.unsigned_abs());
+                    f[k] = d;
+                    k += 1;
+                }
+            }
+        }
+    }
+    // Faces.
+    let (fx0, fy0) = (2 * x, 2 * y);
+    let mut fa = 0u32;
+    for a in 0..2 {
+        for b in 0..2 {
+            let xf = fine.cur(b, fy0 + a, fx0.wrapping_sub(1));
+            let yf = fine.cur(b, fy0.wrapping_sub(1), fx0 + a);
+            let zf = if z > 0 { fine.prev(fy0 + b, fx0 + a) } else { None };
+            for v in [xf, yf, zf] {
+                let d = v.map_or(0, |v| v.wrapping_sub(lc));
+                fa = fa.saturating_add(d.unsigned_abs());
+                f[k] = d;
+                k += 1;
+            }
+        }
+    }
+    // Tendencies along x, y, z (neighbours outside the brick equal lc).
+    let at = |qx: usize, qy: usize, qz: usize| low[(qz * ey + qy) * ex + qx];
+    let l = |c: usize, n: usize, minus: bool, get: &dyn Fn(usize) -> i32| -> i32 {
+        if minus {
+            if c > 0 {
+                get(c - 1)
+            } else {
+                lc
+            }
+        } else if c + 1 < n {
+            get(c + 1)
+        } else {
+            lc
+        }
+    };
+    let gx = |q: usize| at(q, y, z);
+    let gy = |q: usize| at(x, q, z);
+    let gz = |q: usize| at(x, y, q);
+    f[k] = tendency(l(x, ex, true, &gx), lc, l(x, ex, false, &gx)).wrapping_neg();
+    f[k + 1] = tendency(l(y, ey, true, &gy), lc, l(y, ey, false, &gy)).wrapping_neg();
+    f[k + 2] = tendency(l(z, ez, true, &gz), lc, l(z, ez, false, &gz)).wrapping_neg();
+    (rng, fa >> 2)
+}
+
+/// The level-`k-1` samples the face features read: the last plane of the
+/// previous slab of cells and the (up to) two planes of the current slab.
+struct Fine {
+    fx: usize,
+    fy: usize,
+    prev: Vec<i32>,
+    cur: [Vec<i32>; 2],
+    /// Planes of the current slab that exist (1 or 2).
+    planes: usize,
+}
+
+impl Fine {
+    fn new(fx: usize, fy: usize) -> Fine {
+        Fine {
+            fx,
+            fy,
+            prev: vec![0; fx * fy],
+            cur: [vec![0; fx * fy], vec![0; fx * fy]],
+            planes: 2,
+        }
+    }
+    #[inline(always)]
+    fn cur(&self, plane: usize, y: usize, x: usize) -> Option<i32> {
+        if plane < self.planes && y < self.fy && x < self.fx {
+            Some(self.cur[plane][y * self.fx + x])
+        } else {
+            None
+        }
+    }
+    #[inline(always)]
+    fn prev(&self, y: usize, x: usize) -> Option<i32> {
+        if y < self.fy && x < self.fx {
+            Some(self.prev[y * self.fx + x])
+        } else {
+            None
+        }
+    }
+    fn next_slab(&mut self, planes: usize) {
+        std::mem::swap(&mut self.prev, &mut self.cur[1]);
+        self.planes = planes;
+    }
+}
+
+/// The cell walk of a detail packet, shared by encoder and decoder.
+/// `coeffs` (payload order) holds the values when encoding and receives
+/// them when decoding; `low` is the level-`k` low band of the brick per
+/// component.
+pub(crate) fn detail<I: Io>(
+    io: &mut I,
+    m: &mut Models,
+    lay: &DetailLayout,
+    low: &[&[i32]],
+    coeffs: &mut [i32],
+) {
+    let [ex, ey, ez] = lay.e;
+    let oddx = usize::from(lay.odd & 1);
+    let oddy = usize::from(lay.odd >> 1 & 1);
+    let oddz = usize::from(lay.odd >> 2 & 1);
+    let fx = 2 * ex - oddx;
+    let fy = 2 * ey - oddy;
+    let mut f = [0i32; NF];
+    for (comp, lowc) in low.iter().enumerate() {
+        let cbase = comp * lay.per_comp;
+        let mut fine = Fine::new(fx, fy);
+        let mut st = [vec![CellState::default(); ex * ey], vec![CellState::default(); ex * ey]];
+        for z in 0..ez {
+            let nz_ = if z + 1 == ez && oddz == 1 { 1 } else { 2 };
+            if z > 0 {
+                fine.next_slab(nz_);
+            } else {
+                fine.planes = nz_;
+            }
+            let (sp, sc) = st.split_at_mut(1);
+            let (prev_st, cur_st) = if z % 2 == 0 {
+                (&sp[0], &mut sc[0])
+            } else {
+                (&sc[0], &mut sp[0])
+            };
+            for y in 0..ey {
+                let ny_ = if y + 1 == ey && oddy == 1 { 1 } else { 2 };
+                for x in 0..ex {
+                    let nx_ = if x + 1 == ex && oddx == 1 { 1 } else { 2 };
+                    let n = [nx_, ny_, nz_];
+                    let pidx = (z * ey + y) * ex + x;
+                    let lc = lowc[pidx];
+                    let (rng, fa) = features(lowc, lay.e, [x, y, z], lc, &fine, &mut f);
+                    let lctx = if lc == 0 {
+                        usize::from(rng != 0)
+                    } else {
+                        2 + usize::from(rng > 2) + usize::from(rng > 8) + usize::from(rng > 32)
+                    };
+                    let sidx = y * ex + x;
+                    let left = (x > 0).then(|| cur_st[sidx - 1]);
+                    let up = (y > 0).then(|| cur_st[sidx - ex]);
+                    let back = (z > 0).then(|| prev_st[sidx]);
+                    let nzc = [left, up, back]
+                        .iter()
+                        .filter(|c| c.is_some_and(|c| c.nz))
+                        .count();
+                    // The coefficients of this cell (index = subband).
+                    let mut c = [0i32; 8];
+                    c[0] = lc;
+                    let mut exists = [false; 8];
+                    let mut any = false;
+                    for s in 1..8 {
+                        exists[s] = (0..3).all(|a| s >> a & 1 == 0 || n[a] == 2);
+                        if exists[s] {
+                            let es = lay.es[s];
+                            let i = cbase + lay.base[s] + (z * es[1] + y) * es[0] + x;
+                            c[s] = coeffs[i];
+                            any |= c[s] != 0;
+                        }
+                    }
+                    let zero_model = &mut m.zero[nzc * NL + lctx];
+                    let all_zero = io.sym(zero_model, usize::from(!any)) == 1;
+                    let mut state = CellState::default();
+                    if all_zero {
+                        c[1..].fill(0);
+                    } else {
+                        state.nz = true;
+                        let mut first_sign = 1usize;
+                        let mut cross = 0u32;
+                        let mut k = 0u32;
+                        for &s in &ORDER {
+                            if !exists[s] {
+                                continue;
+                            }
+                            let w = &PRED_W[s - 1];
+                            let mut acc = 128i32;
+                            for i in 0..NF {
+                                acc = acc.wrapping_add(i32::from(w[i]).wrapping_mul(f[i]));
+                            }
+                            let pred = acc >> 8;
+                            let g = |o: Option<CellState>| o.map_or(0u32, |c| u32::from(c.r[s]));
+                            let gm = |o: Option<CellState>| o.map_or(0u32, |c| u32::from(c.mean));
+                            let crossr = if k == 0 { 0 } else { cross / k };
+                            let feats = [
+                                g(left),
+                                g(up),
+                                g(back),
+                                gm(left),
+                                gm(up),
+                                gm(back),
+                                crossr,
+                                pred.unsigned_abs(),
+                                rng,
+                                fa,
+                            ];
+                            let mut est = 0u64;
+                            for i in 0..NM {
+                                est += u64::from(MAG_W[i]) * u64::from(feats[i]);
+                            }
+                            let b = bucket((est >> 6).min(u64::from(u32::MAX)) as u32);
+                            let sctx = (s - 1) * 9
+                                + (pred.signum() + 1) as usize * 3
+                                + first_sign;
+                            let r = signed(
+                                io,
+                                &mut m.tok[b * NL + lctx],
+                                &mut m.sign[sctx],
+                                kshift(b),
+                                c[s].wrapping_sub(pred),
+                            );
+                            c[s] = pred.wrapping_add(r);
+                            let mag = r.unsigned_abs();
+                            state.r[s] = mag.min(65535) as u16;
+                            cross = cross.saturating_add(mag);
+                            if k == 0 {
+                                first_sign = (c[s].signum() + 1) as usize;
+                            }
+                            k += 1;
+                        }
+                        state.mean = mean7(cross);
+                        for s in 1..8 {
+                            if exists[s] {
+                                let es = lay.es[s];
+                                let i = cbase + lay.base[s] + (z * es[1] + y) * es[0] + x;
+                                coeffs[i] = c[s];
+                            }
+                        }
+                    }
+                    cur_st[sidx] = state;
+                    // Samples of the cell for the faces of later cells.
+                    let v = inverse_cell(&c, n);
+                    for dz in 0..nz_ {
+                        for dy in 0..ny_ {
+                            let row = (2 * y + dy) * fx + 2 * x;
+                            for dx in 0..nx_ {
+                                fine.cur[dz][row + dx] = v[dx + 2 * dy + 4 * dz];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The walk of a coarse packet: a clamped 3-D planar predictor on the band.
+pub(crate) fn coarse<I: Io>(io: &mut I, m: &mut Models, e: [usize; 3], comps: usize, v: &mut [i32]) {
+    let [ex, ey, ez] = e;
+    let n = ex * ey * ez;
+    for comp in 0..comps {
+        let b = &mut v[comp * n..(comp + 1) * n];
+        for z in 0..ez {
+            for y in 0..ey {
+                for x in 0..ex {
+                    let i = (z * ey + y) * ex + x;
+                    let get = |dx: usize, dy: usize, dz: usize, b: &[i32]| -> Option<i32> {
+                        (x >= dx && y >= dy && z >= dz)
+                            .then(|| b[i - dx - dy * ex - dz * ex * ey])
+                    };
+                    let a = get(1, 0, 0, b);
+                    let bb = get(0, 1, 0, b);
+                    let c = get(0, 0, 1, b);
+                    let a0 = a.or(bb).or(c).unwrap_or(0);
+                    let b0 = bb.unwrap_or(a0);
+                    let c0 = c.unwrap_or(a0);
+                    let ab = get(1, 1, 0, b).unwrap_or(a0);
+                    let ac = get(1, 0, 1, b).unwrap_or(a0);
+                    let bc = get(0, 1, 1, b).unwrap_or(b0);
+                    let abc = get(1, 1, 1, b).unwrap_or(ab);
+                    let p3 = i64::from(a0) + i64::from(b0) + i64::from(c0)
+                        - i64::from(ab)
+                        - i64::from(ac)
+                        - i64::from(bc)
+                        + i64::from(abc);
+                    let lo = a0.min(b0).min(c0);
+                    let hi = a0.max(b0).max(c0);
+                    let pred = p3.clamp(i64::from(lo), i64::from(hi)) as i32;
+                    let act = a0
+                        .wrapping_sub(ab)
+                        .unsigned_abs()
+                        .saturating_add(b0.wrapping_sub(ab).unsigned_abs())
+                        .saturating_add(c0.wrapping_sub(ac).unsigned_abs());
+                    let bk = bucket(act.saturating_mul(4));
+                    let r = signed(
+                        io,
+                        &mut m.ctok[bk],
+                        &mut m.csign,
+                        kshift(bk),
+                        b[i].wrapping_sub(pred),
+                    );
+                    b[i] = pred.wrapping_add(r);
+                }
+            }
+        }
+    }
+}
+
+/// Encodes a detail packet's coefficients (payload order) given the low
+/// band of its brick per component.
+pub fn encode_detail(e: [usize; 3], odd: u8, low: &[&[i32]], coeffs: &[i32]) -> Vec<u8> {
+    let lay = DetailLayout::new(e, odd);
+    let mut enc = Encoder::new();
+    let mut m = Models::new();
+    let mut c = coeffs.to_vec();
+    detail(&mut enc, &mut m, &lay, low, &mut c);
+    debug_assert_eq!(c, coeffs);
+    enc.finish()
+}
+
+/// Decodes a detail packet's payload into `out` (payload order, zeroed,
+/// `low.len()` components).
+///
+/// # Errors
+/// A short message when the stream is damaged.
+pub fn decode_detail(
+    e: [usize; 3],
+    odd: u8,
+    low: &[&[i32]],
+    payload: &[u8],
+    out: &mut [i32],
+) -> Result<(), String> {
+    let lay = DetailLayout::new(e, odd);
+    let mut dec = Decoder::new(payload).map_err(String::from)?;
+    let mut m = Models::new();
+    detail(&mut dec, &mut m, &lay, low, out);
+    dec.finish().map_err(String::from)
+}
+
+/// Encodes a coarse packet's values (payload order).
+pub fn encode_coarse(e: [usize; 3], comps: usize, values: &[i32]) -> Vec<u8> {
+    let mut enc = Encoder::new();
+    let mut m = Models::new();
+    let mut v = values.to_vec();
+    coarse(&mut enc, &mut m, e, comps, &mut v);
+    enc.finish()
+}
+
+/// Decodes a coarse packet's payload into `out`.
+///
+/// # Errors
+/// A short message when the stream is damaged.
+pub fn decode_coarse(e: [usize; 3], comps: usize, payload: &[u8], out: &mut [i32]) -> Result<(), String> {
+    let mut dec = Decoder::new(payload).map_err(String::from)?;
+    let mut m = Models::new();
+    coarse(&mut dec, &mut m, e, comps, out);
+    dec.finish().map_err(String::from)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_cover_every_magnitude() {
+        for hi in [0u32, 1, 3, 4, 5, 7, 8, 127, 128, 255, 256, 1 << 20, u32::MAX] {
+            let t = token(hi);
+            assert!(t < 16);
+        }
+        assert_eq!(token(4), 4);
+        assert_eq!(token(6), 5);
+        assert_eq!(token(8), 6);
+        assert_eq!(token(127), 13);
+    }
+
+    #[test]
+    fn magnitudes_round_trip() {
+        let vals = [0i32, 1, -1, 5, -77, 128, -255, 256, 70000, -(1 << 30), i32::MIN, i32::MAX];
+        for k in [0u32, 1, 5, 9] {
+            let mut enc = Encoder::new();
+            let mut m = Cdf::uniform(16, 4);
+            let mut s = Cdf::uniform(2, 4);
+            for &v in &vals {
+                signed(&mut enc, &mut m, &mut s, k, v);
+            }
+            let bytes = enc.finish();
+            let mut dec = Decoder::new(&bytes).unwrap();
+            let mut m = Cdf::uniform(16, 4);
+            let mut s = Cdf::uniform(2, 4);
+            for &v in &vals {
+                assert_eq!(signed(&mut dec, &mut m, &mut s, k, 0), v, "k {k}");
+            }
+            dec.finish().unwrap();
+        }
+    }
+
+    fn brick(e: [usize; 3], odd: u8, seed: u64) -> (Vec<Vec<i32>>, Vec<i32>) {
+        let lay = DetailLayout::new(e, odd);
+        let mut s = seed | 1;
+        let mut rnd = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        let n = e[0] * e[1] * e[2];
+        let low: Vec<Vec<i32>> = (0..2)
+            .map(|_| (0..n).map(|i| (i as i32 % 7) * 10 + (rnd() % 5) as i32).collect())
+            .collect();
+        let coeffs: Vec<i32> = (0..2 * lay.per_comp)
+            .map(|_| match rnd() % 4 {
+                0 => 0,
+                1 => (rnd() % 9) as i32 - 4,
+                2 => (rnd() % 2000) as i32 - 1000,
+                _ => 0,
+            })
+            .collect();
+        (low, coeffs)
+    }
+
+    #[test]
+    fn detail_packets_round_trip() {
+        for (e, odd) in [([3, 2, 2], 0b001), ([5, 4, 3], 0b111), ([1, 1, 1], 0b111), ([8, 8, 8], 0)] {
+            let (low, coeffs) = brick(e, odd, 99);
+            let lows: Vec<&[i32]> = low.iter().map(|v| v.as_slice()).collect();
+            let bytes = encode_detail(e, odd, &lows, &coeffs);
+            let mut out = vec![0; coeffs.len()];
+            decode_detail(e, odd, &lows, &bytes, &mut out).unwrap();
+            assert_eq!(out, coeffs, "{e:?} {odd}");
+            // Another low band decodes to something else or fails, never panics.
+            let other: Vec<Vec<i32>> = low.iter().map(|v| v.iter().map(|x| x + 1).collect()).collect();
+            let others: Vec<&[i32]> = other.iter().map(|v| v.as_slice()).collect();
+            let mut out2 = vec![0; coeffs.len()];
+            let _ = decode_detail(e, odd, &others, &bytes, &mut out2);
+        }
+    }
+
+    #[test]
+    fn coarse_packets_round_trip() {
+        let e = [7, 5, 3];
+        let v: Vec<i32> = (0..2 * 105).map(|i| (i * 37 % 101) - 50).collect();
+        let bytes = encode_coarse(e, 2, &v);
+        let mut out = vec![0; v.len()];
+        decode_coarse(e, 2, &bytes, &mut out).unwrap();
+        assert_eq!(out, v);
+    }
+}

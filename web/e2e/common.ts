@@ -1,0 +1,98 @@
+/**
+ * Page helpers shared by the e2e suites (real server and mock): open a page
+ * and collect its errors, wait for #status states, let the render settle,
+ * take the viewport screenshot the baselines are made of.
+ */
+import { existsSync } from 'node:fs';
+import type { Page } from 'playwright-core';
+import type { LaunchedBrowser } from './harness';
+import { DIST } from './harness';
+
+/** Jitter seed so ray-cast images are reproducible. */
+export const SEED = 'seed=1';
+/**
+ * The default three-quarter view (+z up), for data whose voxel axes are LPS
+ * or RAS as their headers say (the mock phantom).
+ */
+export const CAMERA_Z_UP = 'camera=0.545,-0.14,-0.2057,0.8007,2.8,0,0,0';
+/**
+ * The bundled samples (vtk.js LIDC2 chest and headsq) run head to feet
+ * along +z whatever their identity NIfTI affine says: an anterior
+ * three-quarter view with -z up shows them upright.
+ */
+export const CAMERA_SAMPLES = 'camera=-0.8007,-0.2057,0.14,0.545,2.8,0,0,0';
+/** A tight texture budget makes the page use context + ROI textures (the multi-resolution path). */
+export const LIMITS = 'budget=2&quality=0.5';
+
+export function requireDist(): void {
+  if (!existsSync(`${DIST}/index.html`)) throw new Error(`${DIST} is missing: run npm run build first`);
+}
+
+export class Pages {
+  readonly errors: string[] = [];
+  constructor(
+    private readonly browser: LaunchedBrowser,
+    readonly base: string,
+  ) {}
+
+  async open(query: string): Promise<Page> {
+    const page = await this.browser.context.newPage();
+    page.on('pageerror', (e) => this.errors.push(`pageerror: ${e.message}`));
+    page.on('console', (m) => {
+      if (m.type() === 'error' && !this.expected(m.text())) this.errors.push(`console: ${m.text()}`);
+    });
+    await page.goto(`${this.base}/?${query}`);
+    return page;
+  }
+
+  /** Console errors a test provoked on purpose (a 503 it waited out, say). */
+  private readonly allowed: RegExp[] = [];
+  allow(re: RegExp): void {
+    this.allowed.push(re);
+  }
+  private expected(text: string): boolean {
+    return this.allowed.some((re) => re.test(text));
+  }
+
+  /** The errors seen since the last call. */
+  take(): string[] {
+    return this.errors.splice(0);
+  }
+}
+
+export async function waitState(page: Page, state: string, timeout = 60_000): Promise<void> {
+  await page.waitForSelector(`#status[data-state="${state}"]`, { timeout, state: 'attached' });
+}
+
+/** Waits for `exact`, the end of fades and a quiet render loop. */
+export async function settle(page: Page): Promise<void> {
+  await waitState(page, 'exact');
+  await page.waitForSelector('#status[data-fading="0"]', { timeout: 20_000, state: 'attached' });
+  let last = '';
+  for (let i = 0; i < 40; i++) {
+    await page.waitForTimeout(250);
+    const f = (await page.getAttribute('#status', 'data-frames')) ?? '';
+    if (f === last) return;
+    last = f;
+  }
+}
+
+/**
+ * The viewport (the WebGL canvas with the title, fidelity badge and mode
+ * chip), without the progress line, whose hide timer is not tied to the
+ * render, and without notices.
+ */
+export async function shotViewport(page: Page): Promise<Buffer> {
+  return page.locator('#viewport').screenshot({
+    animations: 'disabled',
+    style: '#progress, #notices { visibility: hidden !important; }',
+  });
+}
+
+/** The #status attributes, for assertions and logs. */
+export async function status(page: Page): Promise<Record<string, string>> {
+  return page.evaluate(() => {
+    const el = document.querySelector('#status') as HTMLElement;
+    return { ...el.dataset, text: el.textContent ?? '' } as Record<string, string>;
+  });
+}
