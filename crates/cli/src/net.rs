@@ -148,9 +148,22 @@ pub fn fetch(
     let mut parser = FrameParser::new(max_frame);
     let mut reader = resp.body_mut().as_reader();
     let mut buf = vec![0u8; 64 << 10];
-    let mut current: Option<(u32, &'static str)> = None;
+    let label_of = |index: u32| {
+        manifest.packets.get(index as usize).map(|e| {
+            let kind = if e.kind == PacketKind::Coarse {
+                "coarse"
+            } else {
+                "detail"
+            };
+            (e.level, kind)
+        })
+    };
+    let mut order: Vec<u32> = Vec::new();
+    let mut pos = 0usize;
     let mut level_bytes = 0u64;
     let mut total = 0u64;
+    // A level's line is printed when its last packet (by the header's
+    // order) has arrived and been decoded.
     let report = |label: (u32, &str), bytes: u64, total: u64| {
         println!(
             "level {:>2} {:<7} {:>10} bytes  {:>10} total  {:>8.3} s",
@@ -179,38 +192,34 @@ pub fn fetch(
                         h.packets.len(),
                         h.total_bytes
                     );
+                    order = h.packets;
                 }
                 Event::Packet { index, bytes } => {
-                    let entry = manifest.packets.get(index as usize).ok_or_else(|| {
+                    let label = label_of(index).ok_or_else(|| {
                         Failure::runtime(format!(
                             "{stream_url}: packet index {index} is not in the manifest"
                         ))
                     })?;
-                    let label = (
-                        entry.level,
-                        if entry.kind == PacketKind::Coarse {
-                            "coarse"
-                        } else {
-                            "detail"
-                        },
-                    );
-                    if current.is_some_and(|c| c != label) {
-                        report(current.expect("set"), level_bytes, total);
-                        level_bytes = 0;
+                    if order.get(pos) != Some(&index) {
+                        return Err(Failure::runtime(format!(
+                            "{stream_url}: packet {index} arrived out of the announced order"
+                        )));
                     }
-                    current = Some(label);
                     rec.push_packet(&bytes).map_err(|e| {
                         Failure::runtime(format!("{stream_url}: packet {index}: {e}"))
                     })?;
                     level_bytes += bytes.len() as u64 + 8;
                     total += bytes.len() as u64 + 8;
+                    pos += 1;
+                    let next = order.get(pos).and_then(|&i| label_of(i));
+                    if next != Some(label) {
+                        report(label, level_bytes, total);
+                        level_bytes = 0;
+                    }
                 }
                 Event::End => {}
             }
         }
-    }
-    if let Some(c) = current {
-        report(c, level_bytes, total);
     }
     if !parser.is_complete() {
         return Err(Failure::runtime(format!(

@@ -219,6 +219,10 @@ impl Server {
         tracing::info!(%addr, datasets = self.datasets.len(), "listening");
         self.start_ingest();
         ready(addr);
+        // Small frames go out at once (no Nagle stall with delayed ACKs).
+        let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+            let _ = tcp.set_nodelay(true);
+        });
         axum::serve(listener, self.router())
             .with_graceful_shutdown(shutdown_signal())
             .await
