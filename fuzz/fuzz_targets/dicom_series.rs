@@ -9,7 +9,14 @@
 use libfuzzer_sys::fuzz_target;
 use volstream_format::dicom;
 
+static QUIET: std::sync::Once = std::sync::Once::new();
+
 fuzz_target!(|data: &[u8]| {
+    // volstream turns a panic of a dependency's decoder (the JPEG 2000
+    // port panics on some malformed codestreams) into an error: let such
+    // caught panics pass. A panic that escapes still aborts the run (the
+    // harness catches it), so it is still reported as a crash.
+    QUIET.call_once(|| std::panic::set_hook(Box::new(|_| {})));
     let mut files = Vec::new();
     let mut rest = data;
     while files.len() < 4 {

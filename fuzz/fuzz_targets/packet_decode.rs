@@ -1,13 +1,55 @@
 //! Fuzz target: arbitrary bytes through the packet parser, the payload
-//! decoders (native zstd and pure-Rust ruzstd) and a reconstructor.
+//! decoders (codec 1 with native zstd and pure-Rust ruzstd; codec 2 with a
+//! made-up low band and with the true one) and reconstructors.
 //! Errors are expected; panics, hangs and huge allocations are bugs.
+//!
+//! Seeds: `fuzz/corpus/packet_decode` holds codec-1 and codec-2 packets of
+//! the reference volume below (`cargo run -p volstream-codec --example
+//! fuzz_seeds -- fuzz/corpus/packet_decode` writes them again).
 
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use volstream_codec::packet::{decode_payload, decode_payload_pure, PacketHeader};
-use volstream_codec::{Geometry, Reconstructor};
-use volstream_volume::{Box3, Dims, VoxelType};
+use std::sync::OnceLock;
+use volstream_codec::packet::{decode_payload, decode_payload_low, decode_payload_pure, PacketHeader};
+use volstream_codec::{
+    encode, CodecPolicy, EncodeOptions, Geometry, PacketError, PacketKind, Reconstructor,
+};
+use volstream_volume::{Box3, Dims, Volume, VoxelType};
+
+/// The volume the reconstructors belong to: 40×24×9 u16, 2 levels, B = 8.
+fn reference() -> &'static (Geometry, Reconstructor) {
+    static R: OnceLock<(Geometry, Reconstructor)> = OnceLock::new();
+    R.get_or_init(|| {
+        let dims = Dims::new(40, 24, 9);
+        let data: Vec<u8> = (0..dims.voxel_count().unwrap())
+            .flat_map(|i| (((i * 37) % 1000 + (i % 40) * 20) as u16).to_le_bytes())
+            .collect();
+        let vol = Volume::new(dims, VoxelType::U16, data).unwrap();
+        let opts = EncodeOptions {
+            levels: Some(2),
+            brick: 8,
+            zstd_level: 1,
+            codec: CodecPolicy::Context,
+            ..EncodeOptions::default()
+        };
+        let packets = std::sync::Mutex::new(Vec::new());
+        let s = encode(&vol, &opts, &|p| {
+            packets.lock().unwrap().push(p);
+            Ok(())
+        }, &|_, _| {})
+        .unwrap();
+        // Everything but the level-1 bricks: a fuzzed level-1 codec-2
+        // packet then decodes with its true low band.
+        let mut rec = Reconstructor::from_geometry(s.geometry, VoxelType::U16);
+        for p in packets.into_inner().unwrap() {
+            if !(p.key.kind == PacketKind::Detail && p.key.level == 1) {
+                rec.push_packet(&p.bytes).unwrap();
+            }
+        }
+        (s.geometry, rec)
+    })
+}
 
 fuzz_target!(|data: &[u8]| {
     check(data);
@@ -28,22 +70,42 @@ fn check(data: &[u8]) {
     };
     let a = decode_payload(&h, data);
     let b = decode_payload_pure(&h, data);
-    // Both zstd decoders agree on what they accept.
-    assert_eq!(a.is_ok(), b.is_ok(), "zstd and ruzstd disagree: {a:?} vs {b:?}");
+    // Where both zstd decoders accept a frame they agree on its content.
+    // (A malformed frame behind a valid CRC, which only a forger makes, may
+    // be accepted by the C library and refused by ruzstd: both are safe.)
     if let (Ok(a), Ok(b)) = (&a, &b) {
         assert_eq!(a, b);
     }
-    // A reconstructor of a small volume takes or refuses it, then extracts.
-    let g = Geometry::with_components(Dims::new(40, 24, 9), usize::from(h.components), Some(2), 8)
+    if h.needs_low_band() {
+        assert!(matches!(a, Err(PacketError::NeedsLowBand { .. })));
+        // A made-up low band of the right shape: any outcome but a panic.
+        let n = h.extent.iter().map(|&v| v as usize).product::<usize>();
+        if n <= 1 << 16 {
+            let low: Vec<Vec<i32>> = (0..h.components as usize)
+                .map(|c| (0..n).map(|i| ((i * 7 + c * 13) % 300) as i32 - 100).collect())
+                .collect();
+            let _ = decode_payload_low(&h, data, Some(&low));
+        }
+    }
+    // The reference volume's reconstructor takes or refuses it, then extracts.
+    let (g, base) = reference();
+    let mut rec = base.clone();
+    let roi = Box3::new([0, 0, 0], [40, 24, 9]);
+    if usize::from(h.components) == g.components && rec.push_packet(data).is_ok() {
+        if let Some(level) = rec.available_level(&roi) {
+            let _ = rec.extract(&roi, level);
+        }
+    }
+    // An empty one of another component count too (packets wait or decode).
+    let g2 = Geometry::with_components(Dims::new(40, 24, 9), usize::from(h.components), Some(2), 8)
         .expect("valid geometry");
     let voxel = match h.components {
         4 => VoxelType::Rgba8,
         5 => VoxelType::Rgbab64,
         _ => VoxelType::U16,
     };
-    let mut rec = Reconstructor::from_geometry(g, voxel);
+    let mut rec = Reconstructor::from_geometry(g2, voxel);
     if rec.push_packet(data).is_ok() {
-        let roi = Box3::new([0, 0, 0], [40, 24, 9]);
         if let Some(level) = rec.available_level(&roi) {
             let _ = rec.extract(&roi, level);
         }

@@ -16,11 +16,12 @@ export const SEED = 'seed=1';
  */
 export const CAMERA_Z_UP = 'camera=0.545,-0.14,-0.2057,0.8007,2.8,0,0,0';
 /**
- * The bundled samples (vtk.js LIDC2 chest and headsq) run head to feet
- * along +z whatever their identity NIfTI affine says: an anterior
- * three-quarter view with -z up shows them upright.
+ * The bundled samples (vtk.js LIDC2 chest and headsq) are stored head first
+ * along +z (and front to back along -y) whatever their identity NIfTI
+ * affine says: `flip=1` turns them over so that the default view shows them
+ * upright, MPR in radiological orientation.
  */
-export const CAMERA_SAMPLES = 'camera=-0.8007,-0.2057,0.14,0.545,2.8,0,0,0';
+export const CAMERA_SAMPLES = `flip=1&${CAMERA_Z_UP}`;
 /** A tight texture budget makes the page use context + ROI textures (the multi-resolution path). */
 export const LIMITS = 'budget=2&quality=0.5';
 
@@ -92,7 +93,9 @@ export async function shotViewport(page: Page): Promise<Buffer> {
 /** The #status attributes, for assertions and logs. */
 export async function status(page: Page): Promise<Record<string, string>> {
   return page.evaluate(() => {
-    const el = document.querySelector('#status') as HTMLElement;
-    return { ...el.dataset, text: el.textContent ?? '' } as Record<string, string>;
+    const el = document.querySelector<HTMLElement>('#status')!;
+    const out: Record<string, string> = { text: el.textContent ?? '' };
+    for (const [k, v] of Object.entries(el.dataset)) out[k] = v ?? '';
+    return out;
   });
 }

@@ -78,6 +78,8 @@ export async function buildMockDecoder(): Promise<string> {
 export interface MockServer {
   readonly url: string;
   readonly streams: StreamRecord[];
+  /** `/packets/{n}` requests served. */
+  readonly packetRequests: Array<{ dataset: string; index: number }>;
   /** Bytes per second for stream bodies (0 = unthrottled). */
   rate: number;
   close(): Promise<void>;
@@ -103,6 +105,7 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
   const manifests = new Map<string, MockManifestJson>();
   for (const d of MOCK_DATASETS) manifests.set(d.id, mockManifest(d));
   const streams: StreamRecord[] = [];
+  const packetRequests: Array<{ dataset: string; index: number }> = [];
   const state = { rate: 0 };
 
   async function stream(res: ServerResponse, id: string, q: URLSearchParams): Promise<void> {
@@ -201,6 +204,20 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
       send(res, 200, JSON.stringify(list));
       return;
     }
+    const pk = /^\/api\/datasets\/([^/]+)\/packets\/(\d+)$/.exec(path);
+    if (pk) {
+      const raw = manifests.get(pk[1]!);
+      const n = Number(pk[2]);
+      if (!raw || n >= raw.packets.length) {
+        send(res, 404, JSON.stringify({ error: `no packet ${n}` }));
+        return;
+      }
+      const bytes = mockPacket(raw, n);
+      packetRequests.push({ dataset: pk[1]!, index: n });
+      res.writeHead(200, { 'content-type': 'application/octet-stream', 'content-length': bytes.length });
+      res.end(Buffer.from(bytes.buffer, bytes.byteOffset, bytes.byteLength));
+      return;
+    }
     const mm = /^\/api\/datasets\/([^/]+)(\/stream)?$/.exec(path);
     if (mm) {
       const id = mm[1]!;
@@ -230,6 +247,7 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
   return {
     url: `http://127.0.0.1:${port}`,
     streams,
+    packetRequests,
     get rate() {
       return state.rate;
     },
@@ -350,7 +368,9 @@ export interface LaunchedBrowser {
 }
 
 /** Debian Chromium in a fresh user-data-dir; never a downloaded browser. */
-export async function launchChromium(): Promise<LaunchedBrowser> {
+export async function launchChromium(
+  viewport: { width: number; height: number } = { width: 1160, height: 720 },
+): Promise<LaunchedBrowser> {
   const exe = process.env['CHROMIUM'] ?? '/usr/bin/chromium';
   if (!existsSync(exe)) throw new Error(`${exe} not found: apt-get install -y chromium`);
   const userDir = mkdtempSync(join(tmpdir(), 'volstream-e2e-'));
@@ -358,7 +378,7 @@ export async function launchChromium(): Promise<LaunchedBrowser> {
     executablePath: exe,
     headless: true,
     args: CHROMIUM_ARGS,
-    viewport: { width: 1160, height: 720 },
+    viewport,
     deviceScaleFactor: 1,
   });
   return {

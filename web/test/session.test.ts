@@ -16,12 +16,18 @@ const manifest = parseManifest(raw, 'p');
 /** A source that serves the mock store, optionally stalling after some bytes. */
 class FakeSource implements VolumeSource {
   readonly opened: Array<{ roi: Box; level: number; context: number; signal: AbortSignal }> = [];
+  /** Packets fetched one by one. */
+  readonly single: number[] = [];
   /** 503 answers still to give before streaming. */
   busy: number;
   constructor(
     private readonly opts: { stallAfter?: number; cut?: boolean; chunk?: number; busy?: number } = {},
   ) {
     this.busy = opts.busy ?? 0;
+  }
+  packet(_id: string, index: number): Promise<Uint8Array> {
+    this.single.push(index);
+    return Promise.resolve(mockPacket(raw, index));
   }
   listDatasets(): Promise<DatasetSummary[]> {
     return Promise.resolve([]);
@@ -209,5 +215,55 @@ describe('worker session', () => {
     expect(source.opened).toHaveLength(1);
     expect(source.opened[0]!.roi).toEqual([50, 40, 30, 90, 80, 70]);
     expect(posts.some((p) => p.type === 'error')).toBe(false);
+  });
+
+  it('fetches the few packets it lacks one by one rather than re-streaming what it holds', async () => {
+    const big = mockManifest({ id: 'q', name: 'q', dims: [128, 128, 96], voxel: 'u8', brick: 16 });
+    const m = parseManifest(big, 'q');
+    const source = new FakeSource();
+    // A source over the bigger store.
+    source.stream = (_id, roi, level, context, signal) => {
+      source.opened.push({ roi, level, context, signal });
+      const order = new PacketTable(m).streamOrder(roi, level, context);
+      const body = encodeStream(order.map((i) => ({ index: i, bytes: mockPacket(big, i) })));
+      return Promise.resolve(
+        new ReadableStream<Uint8Array>({
+          start(ctl) {
+            ctl.enqueue(body);
+            ctl.close();
+          },
+        }),
+      );
+    };
+    source.packet = (_id, index) => {
+      source.single.push(index);
+      return Promise.resolve(mockPacket(big, index));
+    };
+    const posts: FromWorker[] = [];
+    const decoder = new MockVolumeDecoder(JSON.stringify(big));
+    const session = new Session(m, decoder, source, (p) => posts.push(p), { extractIntervalMs: 0 });
+    const table = new PacketTable(m);
+    const a: Box = [32, 32, 32, 64, 64, 64];
+    await session.request({ requestId: 1, roi: a, roiLevel: 0, contextLevel: 1 });
+    expect(source.opened).toHaveLength(1);
+    // A neighbouring ROI: the context and most coarse packets are held already.
+    const b: Box = [48, 32, 32, 80, 64, 64];
+    const lacking = table.streamOrder(b, 0, 1).filter((i) => !table.streamOrder(a, 0, 1).includes(i));
+    expect(lacking.length).toBeGreaterThan(0);
+    await session.request({ requestId: 2, roi: b, roiLevel: 0, contextLevel: 1 });
+    expect(source.opened).toHaveLength(1); // no second stream
+    expect(source.single).toEqual(lacking); // exactly the lacking ones, in priority order
+    expect(new Set(decoder.pushed).size).toBe(decoder.pushed.length);
+    const end = posts.filter((p) => p.type === 'progress' && p.requestId === 2).pop()!;
+    expect(end).toMatchObject({ done: true, roiComplete: 0, packets: lacking.length });
+    const last = volumes(posts).pop()!;
+    expect(last).toMatchObject({ requestId: 2, layer: 'roi', level: 0, final: true });
+    // With the one-by-one path off, the same request streams.
+    const s2 = new Session(m, new MockVolumeDecoder(JSON.stringify(big)), source, () => undefined, {
+      maxSinglePackets: 0,
+    });
+    await s2.request({ requestId: 1, roi: a, roiLevel: 0, contextLevel: 1 });
+    await s2.request({ requestId: 2, roi: b, roiLevel: 0, contextLevel: 1 });
+    expect(source.opened).toHaveLength(3);
   });
 });

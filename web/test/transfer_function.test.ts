@@ -49,6 +49,10 @@ describe('transfer functions', () => {
     expect(w.center + w.width / 2).toBeCloseTo(0.995 * 256, 0);
     expect(defaultPreset('ct')).toBe('ct-bone');
     expect(defaultPreset('mr')).toBe('mr');
+    // Data not in HU: the name decides (CT bone over the histogram's quantiles), else grey.
+    expect(defaultPreset('generic', 'ct')).toBe('ct-bone');
+    expect(defaultPreset('generic', 'mr')).toBe('mr');
+    expect(defaultPreset('generic')).toBe('grey');
   });
 
   it('round-trips points through the URL form', () => {

@@ -61,6 +61,7 @@ describe('URL state', () => {
       roi: [1, 2, 3, 4, 5, 6] as const,
       camera: { quaternion: [0, 0.6, 0, 0.8] as const, distance: 2.5, target: [0.1, 0, -0.1] as const },
       spin: true,
+      flip: true,
       shade: false,
       cursor: [10, 20, 30] as const,
       oblique: [45, -10] as const,

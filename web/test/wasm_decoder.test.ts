@@ -111,6 +111,7 @@ describe.skipIf(!have)('the WASM decoder behind the client', () => {
           }),
         );
       },
+      packet: (_id, i) => Promise.resolve(bytesOf(s, i)),
     };
     const posts: FromWorker[] = [];
     const session = new Session(

@@ -75,3 +75,48 @@ describe('default display window', () => {
     expect(defaultDisplayWindow('ct', h, [-1024, 3071])).toEqual({ width: 1600, center: 300 });
   });
 });
+
+describe('defaults from the histogram', () => {
+  it("Otsu's threshold splits two classes, leaving out the background bin", async () => {
+    const { otsuThreshold } = await import('../src/base/window_level');
+    // Background spike at 0, tissue around 1000, bone around 2000 (bins of 16 over 0..4096).
+    const h = new Array<number>(256).fill(0);
+    h[0] = 1_000_000;
+    for (let i = 60; i < 68; i++) h[i] = 5000;
+    for (let i = 120; i < 128; i++) h[i] = 1000;
+    const t = otsuThreshold(h, [0, 4096]);
+    expect(t).toBeGreaterThanOrEqual(68 * 16);
+    expect(t).toBeLessThan(120 * 16);
+    // Flat or empty histograms give the middle of the range.
+    expect(otsuThreshold([], [0, 10])).toBe(5);
+    expect(otsuThreshold([0, 0, 0], [0, 30])).toBe(15);
+  });
+
+  it('reads a modality from a name only as a whole word', async () => {
+    const { modalityHint } = await import('../src/base/window_level');
+    expect(modalityHint('ct_chest_lidc2_vtkjs_256x256x133_uint8.nii.gz')).toBe('ct');
+    expect(modalityHint('Head CT angio')).toBe('ct');
+    expect(modalityHint('brain-MRI-T1.nii')).toBe('mr');
+    expect(modalityHint('sub-01_T2w')).toBe('mr');
+    expect(modalityHint('abstract_volume')).toBeNull();
+    expect(modalityHint('octopus')).toBeNull();
+    expect(modalityHint(null)).toBeNull();
+  });
+
+  it('sets the X-ray exposure from the mean windowed value', async () => {
+    const { meanWindowed, xrayGain } = await import('../src/base/window_level');
+    const wl = { width: 256, center: 128 };
+    const sparse = new Array<number>(256).fill(0);
+    sparse[0] = 900;
+    sparse[255] = 100;
+    expect(meanWindowed(sparse, [0, 256], wl)).toBeCloseTo(0.1, 2);
+    const dense = new Array<number>(256).fill(1);
+    expect(meanWindowed(dense, [0, 256], wl)).toBeCloseTo(0.5, 2);
+    // Sparser data gets more exposure; the response 1 - exp(-gain * mean) is the same for both.
+    const gs = xrayGain(sparse, [0, 256], wl);
+    const gd = xrayGain(dense, [0, 256], wl);
+    expect(gs).toBeGreaterThan(gd);
+    expect(gs * meanWindowed(sparse, [0, 256], wl)).toBeCloseTo(gd * meanWindowed(dense, [0, 256], wl), 2);
+    expect(xrayGain(new Array<number>(256).fill(0), [0, 256], wl)).toBeGreaterThan(0);
+  });
+});

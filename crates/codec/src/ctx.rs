@@ -32,54 +32,28 @@
 //! band itself with an activity context. `docs/codec.md` section 5 is the
 //! normative description.
 
-use crate::rans::{Cdf, Decoder, Encoder};
+use crate::rans::{Bit, Cdf, Decoder, Encoder};
+
+#[path = "ctx_tables.rs"]
+mod tables;
 
 /// Prediction features.
 pub const NF: usize = 41;
 /// Magnitude buckets.
-pub const NB: usize = 32;
+pub const NB: usize = 48;
 /// Low-band classes.
 pub const NL: usize = 6;
 /// Coding order of the subbands inside a cell.
 pub const ORDER: [usize; 7] = [4, 2, 6, 1, 3, 5, 7];
 /// Adaptation rate of every model.
-pub const RATE: u8 = 4;
+pub const RATE: u8 = 6;
 
 /// Prediction weights (units of 1/256) per subband 1..=7 for the features
 /// in the order of [`features`]: 26 low-band neighbours (dz, dy, dx in
 /// -1..=1, z slowest, the centre left out), 12 face samples (for `a`, `b`
 /// in 0..2: x-face `(2i-1, 2j+a, 2k+b)`, y-face `(2i+a, 2j-1, 2k+b)`,
 /// z-face `(2i+a, 2j+b, 2k-1)`), tendencies along x, y, z.
-pub const PRED_W: [[i16; NF]; 7] = [
-    [
-        -4, 1, 4, 22, 6, -27, -1, 1, -1, 4, 5, -11, 50, 40, -2, 2, 0, 1, -1, -1, -1, 3, -1, 0, 1,
-        -1, -22, -1, -46, -34, -33, -65, -20, -1, 41, -39, 35, 62, 86, 2, 0,
-    ],
-    [
-        -3, 20, -1, 2, 6, 0, 1, -27, 0, 5, 48, -3, 3, 4, -11, 41, -2, 0, -1, 0, -1, 5, -1, 1, -2,
-        0, -8, -22, -49, -25, -31, 45, 9, -21, -55, 26, -39, 53, 3, 85, 2,
-    ],
-    [
-        -4, 4, 3, -1, 3, 2, 6, -3, -10, -7, 11, -7, 17, 4, -6, 1, 18, -1, 0, 1, 1, -1, 1, -1, 3,
-        -3, 13, 9, 85, 27, 42, -94, -19, -14, -103, -46, -52, 106, 9, 9, 0,
-    ],
-    [
-        -3, 10, -1, 9, 86, -3, -1, -3, 0, 2, 1, 1, 5, 4, 0, 5, 0, 1, -12, 0, -16, 45, -2, 1, -3,
-        0, -18, -18, -42, 19, 17, -44, -25, -22, -43, 25, 23, -46, 0, 2, 75,
-    ],
-    [
-        -2, 3, 2, -13, 24, -4, 1, 0, -1, 2, 1, -2, 27, -3, -1, 1, 1, 1, -2, -4, -2, 0, 20, 0, 1,
-        -2, 30, 19, 26, -46, -28, 24, 32, -32, -43, -47, 41, -42, 26, 1, 11,
-    ],
-    [
-        -1, -13, 1, 1, 26, -1, 3, -6, 0, 1, 22, -1, 3, 2, -4, 1, 0, 2, -3, 0, -4, 3, 0, -3, 17,
-        -1, 22, 28, 27, -33, -40, -43, -32, 33, 25, 44, -47, -42, 1, 20, 14,
-    ],
-    [
-        5, -2, -1, -4, 6, 1, 0, 0, -3, -4, 3, 0, 9, -1, -1, 0, 3, -1, 1, -2, -1, 0, 3, -2, 2, 2,
-        -44, -41, -59, 49, 52, 60, 50, 46, 58, -64, -60, -68, 5, 4, 3,
-    ],
-];
+pub const PRED_W: [[i16; NF]; 7] = tables::PRED_W;
 
 /// Magnitude-estimate features.
 pub const NM: usize = 10;
@@ -89,24 +63,25 @@ pub const NM: usize = 10;
 /// those three cells; the mean residual magnitude of the cell's
 /// coefficients coded so far; the magnitude of the prediction; the
 /// low-band range; the face activity.
-pub const MAG_W: [u32; NM] = [64, 64, 64, 38, 38, 38, 77, 51, 13, 13];
+pub const MAG_W: [u32; NM] = tables::MAG_W;
 
 /// The bucket of a magnitude estimate `a` (four times the expected
-/// magnitude): 0 for 0, then two buckets per power of two.
+/// magnitude): `a` itself below 8, then four buckets per power of two (the
+/// two bits below the leading one), at most `NB - 1`.
 #[inline(always)]
 pub fn bucket(a: u32) -> usize {
-    if a == 0 {
-        return 0;
+    if a < 8 {
+        return a as usize;
     }
     let l = 32 - a.leading_zeros();
-    let half = (a >> l.saturating_sub(2)) & 1;
-    ((2 * l - 1 + half) as usize).min(NB - 1)
+    ((8 + 4 * (l - 4) + ((a >> (l - 3)) & 3)) as usize).min(NB - 1)
 }
 
-/// Raw low bits below the token for bucket `b`.
+/// Raw low bits below the token for bucket `b`: `max(0, (b - 8) / 4 - 2)`
+/// from bucket 8 on.
 #[inline(always)]
 pub fn kshift(b: usize) -> u32 {
-    (b.saturating_sub(12) / 2) as u32
+    (b.saturating_sub(8) / 4).saturating_sub(2) as u32
 }
 
 /// The token of a magnitude (after the shift): 0..=3 themselves; 4..=13
@@ -171,41 +146,36 @@ fn token_init(b: usize) -> [u32; 16] {
 /// Every adaptive model of one packet.
 pub struct Models {
     tok: Vec<Cdf>,
-    zero: Vec<Cdf>,
-    sign: Vec<Cdf>,
+    zero: Vec<Bit>,
+    sign: Vec<Bit>,
     ctok: Vec<Cdf>,
-    csign: Cdf,
+    csign: Bit,
 }
 
 impl Models {
     /// The initial state of every packet's models.
     pub fn new() -> Models {
+        let widen = |r: Option<&[u16; 16]>| r.map_or([1; 16], |r| r.map(u32::from));
         let tok = (0..NB * NL)
-            .map(|i| Cdf::new(&token_init(i / NL), RATE))
+            .map(|i| Cdf::new(&widen(tables::TOKEN_INIT.get(i)), RATE))
             .collect();
-        let zero = (0..4 * NL)
-            .map(|i| {
-                let lctx = i % NL;
-                let nz = i / NL;
-                // P(all zero) high where the low band is flat and the
-                // neighbours are zero.
-                let p = match (lctx, nz) {
-                    (0, 0) => 31,
-                    (0, _) | (1, 0) => 24,
-                    (_, 0) => 12,
-                    _ => 4,
-                };
-                Cdf::new(&[32 - p, p], RATE)
-            })
+        let zero = tables::ZERO_INIT
+            .iter()
+            .map(|r| Bit::new(r[0].into(), r[1].into(), RATE))
             .collect();
-        let sign = (0..63).map(|_| Cdf::uniform(2, RATE)).collect();
-        let ctok = (0..NB).map(|b| Cdf::new(&token_init(b), RATE)).collect();
+        let sign = tables::SIGN_INIT
+            .iter()
+            .map(|r| Bit::new(r[0].into(), r[1].into(), RATE))
+            .collect();
+        let ctok = (0..NB)
+            .map(|i| Cdf::new(&widen(tables::COARSE_INIT.get(i)), RATE))
+            .collect();
         Models {
             tok,
             zero,
             sign,
             ctok,
-            csign: Cdf::uniform(2, RATE),
+            csign: Bit::even(RATE),
         }
     }
 }
@@ -220,7 +190,32 @@ impl Default for Models {
 /// decoder ignores them and returns what it reads.
 pub(crate) trait Io {
     fn sym(&mut self, m: &mut Cdf, s: usize) -> usize;
+    fn bit(&mut self, m: &mut Bit, b: bool) -> bool;
     fn bits(&mut self, v: u32, n: u32) -> u32;
+    /// Statistics hook of [`train`] (a no-op when coding).
+    #[inline(always)]
+    fn note(&mut self, _table: Table, _ctx: usize, _sym: usize) {}
+    /// Statistics hook of [`train`]: the magnitude features of a residual.
+    #[inline(always)]
+    fn note_mag(&mut self, _s: usize, _feats: &[u32; NM], _mag: u32) {}
+    /// Statistics hook of [`train`]: the prediction features and the
+    /// coefficients of a non-zero cell.
+    #[inline(always)]
+    fn note_cell(&mut self, _f: &[f32; NF], _c: &[i32; 8], _exists: &[bool; 8], _rng: u32) {}
+}
+
+/// Which model family a statistic is about.
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Table {
+    /// Detail tokens, context `bucket * NL + lctx`.
+    Token,
+    /// Zero flags, context `nz * NL + lctx`.
+    Zero,
+    /// Detail signs.
+    Sign,
+    /// Coarse tokens.
+    Coarse,
 }
 
 impl Io for Encoder {
@@ -228,6 +223,11 @@ impl Io for Encoder {
     fn sym(&mut self, m: &mut Cdf, s: usize) -> usize {
         self.put(m, s);
         s
+    }
+    #[inline(always)]
+    fn bit(&mut self, m: &mut Bit, b: bool) -> bool {
+        self.put_bit(m, usize::from(b));
+        b
     }
     #[inline(always)]
     fn bits(&mut self, v: u32, n: u32) -> u32 {
@@ -240,6 +240,10 @@ impl Io for Decoder<'_> {
     #[inline(always)]
     fn sym(&mut self, m: &mut Cdf, _s: usize) -> usize {
         self.get(m)
+    }
+    #[inline(always)]
+    fn bit(&mut self, m: &mut Bit, _b: bool) -> bool {
+        self.get_bit(m) == 1
     }
     #[inline(always)]
     fn bits(&mut self, _v: u32, n: u32) -> u32 {
@@ -282,12 +286,17 @@ fn magnitude<I: Io>(io: &mut I, m: &mut Cdf, k: u32, mag: u32) -> u32 {
 
 /// Codes a signed value: magnitude, then (if non-zero) the sign.
 #[inline(always)]
-fn signed<I: Io>(io: &mut I, tok: &mut Cdf, sign: &mut Cdf, k: u32, v: i32) -> i32 {
+fn signed<I: Io>(io: &mut I, tok: &mut Cdf, sign: &mut Bit, k: u32, v: i32) -> i32 {
     let mag = magnitude(io, tok, k, v.unsigned_abs());
+    signed_tail(io, sign, mag, v)
+}
+
+#[inline(always)]
+fn signed_tail<I: Io>(io: &mut I, sign: &mut Bit, mag: u32, v: i32) -> i32 {
     if mag == 0 {
         return 0;
     }
-    let neg = io.sym(sign, usize::from(v < 0)) == 1;
+    let neg = io.bit(sign, v < 0);
     if neg {
         (mag as i32).wrapping_neg()
     } else {
@@ -383,68 +392,87 @@ fn inverse_cell(c: &[i32; 8], n: [usize; 3]) -> [i32; 8] {
     t
 }
 
-/// The 41 prediction features of a cell (see [`PRED_W`]), relative to the
-/// cell's low value, and the low-band range and face activity.
+/// [`PRED_W`] as `f32` (exact: multiples of 1/256), lane `s - 1` for
+/// subband `s`, lane 7 unused.
+const PRED_T: [[f32; 8]; NF] = {
+    let mut t = [[0f32; 8]; NF];
+    let mut i = 0;
+    while i < NF {
+        let mut s = 0;
+        while s < 7 {
+            t[i][s] = PRED_W[s][i] as f32 / 256.0;
+            s += 1;
+        }
+        i += 1;
+    }
+    t
+};
+
+/// The 26 low-band features of a cell, relative to its low value `lc`
+/// (neighbours outside the brick count as `lc`), and their largest
+/// magnitude.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn features(
-    low: &[i32],
-    e: [usize; 3],
-    p: [usize; 3],
-    lc: i32,
-    fine: &Fine,
-    f: &mut [i32; NF],
-) -> (u32, u32) {
+fn low_features(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32, f: &mut [f32; NF]) -> u32 {
     let [ex, ey, ez] = e;
     let [x, y, z] = p;
     let mut k = 0;
     let mut rng = 0u32;
     let interior = x > 0 && y > 0 && z > 0 && x + 1 < ex && y + 1 < ey && z + 1 < ez;
-    let idx = (z * ey + y) * ex + x;
     if interior {
+        let base = ((z - 1) * ey + y - 1) * ex + x - 1;
         for dz in 0..3 {
             for dy in 0..3 {
-                let row = idx + dz * ex * ey + dy * ex - ex * ey - ex - 1;
-                for dx in 0..3 {
+                let row = &low[base + (dz * ey + dy) * ex..][..3];
+                for (dx, &v) in row.iter().enumerate() {
                     if dz == 1 && dy == 1 && dx == 1 {
                         continue;
                     }
-                    let d = low[row + dx].wrapping_sub(lc);
+                    let d = v.wrapping_sub(lc);
                     rng = rng.max(d.unsigned_abs());
-                    f[k] = d;
+                    f[k] = d as f32;
                     k += 1;
                 }
             }
         }
     } else {
-        for dz in -1isize..=1 {
-            for dy in -1isize..=1 {
-                for dx in -1isize..=1 {
-                    if dz == 0 && dy == 0 && dx == 0 {
+        for dz in 0..3usize {
+            for dy in 0..3usize {
+                for dx in 0..3usize {
+                    if dz == 1 && dy == 1 && dx == 1 {
                         continue;
                     }
-                    let (qx, qy, qz) = (x as isize + dx, y as isize + dy, z as isize + dz);
-                    let d = if qx < 0
-                        || qy < 0
-                        || qz < 0
-                        || qx as usize >= ex
-                        || qy as usize >= ey
-                        || qz as usize >= ez
-                    {
-                        0
+                    let (qx, qy, qz) = ((x + dx).wrapping_sub(1), (y + dy).wrapping_sub(1), (z + dz).wrapping_sub(1));
+                    let d = if qx < ex && qy < ey && qz < ez {
+                        low[(qz * ey + qy) * ex + qx].wrapping_sub(lc)
                     } else {
-                        low[(qz as usize * ey + qy as usize) * ex + qx as usize].wrapping_sub(lc)
+                        0
                     };
                     rng = rng.max(d.unsigned_abs());
-                    f[k] = d;
+                    f[k] = d as f32;
                     k += 1;
                 }
             }
         }
     }
-    // Faces.
+    rng
+}
+
+/// The 12 face features and 3 tendencies of a cell (see [`PRED_W`]);
+/// returns the face activity (sum of the face magnitudes over 4).
+#[inline(always)]
+fn face_features(
+    low: &[i32],
+    e: [usize; 3],
+    p: [usize; 3],
+    lc: i32,
+    fine: &Fine,
+    f: &mut [f32; NF],
+) -> u32 {
+    let [ex, ey, ez] = e;
+    let [x, y, z] = p;
     let (fx0, fy0) = (2 * x, 2 * y);
     let mut fa = 0u32;
+    let mut k = 26;
     for a in 0..2 {
         for b in 0..2 {
             let xf = fine.cur(b, fy0 + a, fx0.wrapping_sub(1));
@@ -453,33 +481,36 @@ fn features(
             for v in [xf, yf, zf] {
                 let d = v.map_or(0, |v| v.wrapping_sub(lc));
                 fa = fa.saturating_add(d.unsigned_abs());
-                f[k] = d;
+                f[k] = d as f32;
                 k += 1;
             }
         }
     }
-    // Tendencies along x, y, z (neighbours outside the brick equal lc).
-    let at = |qx: usize, qy: usize, qz: usize| low[(qz * ey + qy) * ex + qx];
-    let l = |c: usize, n: usize, minus: bool, get: &dyn Fn(usize) -> i32| -> i32 {
-        if minus {
-            if c > 0 {
-                get(c - 1)
-            } else {
-                lc
-            }
-        } else if c + 1 < n {
-            get(c + 1)
-        } else {
-            lc
+    let i = (z * ey + y) * ex + x;
+    let at = |ok: bool, j: usize| if ok { low[j] } else { lc };
+    let sxy = ex * ey;
+    f[38] = tendency(at(x > 0, i.wrapping_sub(1)), lc, at(x + 1 < ex, i + 1)).wrapping_neg() as f32;
+    f[39] = tendency(at(y > 0, i.wrapping_sub(ex)), lc, at(y + 1 < ey, i + ex)).wrapping_neg() as f32;
+    f[40] = tendency(at(z > 0, i.wrapping_sub(sxy)), lc, at(z + 1 < ez, i + sxy)).wrapping_neg() as f32;
+    fa >> 2
+}
+
+/// The predictions of the seven subbands of a cell (lane `s - 1`):
+/// `sum_i PRED_W[s-1][i] / 256 * f[i]` in `f32`, in feature order, rounded
+/// half away from zero (saturating).
+#[inline(always)]
+fn predict(f: &[f32; NF]) -> [i32; 8] {
+    let mut acc = [0f32; 8];
+    for (w, &fi) in PRED_T.iter().zip(f.iter()) {
+        for l in 0..8 {
+            acc[l] += w[l] * fi;
         }
-    };
-    let gx = |q: usize| at(q, y, z);
-    let gy = |q: usize| at(x, q, z);
-    let gz = |q: usize| at(x, y, q);
-    f[k] = tendency(l(x, ex, true, &gx), lc, l(x, ex, false, &gx)).wrapping_neg();
-    f[k + 1] = tendency(l(y, ey, true, &gy), lc, l(y, ey, false, &gy)).wrapping_neg();
-    f[k + 2] = tendency(l(z, ez, true, &gz), lc, l(z, ez, false, &gz)).wrapping_neg();
-    (rng, fa >> 2)
+    }
+    let mut out = [0i32; 8];
+    for l in 0..8 {
+        out[l] = (acc[l] + 0.5f32.copysign(acc[l])) as i32;
+    }
+    out
 }
 
 /// The level-`k-1` samples the face features read: the last plane of the
@@ -542,7 +573,7 @@ pub(crate) fn detail<I: Io>(
     let oddz = usize::from(lay.odd >> 2 & 1);
     let fx = 2 * ex - oddx;
     let fy = 2 * ey - oddy;
-    let mut f = [0i32; NF];
+    let mut f = [0f32; NF];
     for (comp, lowc) in low.iter().enumerate() {
         let cbase = comp * lay.per_comp;
         let mut fine = Fine::new(fx, fy);
@@ -554,112 +585,125 @@ pub(crate) fn detail<I: Io>(
             } else {
                 fine.planes = nz_;
             }
-            let (sp, sc) = st.split_at_mut(1);
+            let (sa, sb) = st.split_at_mut(1);
             let (prev_st, cur_st) = if z % 2 == 0 {
-                (&sp[0], &mut sc[0])
+                (&sb[0], &mut sa[0])
             } else {
-                (&sc[0], &mut sp[0])
+                (&sa[0], &mut sb[0])
             };
             for y in 0..ey {
                 let ny_ = if y + 1 == ey && oddy == 1 { 1 } else { 2 };
                 for x in 0..ex {
                     let nx_ = if x + 1 == ex && oddx == 1 { 1 } else { 2 };
                     let n = [nx_, ny_, nz_];
+                    let full = nx_ == 2 && ny_ == 2 && nz_ == 2;
                     let pidx = (z * ey + y) * ex + x;
                     let lc = lowc[pidx];
-                    let (rng, fa) = features(lowc, lay.e, [x, y, z], lc, &fine, &mut f);
+                    let rng = low_features(lowc, lay.e, [x, y, z], lc, &mut f);
                     let lctx = if lc == 0 {
                         usize::from(rng != 0)
                     } else {
                         2 + usize::from(rng > 2) + usize::from(rng > 8) + usize::from(rng > 32)
                     };
                     let sidx = y * ex + x;
-                    let left = (x > 0).then(|| cur_st[sidx - 1]);
-                    let up = (y > 0).then(|| cur_st[sidx - ex]);
-                    let back = (z > 0).then(|| prev_st[sidx]);
-                    let nzc = [left, up, back]
-                        .iter()
-                        .filter(|c| c.is_some_and(|c| c.nz))
-                        .count();
+                    let none = CellState::default();
+                    let left = if x > 0 { cur_st[sidx - 1] } else { none };
+                    let up = if y > 0 { cur_st[sidx - ex] } else { none };
+                    let back = if z > 0 { prev_st[sidx] } else { none };
+                    let nzc = usize::from(left.nz) + usize::from(up.nz) + usize::from(back.nz);
                     // The coefficients of this cell (index = subband).
                     let mut c = [0i32; 8];
                     c[0] = lc;
-                    let mut exists = [false; 8];
+                    let exists: [bool; 8] = if full {
+                        [true; 8]
+                    } else {
+                        std::array::from_fn(|s| (0..3).all(|a| s >> a & 1 == 0 || n[a] == 2))
+                    };
+                    let at = |s: usize| {
+                        let es = lay.es[s];
+                        cbase + lay.base[s] + (z * es[1] + y) * es[0] + x
+                    };
                     let mut any = false;
                     for s in 1..8 {
-                        exists[s] = (0..3).all(|a| s >> a & 1 == 0 || n[a] == 2);
                         if exists[s] {
-                            let es = lay.es[s];
-                            let i = cbase + lay.base[s] + (z * es[1] + y) * es[0] + x;
-                            c[s] = coeffs[i];
+                            c[s] = coeffs[at(s)];
                             any |= c[s] != 0;
                         }
                     }
-                    let zero_model = &mut m.zero[nzc * NL + lctx];
-                    let all_zero = io.sym(zero_model, usize::from(!any)) == 1;
+                    io.note(Table::Zero, nzc * NL + lctx, usize::from(!any));
+                    let all_zero = io.bit(&mut m.zero[nzc * NL + lctx], !any);
                     let mut state = CellState::default();
                     if all_zero {
                         c[1..].fill(0);
                     } else {
                         state.nz = true;
-                        let mut first_sign = 1usize;
+                        let fa = face_features(lowc, lay.e, [x, y, z], lc, &fine, &mut f);
+                        io.note_cell(&f, &c, &exists, rng);
+                        let preds = predict(&f);
+                        let rng16 = rng.min(65535);
+                        let fa16 = fa.min(65535);
+                        // Polarity: is the cell brighter or darker than its
+                        // six axis neighbours in the low band?
+                        let axis_sum = f[4] + f[10] + f[12] + f[13] + f[15] + f[21];
+                        let polarity = if axis_sum < 0.0 { 0usize } else if axis_sum > 0.0 { 2 } else { 1 };
                         let mut cross = 0u32;
                         let mut k = 0u32;
                         for &s in &ORDER {
                             if !exists[s] {
                                 continue;
                             }
-                            let w = &PRED_W[s - 1];
-                            let mut acc = 128i32;
-                            for i in 0..NF {
-                                acc = acc.wrapping_add(i32::from(w[i]).wrapping_mul(f[i]));
-                            }
-                            let pred = acc >> 8;
-                            let g = |o: Option<CellState>| o.map_or(0u32, |c| u32::from(c.r[s]));
-                            let gm = |o: Option<CellState>| o.map_or(0u32, |c| u32::from(c.mean));
+                            let pred = preds[s - 1];
                             let crossr = if k == 0 { 0 } else { cross / k };
                             let feats = [
-                                g(left),
-                                g(up),
-                                g(back),
-                                gm(left),
-                                gm(up),
-                                gm(back),
-                                crossr,
-                                pred.unsigned_abs(),
-                                rng,
-                                fa,
+                                u32::from(left.r[s]),
+                                u32::from(up.r[s]),
+                                u32::from(back.r[s]),
+                                u32::from(left.mean),
+                                u32::from(up.mean),
+                                u32::from(back.mean),
+                                crossr.min(65535),
+                                pred.unsigned_abs().min(65535),
+                                rng16,
+                                fa16,
                             ];
-                            let mut est = 0u64;
+                            let mut est = 0u32;
                             for i in 0..NM {
-                                est += u64::from(MAG_W[i]) * u64::from(feats[i]);
+                                est += MAG_W[i] * feats[i];
                             }
-                            let b = bucket((est >> 6).min(u64::from(u32::MAX)) as u32);
-                            let sctx = (s - 1) * 9
-                                + (pred.signum() + 1) as usize * 3
-                                + first_sign;
+                            let b = bucket(est >> 6);
+                            // A mixed subband's sign tends to the product of its
+                            // axes' signs (a spot or a corner in the cell).
+                            let implied = match s {
+                                3 => (c[1].signum() * c[2].signum() + 1) as usize,
+                                5 => (c[1].signum() * c[4].signum() + 1) as usize,
+                                6 => (c[2].signum() * c[4].signum() + 1) as usize,
+                                7 => (c[1].signum() * c[2].signum() * c[4].signum() + 1) as usize,
+                                _ => polarity,
+                            };
+                            let sctx = (s - 1) * 9 + (pred.signum() + 1) as usize * 3 + implied;
+                            let v = c[s].wrapping_sub(pred);
+                            io.note(Table::Token, b * NL + lctx, token(v.unsigned_abs() >> kshift(b)));
+                            io.note_mag(s, &feats, v.unsigned_abs());
+                            if v != 0 {
+                                io.note(Table::Sign, sctx, usize::from(v < 0));
+                            }
                             let r = signed(
                                 io,
                                 &mut m.tok[b * NL + lctx],
                                 &mut m.sign[sctx],
                                 kshift(b),
-                                c[s].wrapping_sub(pred),
+                                v,
                             );
                             c[s] = pred.wrapping_add(r);
                             let mag = r.unsigned_abs();
                             state.r[s] = mag.min(65535) as u16;
                             cross = cross.saturating_add(mag);
-                            if k == 0 {
-                                first_sign = (c[s].signum() + 1) as usize;
-                            }
                             k += 1;
                         }
                         state.mean = mean7(cross);
                         for s in 1..8 {
                             if exists[s] {
-                                let es = lay.es[s];
-                                let i = cbase + lay.base[s] + (z * es[1] + y) * es[0] + x;
-                                coeffs[i] = c[s];
+                                coeffs[at(s)] = c[s];
                             }
                         }
                     }
@@ -718,6 +762,7 @@ pub(crate) fn coarse<I: Io>(io: &mut I, m: &mut Models, e: [usize; 3], comps: us
                         .saturating_add(b0.wrapping_sub(ab).unsigned_abs())
                         .saturating_add(c0.wrapping_sub(ac).unsigned_abs());
                     let bk = bucket(act.saturating_mul(4));
+                    io.note(Table::Coarse, bk, token(b[i].wrapping_sub(pred).unsigned_abs() >> kshift(bk)));
                     let r = signed(
                         io,
                         &mut m.ctok[bk],
@@ -783,6 +828,89 @@ pub fn decode_coarse(e: [usize; 3], comps: usize, payload: &[u8], out: &mut [i32
     dec.finish().map_err(String::from)
 }
 
+/// Statistics for training the model constants (not part of the codec).
+#[doc(hidden)]
+pub mod train {
+    use super::*;
+
+    /// Symbol counts and magnitude samples gathered while coding.
+    #[derive(Default)]
+    pub struct Stats {
+        /// `(table, context, symbol)` counts.
+        pub counts: std::collections::HashMap<(u8, usize, usize), u64>,
+        /// Per subband: magnitude features and the magnitude.
+        pub mags: Vec<(usize, [u32; NM], u32)>,
+        /// Keep one magnitude sample in this many.
+        pub mag_every: usize,
+        seen: usize,
+        /// Called for every non-zero cell: features, coefficients, which
+        /// subbands exist, low-band range.
+        pub cell: Option<Box<dyn FnMut(&[f32; NF], &[i32; 8], &[bool; 8], u32)>>,
+    }
+
+    struct TrainIo<'a> {
+        enc: Encoder,
+        stats: &'a mut Stats,
+    }
+
+    impl Io for TrainIo<'_> {
+        fn sym(&mut self, m: &mut Cdf, s: usize) -> usize {
+            self.enc.sym(m, s)
+        }
+        fn bit(&mut self, m: &mut Bit, b: bool) -> bool {
+            self.enc.bit(m, b)
+        }
+        fn bits(&mut self, v: u32, n: u32) -> u32 {
+            Io::bits(&mut self.enc, v, n)
+        }
+        fn note(&mut self, table: Table, ctx: usize, sym: usize) {
+            *self.stats.counts.entry((table as u8, ctx, sym)).or_default() += 1;
+        }
+        fn note_cell(&mut self, f: &[f32; NF], c: &[i32; 8], exists: &[bool; 8], rng: u32) {
+            if let Some(cb) = self.stats.cell.as_mut() {
+                cb(f, c, exists, rng);
+            }
+        }
+        fn note_mag(&mut self, s: usize, feats: &[u32; NM], mag: u32) {
+            self.stats.seen += 1;
+            if self.stats.seen % self.stats.mag_every.max(1) == 0 {
+                self.stats.mags.push((s, *feats, mag));
+            }
+        }
+    }
+
+    /// Codes a detail packet, gathering statistics; returns its size.
+    pub fn detail_stats(
+        e: [usize; 3],
+        odd: u8,
+        low: &[&[i32]],
+        coeffs: &[i32],
+        stats: &mut Stats,
+    ) -> usize {
+        let lay = DetailLayout::new(e, odd);
+        let mut io = TrainIo {
+            enc: Encoder::new(),
+            stats,
+        };
+        let mut m = Models::new();
+        let mut c = coeffs.to_vec();
+        detail(&mut io, &mut m, &lay, low, &mut c);
+        io.enc.finish().len()
+    }
+
+    /// Codes a coarse packet, gathering statistics; returns its size.
+    pub fn coarse_stats(e: [usize; 3], comps: usize, values: &[i32], stats: &mut Stats) -> usize {
+        let mut io = TrainIo {
+            enc: Encoder::new(),
+            stats,
+        };
+        let mut m = Models::new();
+        let mut v = values.to_vec();
+        coarse(&mut io, &mut m, e, comps, &mut v);
+        io.enc.finish().len()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -804,15 +932,15 @@ mod tests {
         let vals = [0i32, 1, -1, 5, -77, 128, -255, 256, 70000, -(1 << 30), i32::MIN, i32::MAX];
         for k in [0u32, 1, 5, 9] {
             let mut enc = Encoder::new();
-            let mut m = Cdf::uniform(16, 4);
-            let mut s = Cdf::uniform(2, 4);
+            let mut m = Cdf::uniform(4);
+            let mut s = Bit::even(4);
             for &v in &vals {
                 signed(&mut enc, &mut m, &mut s, k, v);
             }
             let bytes = enc.finish();
             let mut dec = Decoder::new(&bytes).unwrap();
-            let mut m = Cdf::uniform(16, 4);
-            let mut s = Cdf::uniform(2, 4);
+            let mut m = Cdf::uniform(4);
+            let mut s = Bit::even(4);
             for &v in &vals {
                 assert_eq!(signed(&mut dec, &mut m, &mut s, k, 0), v, "k {k}");
             }

@@ -47,9 +47,9 @@ pub const ZSTD_MAX_RATIO: usize = 1 << 15;
 /// A codec-2 payload may describe at most this many positions (cells of a
 /// detail packet, band positions of a coarse packet, all components) per
 /// payload byte: its adaptive models cannot code a position in less than
-/// about 1/11000 of a byte, so a header claiming more is refused before
+/// about 1/180000 of a byte, so a header claiming more is refused before
 /// anything is allocated.
-pub const CTX_MAX_POSITIONS_PER_BYTE: usize = 1 << 14;
+pub const CTX_MAX_POSITIONS_PER_BYTE: usize = 1 << 16;
 
 /// The entropy coders a packet may use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]

@@ -1,8 +1,8 @@
 //! The entropy coder of codec 2: two interleaved 32-bit rANS states over
 //! one stream of 16-bit words, with adaptive 15-bit models.
 //!
-//! * **Models.** [`Cdf`] is an adaptive distribution over up to 16 symbols
-//!   (2 for binary decisions) with probabilities in units of `2^-15`. Every
+//! * **Models.** [`Cdf`] is an adaptive distribution over 16 symbols and
+//!   [`Bit`] one over two, with probabilities in units of `2^-15`. Every
 //!   symbol keeps a frequency of at least 1, so any symbol can be coded
 //!   whatever the model has seen. After each symbol the model moves towards
 //!   it by a fraction `2^-rate` (see [`Cdf::update`]), exactly as the
@@ -28,94 +28,148 @@ pub const PROB_BITS: u32 = 15;
 pub const PROB_SCALE: u32 = 1 << PROB_BITS;
 const RANS_L: u32 = 1 << 16;
 
-/// An adaptive distribution over `n <= 16` symbols.
+/// An adaptive distribution over 16 symbols.
 ///
-/// Stored as the cumulative "excess" `e[0..=n]` (`e[0] = 0`, `e[n] = E =
-/// 2^15 - n`, non-decreasing); the cumulative frequency of symbol `i` is
+/// Stored as the cumulative "excess" `e[0..=16]` (`e[0] = 0`, `e[16] = E =
+/// 2^15 - 16`, non-decreasing); the cumulative frequency of symbol `i` is
 /// `e[i] + i`, so every frequency is `e[i+1] - e[i] + 1 >= 1`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(C, align(32))]
 pub struct Cdf {
-    e: [u16; 17],
-    n: u8,
-    rate: u8,
+    e: [u16; 16],
     count: u8,
+    rate: u8,
+}
+
+/// `E` of a 16-symbol model.
+const TOP16: u16 = (PROB_SCALE - 16) as u16;
+
+/// The adaptation shift after `count` symbols, from the base `rate`:
+/// `rate`, `rate + 1` from the 16th symbol on, `rate + 2` from the 48th.
+#[inline(always)]
+fn shift(rate: u8, count: u8) -> u32 {
+    u32::from(rate) + u32::from(count >= 16) + u32::from(count >= 48)
 }
 
 impl Cdf {
-    /// A model of `n` symbols (2..=16) from initial frequencies `f` (any
-    /// non-negative weights; scaled to the excess total) and a base
-    /// adaptation rate.
-    pub fn new(f: &[u32], rate: u8) -> Cdf {
-        let n = f.len().clamp(2, 16);
-        let total_excess = PROB_SCALE - n as u32;
-        let sum: u64 = f.iter().take(n).map(|&v| u64::from(v)).sum::<u64>().max(1);
-        let mut e = [0u16; 17];
+    /// A model from initial frequencies `f` (16 non-negative weights, scaled
+    /// to the excess total) and a base adaptation rate.
+    pub fn new(f: &[u32; 16], rate: u8) -> Cdf {
+        let sum: u64 = f.iter().map(|&v| u64::from(v)).sum::<u64>().max(1);
+        let mut e = [0u16; 16];
         let mut acc = 0u64;
-        for i in 0..n {
-            acc += u64::from(f.get(i).copied().unwrap_or(0));
-            e[i + 1] = ((acc * u64::from(total_excess)) / sum) as u16;
+        for i in 1..16 {
+            acc += u64::from(f[i - 1]);
+            e[i] = ((acc * u64::from(TOP16)) / sum) as u16;
         }
-        e[n] = total_excess as u16;
-        Cdf {
-            e,
-            n: n as u8,
-            rate,
-            count: 0,
+        Cdf { e, count: 0, rate }
+    }
+
+    /// A uniform model.
+    pub fn uniform(rate: u8) -> Cdf {
+        Cdf::new(&[1; 16], rate)
+    }
+
+    #[inline(always)]
+    fn cum(&self, i: usize) -> u32 {
+        if i >= 16 {
+            PROB_SCALE
+        } else {
+            u32::from(self.e[i]) + i as u32
         }
     }
 
-    /// A uniform model of `n` symbols.
-    pub fn uniform(n: usize, rate: u8) -> Cdf {
-        Cdf::new(&[1; 16][..n.clamp(2, 16)], rate)
-    }
-
-    /// Number of symbols.
-    pub fn len(&self) -> usize {
-        self.n as usize
-    }
-
-    /// Never true: a model has at least two symbols.
-    pub fn is_empty(&self) -> bool {
-        false
-    }
-
-    /// Cumulative start and frequency of symbol `s`.
+    /// Cumulative start and frequency of symbol `s` (< 16).
     #[inline(always)]
     pub fn range(&self, s: usize) -> (u32, u32) {
-        let lo = u32::from(self.e[s]) + s as u32;
-        let hi = u32::from(self.e[s + 1]) + s as u32 + 1;
-        (lo, hi - lo)
+        let lo = self.cum(s);
+        (lo, self.cum(s + 1) - lo)
     }
 
-    /// The symbol whose range holds `slot` (`< 2^15`).
+    /// The symbol whose range holds `slot` (`< 2^15`): the number of
+    /// symbols `i >= 1` with `e[i] + i <= slot`.
     #[inline(always)]
     fn find(&self, slot: u32) -> usize {
-        let mut s = 0;
-        let last = self.n as usize - 1;
-        while s < last && u32::from(self.e[s + 1]) + s as u32 + 1 <= slot {
-            s += 1;
+        let slot = slot as u16;
+        let mut s = 0u16;
+        for i in 1..16 {
+            // e[i] + i <= 32752 + 15 fits 16 bits.
+            s += u16::from(self.e[i] + i as u16 <= slot);
         }
-        s
+        s as usize
     }
 
-    /// Moves the model towards symbol `s`: with `r = rate + (count >= 16)
-    /// + (count >= 48)` (count: symbols seen, saturating at 255), every
-    /// excess `e[i]` with `0 < i <= s` becomes `e[i] - (e[i] >> r)` and
-    /// every `e[i]` with `s < i < n` becomes `e[i] + ((E - e[i]) >> r)`.
+    /// Moves the model towards symbol `s`: with `r` from [`shift`] and
+    /// `c(v) = (v + 2^r - 1) >> r` (a share rounded up, so that the model
+    /// can reach the extremes), every `e[i]` with `i <= s` becomes `e[i] -
+    /// c(e[i])` and every `e[i]` with `s < i < 16` becomes `e[i] + c(E -
+    /// e[i])`.
     #[inline(always)]
     pub fn update(&mut self, s: usize) {
-        let r = u32::from(self.rate) + u32::from(self.count >= 16) + u32::from(self.count >= 48);
+        let r = shift(self.rate, self.count);
         self.count = self.count.saturating_add(1);
-        let n = self.n as usize;
-        let top = self.e[n];
-        for i in 1..n {
-            let v = self.e[i];
-            self.e[i] = if i <= s {
-                v - (v >> r)
-            } else {
-                v + ((top - v) >> r)
-            };
+        let s = s as u16;
+        let round = (1u16 << r) - 1;
+        for (i, v) in self.e.iter_mut().enumerate() {
+            let dn = *v - ((*v + round) >> r);
+            let up = *v + ((TOP16 - *v + round) >> r);
+            *v = if i as u16 <= s { dn } else { up };
         }
+    }
+}
+
+/// An adaptive binary model: `p0` is the excess of symbol 0 (`0..=E`, `E =
+/// 2^15 - 2`); symbol 0 has frequency `p0 + 1`, symbol 1 `E - p0 + 1`.
+/// It adapts like a two-symbol [`Cdf`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Bit {
+    p0: u16,
+    count: u8,
+    rate: u8,
+}
+
+const TOP2: u16 = (PROB_SCALE - 2) as u16;
+
+impl Bit {
+    /// A model with `P(0)` about `w0 / (w0 + w1)`.
+    pub fn new(w0: u32, w1: u32, rate: u8) -> Bit {
+        let sum = u64::from(w0) + u64::from(w1);
+        let p0 = (u64::from(w0) * u64::from(TOP2)).checked_div(sum).unwrap_or(u64::from(TOP2 / 2));
+        Bit {
+            p0: p0 as u16,
+            count: 0,
+            rate,
+        }
+    }
+
+    /// An even model.
+    pub fn even(rate: u8) -> Bit {
+        Bit::new(1, 1, rate)
+    }
+
+    /// Cumulative start and frequency of bit `b`.
+    #[inline(always)]
+    pub fn range(&self, b: usize) -> (u32, u32) {
+        let f0 = u32::from(self.p0) + 1;
+        if b == 0 {
+            (0, f0)
+        } else {
+            (f0, PROB_SCALE - f0)
+        }
+    }
+
+    /// Moves the model towards bit `b`.
+    #[inline(always)]
+    pub fn update(&mut self, b: usize) {
+        let r = shift(self.rate, self.count);
+        self.count = self.count.saturating_add(1);
+        let v = u32::from(self.p0);
+        let round = (1u32 << r) - 1;
+        self.p0 = if b == 0 {
+            v + ((u32::from(TOP2) - v + round) >> r)
+        } else {
+            v - ((v + round) >> r)
+        } as u16;
     }
 }
 
@@ -152,11 +206,26 @@ impl Encoder {
     #[inline(always)]
     pub fn put(&mut self, m: &mut Cdf, s: usize) {
         let (start, freq) = m.range(s);
+        self.push(start, freq);
+        m.update(s);
+    }
+
+    /// Codes bit `b` with model `m` and adapts it.
+    #[inline(always)]
+    pub fn put_bit(&mut self, m: &mut Bit, b: usize) {
+        let (start, freq) = m.range(b);
+        self.push(start, freq);
+        m.update(b);
+    }
+
+    #[inline(always)]
+    fn push(&mut self, start: u32, freq: u32) {
+        // A frequency of 2^15 (a one-symbol range) does not occur: every
+        // model gives each symbol at least 1, and raw chunks have k >= 1.
         self.syms.push(Sym {
             start: start as u16,
             freq: freq as u16,
         });
-        m.update(s);
     }
 
     /// Codes the low `n` bits of `v` as raw bits (any `n`, in chunks of at
@@ -282,6 +351,18 @@ impl<'a> Decoder<'a> {
         s
     }
 
+    /// Decodes one bit with model `m` and adapts it.
+    #[inline(always)]
+    pub fn get_bit(&mut self, m: &mut Bit) -> usize {
+        let slot = self.x[self.i & 1] & (PROB_SCALE - 1);
+        let f0 = u32::from(m.p0) + 1;
+        let b = usize::from(slot >= f0);
+        let (start, freq) = if b == 0 { (0, f0) } else { (f0, PROB_SCALE - f0) };
+        self.step(start, freq, slot);
+        m.update(b);
+        b
+    }
+
     /// Decodes `n` raw bits (as [`Encoder::bits`]).
     #[inline(always)]
     pub fn bits(&mut self, n: u32) -> u32 {
@@ -330,22 +411,36 @@ mod tests {
 
     #[test]
     fn models_keep_every_symbol_possible() {
-        let mut m = Cdf::new(&[1000, 1, 0, 0], 4);
+        let mut f = [0; 16];
+        f[0] = 1000;
+        f[1] = 1;
+        let mut m = Cdf::new(&f, 4);
         for _ in 0..10_000 {
             m.update(0);
         }
-        let total: u32 = (0..4).map(|s| m.range(s).1).sum();
+        let total: u32 = (0..16).map(|s| m.range(s).1).sum();
         assert_eq!(total, PROB_SCALE);
-        for s in 0..4 {
+        for s in 0..16 {
             assert!(m.range(s).1 >= 1);
         }
         assert!(m.range(0).1 > 32000);
-        let mut u = Cdf::uniform(16, 5);
+        let mut u = Cdf::uniform(5);
         for i in 0..5000 {
             u.update(i * 7 % 16);
+            for slot in [0, 1, 100, 20000, 32767] {
+                let s = u.find(slot);
+                let (lo, f) = u.range(s);
+                assert!(lo <= slot && slot < lo + f);
+            }
         }
         let total: u32 = (0..16).map(|s| u.range(s).1).sum();
         assert_eq!(total, PROB_SCALE);
+        let mut b = Bit::new(9, 1, 4);
+        for i in 0..1000 {
+            b.update(usize::from(i % 50 == 0));
+            assert_eq!(b.range(0).1 + b.range(1).1, PROB_SCALE);
+            assert!(b.range(1).1 >= 1 && b.range(0).1 >= 1);
+        }
     }
 
     #[test]
@@ -358,7 +453,8 @@ mod tests {
             seed
         };
         let mut enc = Encoder::new();
-        let mut models = [Cdf::uniform(16, 4), Cdf::uniform(2, 5), Cdf::uniform(5, 4)];
+        let mut models = [Cdf::uniform(4), Cdf::uniform(5)];
+        let mut bit = Bit::even(5);
         let mut log = Vec::new();
         for i in 0..20_000 {
             let r = rnd();
@@ -370,8 +466,8 @@ mod tests {
                 }
                 1 => {
                     let s = (r % 10 == 0) as usize;
-                    enc.put(&mut models[1], s);
-                    log.push((1, s as u32, 0));
+                    enc.put_bit(&mut bit, s);
+                    log.push((2, s as u32, 0));
                 }
                 2 => {
                     let n = (r % 33) as u32;
@@ -381,19 +477,20 @@ mod tests {
                 }
                 _ => {
                     let s = (r % 5) as usize;
-                    enc.put(&mut models[2], s);
-                    log.push((2, s as u32, 0));
+                    enc.put(&mut models[1], s);
+                    log.push((1, s as u32, 0));
                 }
             }
         }
         let bytes = enc.finish();
-        let mut models = [Cdf::uniform(16, 4), Cdf::uniform(2, 5), Cdf::uniform(5, 4)];
+        let mut models = [Cdf::uniform(4), Cdf::uniform(5)];
+        let mut bit = Bit::even(5);
         let mut dec = Decoder::new(&bytes).unwrap();
         for &(kind, v, n) in &log {
-            if kind == 3 {
-                assert_eq!(dec.bits(n), v);
-            } else {
-                assert_eq!(dec.get(&mut models[kind]) as u32, v);
+            match kind {
+                3 => assert_eq!(dec.bits(n), v),
+                2 => assert_eq!(dec.get_bit(&mut bit) as u32, v),
+                _ => assert_eq!(dec.get(&mut models[kind]) as u32, v),
             }
         }
         dec.finish().unwrap();
@@ -403,15 +500,22 @@ mod tests {
         for i in 0..bytes.len().min(64) {
             let mut b = bytes.clone();
             b[i] ^= 0x5a;
-            let mut models = [Cdf::uniform(16, 4), Cdf::uniform(2, 5), Cdf::uniform(5, 4)];
+            let mut models = [Cdf::uniform(4), Cdf::uniform(5)];
+            let mut bit = Bit::even(5);
             let Ok(mut dec) = Decoder::new(&b) else {
                 continue;
             };
             for &(kind, _, n) in &log {
-                if kind == 3 {
-                    dec.bits(n);
-                } else {
-                    dec.get(&mut models[kind]);
+                match kind {
+                    3 => {
+                        dec.bits(n);
+                    }
+                    2 => {
+                        dec.get_bit(&mut bit);
+                    }
+                    _ => {
+                        dec.get(&mut models[kind]);
+                    }
                 }
             }
             noticed += usize::from(dec.finish().is_err());

@@ -79,6 +79,7 @@ fn encoder_memory_is_bounded() {
         brick: 8,
         zstd_level: 1,
         max_block_edge: 32,
+        ..EncodeOptions::default()
     };
     let g = Geometry::new(dims, VoxelType::U16, opts.levels, opts.brick).unwrap();
     let threads = 2;

@@ -173,6 +173,7 @@ proptest! {
             brick,
             zstd_level: 1,
             max_block_edge: (brick as usize) << block_shift,
+            ..EncodeOptions::default()
         };
         let (g, packets) = encode_all(&vol, &opts);
         prop_assert_eq!(packets.len(), g.packet_count());
@@ -223,7 +224,7 @@ proptest! {
         let dims = Dims::new(nx, ny, nz);
         let vol = make_volume(dims, VoxelType::U8, seed, true);
         let levels = 1 + pick[0] % volstream_codec::geometry::max_useful_levels(dims);
-        let opts = EncodeOptions { levels: Some(levels), brick: 4, zstd_level: 1, max_block_edge: 16 };
+        let opts = EncodeOptions { levels: Some(levels), brick: 4, zstd_level: 1, max_block_edge: 16, ..EncodeOptions::default() };
         let (g, packets) = encode_all(&vol, &opts);
         let target = pick[1] % (levels + 1);
         let context = target + (pick[1] / 7) % (levels - target + 1);
@@ -258,7 +259,7 @@ proptest! {
         let levels = 1 + level_pick % volstream_codec::geometry::max_useful_levels(dims);
         let mut all = Vec::new();
         for edge in [4usize, 8, 16, 1024] {
-            let opts = EncodeOptions { levels: Some(levels), brick: 4, zstd_level: 1, max_block_edge: edge };
+            let opts = EncodeOptions { levels: Some(levels), brick: 4, zstd_level: 1, max_block_edge: edge, ..EncodeOptions::default() };
             let (_, packets) = encode_all(&vol, &opts);
             all.push(packets);
         }
@@ -282,6 +283,7 @@ fn missing_packets_are_named_and_levels_degrade() {
         brick: 8,
         zstd_level: 1,
         max_block_edge: 32,
+        ..EncodeOptions::default()
     };
     let (g, packets) = encode_all(&vol, &opts);
     let mut rec = Reconstructor::from_geometry(g, VoxelType::U16);

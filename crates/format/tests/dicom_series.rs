@@ -436,3 +436,38 @@ fn malformed_files_fail_cleanly() {
         assert!(!e.is_empty());
     }
 }
+
+/// Inputs the fuzz target `dicom_series` found, split as it splits them:
+/// each must read or be refused cleanly, never panic (a panic inside a
+/// decoder, as the JPEG 2000 port's in the fuzz build, becomes an error).
+#[test]
+fn fuzz_regressions_fail_cleanly() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions/dicom_series");
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let data = std::fs::read(entry.unwrap().path()).unwrap();
+        let mut files = Vec::new();
+        let mut rest = &data[..];
+        while files.len() < 4 {
+            let cut = rest
+                .windows(4)
+                .position(|w| w == b"\xff\xd9\xfe\xed")
+                .unwrap_or(rest.len());
+            let mut f = rest[..cut].to_vec();
+            if f.len() < 132 || &f[128..132] != b"DICM" {
+                let mut g = vec![0u8; 128];
+                g.extend_from_slice(b"DICM");
+                g.extend_from_slice(&f);
+                f = g;
+            }
+            files.push((format!("f{}", files.len()), f));
+            if cut + 4 > rest.len() {
+                break;
+            }
+            rest = &rest[cut + 4..];
+        }
+        match dicom::read_memory(&files) {
+            Ok((v, h)) => assert_eq!(v.dims(), h.stack.dims),
+            Err(e) => assert!(!e.to_string().contains('\n'), "{e}"),
+        }
+    }
+}

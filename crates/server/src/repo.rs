@@ -91,7 +91,7 @@ pub fn scan(root: &Path, skip: &Path) -> std::io::Result<Vec<Entry>> {
             }
             None => (path, rel),
         };
-        // Two paths with the same id (a/b and a~b) get a numbered suffix, in
+        // Two paths with the same id (a/b.vols and a/b.nii) get a numbered suffix, in
         // path order, so ids stay stable while the folder is unchanged.
         let n = by_id.entry(id.clone()).or_insert(0);
         *n += 1;
@@ -164,7 +164,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         std::fs::create_dir_all(dir.path().join("a")).unwrap();
         std::fs::write(dir.path().join("a/b.vols"), b"").unwrap();
-        std::fs::write(dir.path().join("a~b.nii"), b"").unwrap();
+        std::fs::write(dir.path().join("a/b.nii"), b"").unwrap();
         std::fs::write(dir.path().join(".hidden.nii"), b"").unwrap();
         std::fs::write(dir.path().join("notes.txt"), b"").unwrap();
         let e = scan(dir.path(), &dir.path().join(".cache")).unwrap();

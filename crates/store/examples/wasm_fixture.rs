@@ -45,6 +45,7 @@ fn main() {
                 brick: 8,
                 zstd_level: 3,
                 max_block_edge: 32,
+                ..EncodeOptions::default()
             },
         ),
         (

@@ -30,6 +30,7 @@ fn small_opts() -> EncodeOptions {
         brick: 8,
         zstd_level: 3,
         max_block_edge: 32,
+        ..EncodeOptions::default()
     }
 }
 
@@ -260,5 +261,13 @@ fn real_volumes_round_trip_and_beat_raw() {
             m.compressed_bytes as f64 / z19 as f64
         );
         assert!(m.compressed_bytes < vol.data().len() as u64);
+        // Issue 02: the store is smaller than zstd -19 of the raw voxels.
+        assert!(
+            m.compressed_bytes < z19,
+            "{}: store {} is not smaller than zstd-19 {z19}",
+            f.display(),
+            m.compressed_bytes
+        );
+        assert_eq!(m.codec, 2, "codec 2 wins somewhere on a real volume");
     }
 }

@@ -39,6 +39,8 @@ export interface VolumeSource {
     context: number,
     signal: AbortSignal,
   ): Promise<ReadableStream<Uint8Array>>;
+  /** One packet by its manifest index (`/packets/{n}`, cacheable forever). */
+  packet(id: string, index: number, signal: AbortSignal): Promise<Uint8Array>;
 }
 
 async function failure(r: Response, what: string): Promise<ServerError> {
@@ -97,5 +99,11 @@ export class HttpSource implements VolumeSource {
     if (!r.ok) throw await failure(r, `streaming dataset ${id}`);
     if (!r.body) throw new ServerError('streaming: the response has no body', r.status);
     return r.body;
+  }
+
+  async packet(id: string, index: number, signal: AbortSignal): Promise<Uint8Array> {
+    const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}/packets/${index}`), { signal });
+    if (!r.ok) throw await failure(r, `fetching packet ${index} of ${id}`);
+    return new Uint8Array(await r.arrayBuffer());
   }
 }

@@ -32,7 +32,16 @@ export interface SessionOptions {
   /** Waits and retries on 503 / 429 (tests shorten them). */
   readonly retry?: RetryPolicy;
   readonly sleep?: (ms: number, signal?: AbortSignal) => Promise<void>;
+  /**
+   * When a request lacks at most this many packets and the packets held
+   * would be more than half of what its stream re-sends, the missing ones
+   * are fetched one by one (`/packets/{n}`) instead (0: always stream).
+   */
+  readonly maxSinglePackets?: number;
 }
+
+/** Parallel packet fetches of the one-by-one path. */
+const PACKET_CONCURRENCY = 4;
 
 interface InFlight {
   readonly req: SessionRequest;
@@ -125,6 +134,17 @@ export class Session {
       this.progress(req, 0, 0, 0, 0, 0, true);
       return;
     }
+    // The server's stream has no "skip": it would re-send every packet
+    // held. When little is missing, fetch just that.
+    const order = this.table.streamOrder(req.roi, req.roiLevel, req.contextLevel);
+    const lacking = order.filter((i) => !this.isHeld(i));
+    const size = (ix: readonly number[]): number =>
+      ix.reduce((s, i) => s + this.manifest.packets[i]!.length, 0);
+    const lackingBytes = size(lacking);
+    if (lacking.length <= (this.opts.maxSinglePackets ?? 24) && size(order) - lackingBytes > lackingBytes) {
+      await this.fetchPackets(flight, lacking, lackingBytes, signal);
+      return;
+    }
     const body = await withRetry(
       () => {
         flight.phase = 'streaming';
@@ -194,6 +214,61 @@ export class Session {
     flight.phase = 'done';
     this.update(req, done, true);
     this.progress(req, parser.packetBytes, total, 0, packets, packetsTotal, done);
+  }
+
+  /** The one-by-one path: packets in priority order, a few in flight, pushed in order. */
+  private async fetchPackets(
+    flight: InFlight,
+    lacking: readonly number[],
+    total: number,
+    signal: AbortSignal,
+  ): Promise<void> {
+    const req = flight.req;
+    flight.total = total;
+    const get = (i: number): Promise<Uint8Array> =>
+      withRetry(() => this.source.packet(this.manifest.id, i, signal), {
+        retryable: retryableServerError,
+        signal,
+        ...(this.opts.retry ? { policy: this.opts.retry } : {}),
+        ...(this.opts.sleep ? { sleep: this.opts.sleep } : {}),
+        onWait: (w) => this.post({ type: 'waiting', requestId: req.requestId, what: 'stream', ...w }),
+      });
+    const inFlight: Array<Promise<Uint8Array>> = [];
+    let next = 0;
+    const fill = (): void => {
+      while (inFlight.length < PACKET_CONCURRENCY && next < lacking.length) {
+        const p = get(lacking[next++]!);
+        p.catch(() => undefined); // awaited below in order; after an abort, never
+        inFlight.push(p);
+      }
+    };
+    fill();
+    const t0 = this.now();
+    let received = 0;
+    let lastProgress = -Infinity;
+    for (let k = 0; k < lacking.length; k++) {
+      const bytes = await inFlight.shift()!;
+      if (signal.aborted) return;
+      fill();
+      const index = lacking[k]!;
+      if (!this.held[index]) {
+        this.decoder.push(index, bytes);
+        this.held[index] = 1;
+      }
+      received += bytes.byteLength;
+      flight.received = received;
+      const t = this.now();
+      const last = k === lacking.length - 1;
+      if (t - lastProgress > 100 || last) {
+        lastProgress = t;
+        const rate = t > t0 ? (received * 1000) / (t - t0) : 0;
+        this.update(req, last, false);
+        this.progress(req, received, total, rate, k + 1, lacking.length, last);
+      }
+    }
+    flight.phase = 'done';
+    this.update(req, true, true);
+    this.progress(req, received, total, 0, lacking.length, lacking.length, true);
   }
 
   private progress(

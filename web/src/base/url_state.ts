@@ -38,6 +38,12 @@ export interface ViewState {
   readonly roi: Box | null;
   readonly camera: CameraState | null;
   readonly spin: boolean;
+  /**
+   * Turn the volume over for display (180° about x: head and feet, front and
+   * back swap; no mirroring), for data stored head first along +z whatever
+   * its header says.
+   */
+  readonly flip: boolean;
   /** Gradient lighting in the slices and ray-cast modes. */
   readonly shade: boolean;
   /** MPR crosshair in level-0 voxels. */
@@ -70,6 +76,7 @@ export const DEFAULT_STATE: ViewState = {
   roi: null,
   camera: null,
   spin: false,
+  flip: false,
   shade: true,
   cursor: null,
   oblique: [30, 20],
@@ -194,6 +201,12 @@ export function parseUrlState(search: string): ParsedState {
     else if (spin === '0' || spin === 'false') s.spin = false;
     else bad('spin', spin, 'expected 0 or 1');
   }
+  const flip = get('flip');
+  if (flip !== null) {
+    if (flip === '1' || flip === 'true') s.flip = true;
+    else if (flip === '0' || flip === 'false') s.flip = false;
+    else bad('flip', flip, 'expected 0 or 1');
+  }
   const shade = get('shade');
   if (shade !== null) {
     if (shade === '1' || shade === 'true') s.shade = true;
@@ -258,6 +271,7 @@ export function formatUrlState(s: ViewState): string {
   if (s.roi !== null) q.set('roi', formatBox(s.roi));
   if (s.camera !== null) q.set('camera', formatCamera(s.camera));
   if (s.spin) q.set('spin', '1');
+  if (s.flip) q.set('flip', '1');
   if (s.shade !== d.shade) q.set('shade', s.shade ? '1' : '0');
   if (s.cursor !== null) q.set('cursor', s.cursor.join(','));
   if (s.oblique[0] !== d.oblique[0] || s.oblique[1] !== d.oblique[1]) {

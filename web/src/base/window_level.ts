@@ -209,7 +209,11 @@ export function meanWindowed(
  * 1 - exp(-gain * mean) puts a ray of the volume's mean density at about
  * 30 % grey (dense paths brighter), whatever the data's sparsity.
  */
-export function xrayGain(histogram: readonly number[], valueRange: readonly [number, number], wl: WindowLevel): number {
+export function xrayGain(
+  histogram: readonly number[],
+  valueRange: readonly [number, number],
+  wl: WindowLevel,
+): number {
   const m = meanWindowed(histogram, valueRange, wl);
   return Math.min(60, Math.max(0.5, 0.35 / Math.max(m, 1e-3)));
 }

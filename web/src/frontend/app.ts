@@ -123,6 +123,7 @@ export class App {
       this.viewer.onFrame = () => this.updateStatus();
       if (this.state.camera) this.viewer.orbit.set(this.state.camera);
       this.viewer.orbit.spin = this.state.spin;
+      this.viewer.flipped = this.state.flip;
       if (this.state.quality !== null) {
         this.viewer.quality = this.state.quality;
         this.viewer.fixedQuality = true;
@@ -573,6 +574,10 @@ export class App {
     $('roi-centre').onclick = () => this.manifest && this.setRoi(centredBox(this.manifest.dims, 0.5));
     $('roi-whole').onclick = () => this.manifest && this.setRoi(fullBox(this.manifest.dims));
     $('spin').onclick = () => this.toggleSpin();
+    $('flip').onclick = () => {
+      this.state.flip = !this.state.flip;
+      this.changed();
+    };
     $('reset').onclick = () => this.resetView();
     $('copy-link').onclick = () => {
       if (this.viewer) this.state.camera = this.viewer.orbit.get();
@@ -674,6 +679,8 @@ export class App {
     }
     $('roi-edit').setAttribute('aria-pressed', String(this.roiEdit));
     $('spin').setAttribute('aria-pressed', String(s.spin));
+    $('flip').setAttribute('aria-pressed', String(s.flip));
+    if (this.viewer) this.viewer.flipped = s.flip;
     $('mode-label').textContent =
       s.mode === 'slices'
         ? `Slices · ${s.transparency === 'binary' ? 'binary transparency (alpha test)' : `scalar transparency α ${s.opacity.toFixed(3)}`}`
@@ -1042,21 +1049,26 @@ export class App {
 
   private pickRoiFace(x: number, y: number, move: boolean): boolean {
     const v = this.viewer!;
+    const m = this.manifest;
     const box = this.roiWorldBox();
-    if (!box) return false;
+    const r = this.state.roi;
+    if (!box || !m || !r) return false;
     const ndc = new THREE.Vector2((x / v.canvas.clientWidth) * 2 - 1, -(y / v.canvas.clientHeight) * 2 + 1);
     const ray = new THREE.Raycaster();
     ray.setFromCamera(ndc, v.camera);
     const hit = ray.ray.intersectBox(box, new THREE.Vector3());
     if (!hit) return false;
+    // The face nearest the hit, in the volume's own axes (it may be turned over).
+    const p = v.toVolume(hit);
     let best = { axis: 0, side: 0 as 0 | 1, d: Infinity };
     for (let a = 0; a < 3; a++) {
-      const lo = Math.abs(hit.getComponent(a) - box.min.getComponent(a));
-      const hi = Math.abs(hit.getComponent(a) - box.max.getComponent(a));
+      const span = v.extent.getComponent(a);
+      const lo = Math.abs(p.getComponent(a) - r[a]! / m.dims[a]!) * span;
+      const hi = Math.abs(p.getComponent(a) - r[a + 3]! / m.dims[a]!) * span;
       if (lo < best.d) best = { axis: a, side: 0, d: lo };
       if (hi < best.d) best = { axis: a, side: 1, d: hi };
     }
-    this.roiFace = { axis: best.axis, side: best.side, move, box: [...this.state.roi!] };
+    this.roiFace = { axis: best.axis, side: best.side, move, box: [...r] };
     return true;
   }
 
@@ -1066,21 +1078,20 @@ export class App {
     const f = this.roiFace;
     const r = this.state.roi;
     if (!m || !f || !r) return;
-    // Screen direction of the face's axis.
-    const box = this.roiWorldBox()!;
-    const c = box.getCenter(new THREE.Vector3());
-    const axis = new THREE.Vector3().setComponent(f.axis, 1);
-    const span = v.extent.getComponent(f.axis);
-    const p0 = c.clone().project(v.camera);
-    const p1 = c
-      .clone()
-      .addScaledVector(axis, span * 0.5)
-      .project(v.camera);
+    // Screen direction of the face's axis (the volume's axis, through its transform).
+    const d = m.dims;
+    const cl = new THREE.Vector3(
+      (r[0] + r[3]) / 2 / d[0],
+      (r[1] + r[4]) / 2 / d[1],
+      (r[2] + r[5]) / 2 / d[2],
+    );
+    const p0 = v.toWorld(cl).project(v.camera);
+    const p1 = v.toWorld(cl.clone().setComponent(f.axis, cl.getComponent(f.axis) + 0.5)).project(v.camera);
     const sx = ((p1.x - p0.x) * v.canvas.clientWidth) / 2;
     const sy = (-(p1.y - p0.y) * v.canvas.clientHeight) / 2;
     const len2 = sx * sx + sy * sy;
     if (len2 < 1) return;
-    // Pixels along the axis to voxels (0.5 * span world = half the volume).
+    // Pixels along the axis to voxels (0.5 in normalised units = half the volume).
     const t = (dx * sx + dy * sy) / len2;
     const voxels = t * 0.5 * m.dims[f.axis]!;
     // The box is kept fractional while dragging so slow motion adds up.

@@ -301,6 +301,16 @@ fn name_of(path: &Path) -> String {
     )
 }
 
+/// Runs a dependency's parser or decoder, turning a panic on malformed
+/// input (seen in the JPEG 2000 port under fuzzing) into an error.
+fn guarded<T>(name: &str, what: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|_| {
+        Err(invalid(format!(
+            "{name}: the {what} failed on this file (malformed data)"
+        )))
+    })
+}
+
 fn dicom_error(name: &str, e: impl std::fmt::Display) -> FormatError {
     invalid(format!("{name}: cannot read DICOM: {e}"))
 }
@@ -394,11 +404,13 @@ fn header_from(
     let Some(pixel_len) = found.pixel_data else {
         return Ok(None);
     };
-    let obj = OpenFileOptions::new()
-        .read_preamble(ReadPreamble::Always)
-        .read_until(tags::PIXEL_DATA)
-        .from_reader(bytes)
-        .map_err(|e| dicom_error(&name, e))?;
+    let obj = guarded(&name, "DICOM parser", || {
+        OpenFileOptions::new()
+            .read_preamble(ReadPreamble::Always)
+            .read_until(tags::PIXEL_DATA)
+            .from_reader(bytes)
+            .map_err(|e| dicom_error(&name, e))
+    })?;
     let ts = obj
         .meta()
         .transfer_syntax()
@@ -1197,14 +1209,17 @@ fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
             }
             None => return Err(invalid(format!("{}: DICOM pixel data is missing", f.name))),
         }
-        let obj = OpenFileOptions::new()
-            .read_preamble(ReadPreamble::Always)
-            .from_reader(&bytes[..])
-            .map_err(|e| dicom_error(&f.name, e))?;
+        let obj = guarded(&f.name, "DICOM parser", || {
+            OpenFileOptions::new()
+                .read_preamble(ReadPreamble::Always)
+                .from_reader(&bytes[..])
+                .map_err(|e| dicom_error(&f.name, e))
+        })?;
         drop(bytes);
-        let px = obj
-            .decode_pixel_data()
-            .map_err(|e| invalid(format!("{}: cannot decode DICOM pixel data: {e}", f.name)))?;
+        let px = guarded(&f.name, "pixel data decoder", || {
+            obj.decode_pixel_data()
+                .map_err(|e| invalid(format!("{}: cannot decode DICOM pixel data: {e}", f.name)))
+        })?;
         if px.rows() as usize != dims.y
             || px.columns() as usize != dims.x
             || (px.number_of_frames() as usize) < frames

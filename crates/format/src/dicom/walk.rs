@@ -94,22 +94,13 @@ fn truncated(pos: usize) -> FormatError {
     ))
 }
 
+/// True for VRs with a 4-byte length: every VR but the short ones of PS3.5
+/// 7.1.2, unknown VRs included (dicom-rs reads those as UN).
 fn long_length(vr: &[u8; 2]) -> bool {
-    matches!(
+    !matches!(
         vr,
-        b"OB"
-            | b"OD"
-            | b"OF"
-            | b"OL"
-            | b"OV"
-            | b"OW"
-            | b"SQ"
-            | b"SV"
-            | b"UC"
-            | b"UN"
-            | b"UR"
-            | b"UT"
-            | b"UV"
+        b"AE" | b"AS" | b"AT" | b"CS" | b"DA" | b"DS" | b"DT" | b"FL" | b"FD" | b"IS" | b"LO"
+            | b"LT" | b"PN" | b"SH" | b"SL" | b"SS" | b"ST" | b"TM" | b"UI" | b"UL" | b"US"
     )
 }
 
@@ -285,23 +276,28 @@ pub(crate) fn check(bytes: &[u8], header_only: bool) -> Result<Found> {
     if bytes.len() < 132 || &bytes[128..132] != b"DICM" {
         return Err(invalid("not a DICOM file: no DICM magic at byte 128"));
     }
-    // Meta group: explicit VR little endian, group 0002.
+    // The meta group as dicom-object reads it: (0002,0000) UL of length 4
+    // first, then whole elements (explicit VR little endian) until the
+    // group length is consumed; the data set starts after the last one.
     let mut c = Cursor {
         b: bytes,
         pos: 132,
         big: false,
     };
+    c.need(12, bytes.len())?;
+    if bytes[132..140] != [0x02, 0x00, 0x00, 0x00, b'U', b'L', 0x04, 0x00] {
+        return Err(invalid(
+            "DICOM meta group does not start with its group length (0002,0000) UL",
+        ));
+    }
+    c.pos = 140;
+    let group_length = c.u32() as usize;
+    let meta_start = c.pos;
     let mut ts = String::new();
-    loop {
-        if c.pos + 8 > bytes.len() {
-            break;
-        }
-        let g = u16::from_le_bytes([bytes[c.pos], bytes[c.pos + 1]]);
-        if g != 0x0002 {
-            break;
-        }
+    while c.pos - meta_start < group_length {
         let at = c.pos;
-        c.pos += 2;
+        c.need(8, bytes.len())?;
+        let g = c.u16();
         let e = c.u16();
         let vr = [bytes[c.pos], bytes[c.pos + 1]];
         c.pos += 2;
@@ -314,11 +310,11 @@ pub(crate) fn check(bytes: &[u8], header_only: bool) -> Result<Found> {
         };
         if len == UNDEFINED {
             return Err(invalid(format!(
-                "DICOM meta element (0002,{e:04X}) at byte {at} has an undefined length"
+                "DICOM meta element ({g:04X},{e:04X}) at byte {at} has an undefined length"
             )));
         }
         c.need(len as usize, bytes.len())?;
-        if e == 0x0010 {
+        if (g, e) == (0x0002, 0x0010) {
             ts = String::from_utf8_lossy(&bytes[c.pos..c.pos + len as usize])
                 .trim_end_matches(['\0', ' '])
                 .to_owned();
@@ -381,6 +377,8 @@ mod tests {
         if uid.len() % 2 == 1 {
             uid.push(0);
         }
+        f.extend_from_slice(&[0x02, 0x00, 0x00, 0x00, b'U', b'L', 4, 0]);
+        f.extend_from_slice(&(8 + uid.len() as u32).to_le_bytes());
         f.extend_from_slice(&[0x02, 0x00, 0x10, 0x00, b'U', b'I']);
         f.extend_from_slice(&(uid.len() as u16).to_le_bytes());
         f.extend_from_slice(&uid);

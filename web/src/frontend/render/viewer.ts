@@ -146,6 +146,19 @@ export class Viewer {
     this.volume.add(frame);
   }
 
+  /** Shown turned over (180° about x), see ViewState.flip. */
+  get flipped(): boolean {
+    return this.flip;
+  }
+  set flipped(v: boolean) {
+    if (v === this.flip) return;
+    this.flip = v;
+    this.volume.quaternion.setFromAxisAngle(new THREE.Vector3(1, 0, 0), v ? Math.PI : 0);
+    this.volume.updateMatrixWorld(true);
+    this.requestRender();
+  }
+  private flip = false;
+
   /** Sets up for a dataset: extent from dims and spacing, fresh textures. */
   setDataset(m: Manifest): void {
     this.textures?.dispose();
@@ -374,7 +387,11 @@ export class Viewer {
     this.renderer.setScissorTest(false);
     this.renderer.setViewport(0, 0, w, h);
     const camMC = this.volume.worldToLocal(this.camera.position.clone());
-    const light = new THREE.Vector3(0.35, 0.45, 1).applyQuaternion(this.camera.quaternion);
+    // A headlight a little above and right of the eye, in the volume's own
+    // axes (it may be turned over), then to model units.
+    const light = new THREE.Vector3(0.35, 0.45, 1)
+      .applyQuaternion(this.camera.quaternion)
+      .applyQuaternion(this.volume.quaternion.clone().invert());
     const lightMC = new THREE.Vector3(
       light.x / this.extent.x,
       light.y / this.extent.y,
@@ -388,8 +405,12 @@ export class Viewer {
     if (p.mode === 'slices') {
       const mat = this.sliceMat();
       const stacks = this.ensureStacks();
-      const worldDir = this.camera.position.clone().sub(this.volume.position);
-      const dir = [worldDir.x, worldDir.y, worldDir.z];
+      // The view direction along the volume's own axes (it may be turned over).
+      const localDir = this.camera.position
+        .clone()
+        .sub(this.volume.position)
+        .applyQuaternion(this.volume.quaternion.clone().invert());
+      const dir = [localDir.x, localDir.y, localDir.z];
       let axis = 0;
       for (let a = 1; a < 3; a++) if (Math.abs(dir[a]!) > Math.abs(dir[axis]!)) axis = a;
       const st = stacks[axis]!;
@@ -545,6 +566,12 @@ export class Viewer {
       },
       oblique: { u: ou, v: ov, size: [e.length(), e.length()], centre: c.clone() },
     };
+    if (this.flip) {
+      // Turned over: screen directions rotate 180° about x with the volume.
+      for (const view of MPR_VIEWS) {
+        for (const a of [defs[view].u, defs[view].v]) a.set(a.x, -a.y, -a.z);
+      }
+    }
     const out = {} as Record<MprView, PlaneMap>;
     for (const view of MPR_VIEWS) {
       const def = defs[view];
@@ -651,7 +678,7 @@ export class Viewer {
     g.lineWidth = 2;
     g.font = '600 11px Inter, system-ui, sans-serif';
     for (const [a, label, color] of axes) {
-      const v = a.clone().applyQuaternion(inv);
+      const v = a.clone().applyQuaternion(this.volume.quaternion).applyQuaternion(inv);
       g.strokeStyle = color;
       g.fillStyle = color;
       g.beginPath();

@@ -1,0 +1,279 @@
+//! Trains the model constants of codec 2 (`crates/codec/src/ctx_tables.rs`)
+//! on volumes, and reports the codec-2 payload size of each.
+//!
+//! `cargo run -p volstream-codec --release --example ctxtrain [-- OUT.rs] [FILE.nii.gz ...]`
+//!
+//! Without OUT.rs it only reports sizes. The constants are statistics of
+//! the volumes given (initial model frequencies, the magnitude-estimate
+//! weights); they make the first symbols of each packet cheaper, and any
+//! volume still codes losslessly whatever they are.
+#[path = "../../store/tests/common/nifti.rs"]
+mod nifti;
+
+use volstream_codec::ctx::train::{coarse_stats, detail_stats, Stats};
+use std::cell::RefCell;
+use std::rc::Rc;
+use volstream_codec::ctx::{NB, NF, NL, NM, PRED_W};
+use volstream_codec::transform::forward_cycle;
+use volstream_codec::{Geometry, PacketKind};
+use volstream_volume::VoxelType;
+
+fn volume(n: [usize; 3]) -> usize {
+    n[0] * n[1] * n[2]
+}
+
+fn main() {
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let out = if args.first().is_some_and(|a| a.ends_with(".rs")) {
+        Some(args.remove(0))
+    } else {
+        None
+    };
+    let files: Vec<std::path::PathBuf> = if args.is_empty() {
+        nifti::shared_volumes()
+    } else {
+        args.into_iter().map(Into::into).collect()
+    };
+    let mut stats = Stats::default();
+    stats.mag_every = 3;
+    // Predictor normal equations (IRLS around the current weights).
+    type Ne = (Vec<Vec<f64>>, Vec<f64>);
+    let ne: Rc<RefCell<Vec<Ne>>> = Rc::new(RefCell::new(
+        (0..7).map(|_| (vec![vec![0.0; NF]; NF], vec![0.0; NF])).collect(),
+    ));
+    {
+        let ne = ne.clone();
+        stats.cell = Some(Box::new(move |f: &[f32; NF], c: &[i32; 8], ex: &[bool; 8], _rng: u32| {
+            let mut ne = ne.borrow_mut();
+            for s in 1..8 {
+                if !ex[s] {
+                    continue;
+                }
+                let w = &PRED_W[s - 1];
+                let pred: f64 = (0..NF).map(|i| f64::from(w[i]) / 256.0 * f64::from(f[i])).sum();
+                let t = f64::from(c[s]);
+                let wt = 1.0 / (t - pred).abs().max(1.0);
+                let (a, b) = &mut ne[s - 1];
+                for i in 0..NF {
+                    let fi = f64::from(f[i]) * wt;
+                    b[i] += fi * t;
+                    let row = &mut a[i];
+                    for j in 0..NF {
+                        row[j] += fi * f64::from(f[j]);
+                    }
+                }
+            }
+        }));
+    }
+    let mut total = 0usize;
+    for f in &files {
+        let vol = nifti::read_nifti(f).unwrap();
+        let bsz: u32 = std::env::var("BRICK").ok().and_then(|v| v.parse().ok()).unwrap_or(32);
+        let g = Geometry::new(vol.dims(), vol.voxel(), None, bsz).unwrap();
+        let vals: Vec<i32> = match vol.voxel() {
+            VoxelType::U8 => vol.data().iter().map(|&b| i32::from(b)).collect(),
+            VoxelType::I16 => vol
+                .data()
+                .chunks_exact(2)
+                .map(|c| i32::from(i16::from_le_bytes([c[0], c[1]])))
+                .collect(),
+            _ => vol
+                .data()
+                .chunks_exact(2)
+                .map(|c| i32::from(u16::from_le_bytes([c[0], c[1]])))
+                .collect(),
+        };
+        let mut cur = vals;
+        let mut n = g.dims.to_array();
+        let mut bytes = 0usize;
+        for k in 1..=g.levels {
+            let h = g.band_dims(k);
+            let hn = volume(h);
+            let mut outb = vec![0; 8 * hn];
+            forward_cycle(&cur, n, &mut outb);
+            for key in g.keys().into_iter().filter(|k2| k2.kind == PacketKind::Detail && k2.level == k) {
+                let bx = g.brick_box(&key);
+                let e = bx.dims().to_array();
+                let odd = g.odd_mask(&key);
+                let mut low = Vec::with_capacity(volume(e));
+                for z in bx.min[2]..bx.max[2] {
+                    for y in bx.min[1]..bx.max[1] {
+                        let i = (z * h[1] + y) * h[0];
+                        low.extend_from_slice(&outb[i + bx.min[0]..i + bx.max[0]]);
+                    }
+                }
+                let mut coeffs = Vec::new();
+                for s in 1..8 {
+                    let es = volstream_codec::geometry::subband_extent(e, odd, s);
+                    for z in 0..es[2] {
+                        for y in 0..es[1] {
+                            let i = s * hn + ((bx.min[2] + z) * h[1] + bx.min[1] + y) * h[0] + bx.min[0];
+                            coeffs.extend_from_slice(&outb[i..i + es[0]]);
+                        }
+                    }
+                }
+                if coeffs.iter().any(|&c| c != 0) {
+                    bytes += detail_stats(e, odd, &[&low], &coeffs, &mut stats) + 48;
+                } else {
+                    bytes += 48;
+                }
+            }
+            cur = outb[..hn].to_vec();
+            n = h;
+        }
+        for key in g.keys().into_iter().filter(|k2| k2.kind == PacketKind::Coarse) {
+            let bx = g.brick_box(&key);
+            let e = bx.dims().to_array();
+            let mut v = Vec::new();
+            for z in bx.min[2]..bx.max[2] {
+                for y in bx.min[1]..bx.max[1] {
+                    let i = (z * n[1] + y) * n[0];
+                    v.extend_from_slice(&cur[i + bx.min[0]..i + bx.max[0]]);
+                }
+            }
+            bytes += coarse_stats(e, 1, &v, &mut stats) + 48;
+        }
+        total += bytes;
+        println!(
+            "{:<52} codec-2 bytes {:>9}  ratio {:.3}",
+            f.file_name().unwrap().to_string_lossy(),
+            bytes,
+            vol.data().len() as f64 / bytes as f64
+        );
+    }
+    println!("total {total}");
+    // Empirical (static, whole-set) cost per table, bytes.
+    let mut per: std::collections::BTreeMap<(u8, usize), Vec<f64>> = Default::default();
+    for (&(t, c, sy), &n) in &stats.counts {
+        let v = per.entry((t, c)).or_insert_with(|| vec![0.0; 16]);
+        v[sy] += n as f64;
+    }
+    let mut cost = [0f64; 4];
+    for ((t, _), v) in &per {
+        let n: f64 = v.iter().sum();
+        for &c in v {
+            if c > 0.0 {
+                cost[*t as usize] -= c * (c / n).log2() / 8.0;
+            }
+        }
+    }
+    println!("static cost bytes: tokens {:.0} zero {:.0} sign {:.0} coarse-tokens {:.0}", cost[0], cost[1], cost[2], cost[3]);
+    let Some(out) = out else { return };
+
+    // Magnitude weights: least squares of 4|r| on the features.
+    let mut ata = [[0f64; NM]; NM];
+    let mut atb = [0f64; NM];
+    for (_, f, m) in &stats.mags {
+        let t = 4.0 * f64::from(*m);
+        // Robust: damp the huge residuals.
+        let w = 1.0 / (1.0 + t / 64.0);
+        for i in 0..NM {
+            atb[i] += w * f64::from(f[i]) * t;
+            for j in 0..NM {
+                ata[i][j] += w * f64::from(f[i]) * f64::from(f[j]);
+            }
+        }
+    }
+    for (i, row) in ata.iter_mut().enumerate() {
+        row[i] += 1e-3 * (1.0 + row[i]);
+    }
+    let w = solve(ata, atb);
+    let mag_w: Vec<u32> = w.iter().map(|&v| (v * 64.0).round().max(0.0) as u32).collect();
+    stats.cell = None;
+    let ne = Rc::try_unwrap(ne).ok().expect("one owner").into_inner();
+    let mut pred_w = Vec::new();
+    for (a, b) in ne {
+        let mut a = a;
+        for (i, row) in a.iter_mut().enumerate() {
+            row[i] += 1e-3 * (1.0 + row[i]);
+        }
+        let w = solve_n(a, b);
+        pred_w.push(w.iter().map(|&v| (v * 256.0).round() as i16).collect::<Vec<_>>());
+    }
+
+    let get = |t: u8, c: usize, s: usize| *stats.counts.get(&(t, c, s)).unwrap_or(&0) as f64;
+    let mut src = String::new();
+    src.push_str("//! Model constants of codec 2, generated by `cargo run -p volstream-codec --release --example ctxtrain -- crates/codec/src/ctx_tables.rs`.\n//! Part of the codec definition (docs/codec.md section 5): changing them changes the format.\n\n");
+    src.push_str(&format!("/// Magnitude-estimate weights (see `ctx::MAG_W`).\npub const MAG_W: [u32; {NM}] = {mag_w:?};\n\n"));
+    src.push_str(&format!("/// Prediction weights (see `ctx::PRED_W`).\npub const PRED_W: [[i16; {NF}]; 7] = [\n"));
+    for w in &pred_w {
+        src.push_str(&format!("    {w:?},\n"));
+    }
+    src.push_str("];\n\n");
+    let table = |t: u8, ctxs: usize, src: &mut String, name: &str, doc: &str| {
+        src.push_str(&format!("/// {doc}\npub const {name}: [[u16; 16]; {ctxs}] = [\n"));
+        for c in 0..ctxs {
+            let counts: Vec<f64> = (0..16).map(|s| get(t, c, s)).collect();
+            let n: f64 = counts.iter().sum();
+            // A prior of half a count per symbol, spread like the neighbours.
+            let row: Vec<u16> = counts
+                .iter()
+                .map(|&v| ((v + 0.5) / (n + 8.0) * 4000.0).round().max(1.0) as u16)
+                .collect();
+            src.push_str(&format!("    {row:?},\n"));
+        }
+        src.push_str("];\n\n");
+    };
+    table(0, NB * NL, &mut src, "TOKEN_INIT", "Initial token frequencies of detail contexts `bucket * NL + lctx`.");
+    table(3, NB, &mut src, "COARSE_INIT", "Initial token frequencies of coarse contexts (buckets).");
+    let bits = |t: u8, ctxs: usize, src: &mut String, name: &str, doc: &str| {
+        src.push_str(&format!("/// {doc}\npub const {name}: [[u16; 2]; {ctxs}] = [\n"));
+        for c in 0..ctxs {
+            let (a, b) = (get(t, c, 0), get(t, c, 1));
+            let n = a + b;
+            let p0 = ((a + 0.5) / (n + 1.0) * 4000.0).round().clamp(1.0, 3999.0) as u16;
+            src.push_str(&format!("    [{p0}, {}],\n", 4000 - p0));
+        }
+        src.push_str("];\n\n");
+    };
+    bits(1, 4 * NL, &mut src, "ZERO_INIT", "Initial weights of the zero flags (`[not all zero, all zero]`), context `nz * NL + lctx`.");
+    bits(2, 63, &mut src, "SIGN_INIT", "Initial weights of the detail signs (`[positive, negative]`).");
+    std::fs::write(&out, src).unwrap();
+    println!("wrote {out}; MAG_W {mag_w:?}");
+}
+
+fn solve_n(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
+    let n = b.len();
+    for i in 0..n {
+        let piv = a[i][i];
+        for j in i + 1..n {
+            let m = a[j][i] / piv;
+            for k in i..n {
+                a[j][k] -= m * a[i][k];
+            }
+            b[j] -= m * b[i];
+        }
+    }
+    let mut w = vec![0.0; n];
+    for i in (0..n).rev() {
+        let mut acc = b[i];
+        for k in i + 1..n {
+            acc -= a[i][k] * w[k];
+        }
+        w[i] = acc / a[i][i];
+    }
+    w
+}
+
+fn solve(mut a: [[f64; NM]; NM], mut b: [f64; NM]) -> [f64; NM] {
+    let n = NM;
+    for i in 0..n {
+        let piv = a[i][i];
+        for j in i + 1..n {
+            let m = a[j][i] / piv;
+            for k in i..n {
+                a[j][k] -= m * a[i][k];
+            }
+            b[j] -= m * b[i];
+        }
+    }
+    let mut w = [0.0; NM];
+    for i in (0..n).rev() {
+        let mut acc = b[i];
+        for k in i + 1..n {
+            acc -= a[i][k] * w[k];
+        }
+        w[i] = acc / a[i][i];
+    }
+    w
+}

@@ -1,0 +1,50 @@
+//! Writes seed packets for `fuzz/fuzz_targets/packet_decode.rs`: every packet
+//! of the fuzz target's reference volume (40×24×9 u16, 2 levels, B = 8) with
+//! codec 1 and with codec 2.
+//!
+//! `cargo run -p volstream-codec --example fuzz_seeds -- fuzz/corpus/packet_decode`
+
+use std::sync::Mutex;
+use volstream_codec::{encode, CodecPolicy, EncodeOptions};
+use volstream_volume::{Dims, Volume, VoxelType};
+
+fn main() {
+    let out = std::path::PathBuf::from(std::env::args_os().nth(1).expect("usage: fuzz_seeds DIR"));
+    std::fs::create_dir_all(&out).unwrap();
+    let dims = Dims::new(40, 24, 9);
+    let data: Vec<u8> = (0..dims.voxel_count().unwrap())
+        .flat_map(|i| (((i * 37) % 1000 + (i % 40) * 20) as u16).to_le_bytes())
+        .collect();
+    let vol = Volume::new(dims, VoxelType::U16, data).unwrap();
+    let mut n = 0;
+    for (tag, codec) in [("zstd", CodecPolicy::Zstd), ("ctx", CodecPolicy::Context)] {
+        let opts = EncodeOptions {
+            levels: Some(2),
+            brick: 8,
+            zstd_level: 1,
+            codec,
+            ..EncodeOptions::default()
+        };
+        let packets = Mutex::new(Vec::new());
+        encode(
+            &vol,
+            &opts,
+            &|p| {
+                packets.lock().unwrap().push(p);
+                Ok(())
+            },
+            &|_, _| {},
+        )
+        .unwrap();
+        for p in packets.into_inner().unwrap() {
+            let k = p.key;
+            let name = format!(
+                "seed-{tag}-{:?}-l{}-{}-{}-{}",
+                k.kind, k.level, k.brick[0], k.brick[1], k.brick[2]
+            );
+            std::fs::write(out.join(name), &p.bytes).unwrap();
+            n += 1;
+        }
+    }
+    println!("wrote {n} seeds to {}", out.display());
+}

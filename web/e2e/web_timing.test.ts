@@ -1,0 +1,281 @@
+/**
+ * Web client timings (`make web-bench`, i.e. `npm run bench:web` with
+ * VOLSTREAM_BIN): `volstream serve data/samples --max-rate R` for 1, 10 and
+ * 30 Mbit/s (R = bits / 8 bytes per second), a fresh headless Chromium per
+ * run (cold cache), and the page's own clock: time from navigation to the
+ * first frame drawn (#status leaves `loading`) and to a lossless ROI
+ * (`data-state="exact"`, the fidelity badge "LOSSLESS"), with the packet
+ * bytes received; then frame times of every mode while spinning (WebGL2 on
+ * SwiftShader here). Writes docs/web_timing.json and rewrites only the
+ * section between `<!-- web:begin -->` and `<!-- web:end -->` of
+ * docs/benchmarks.md.
+ *
+ * WEB_BENCH_RUNS (default 3) runs per cell; WEB_BENCH_RATES (Mbit/s, comma
+ * separated) overrides the rates.
+ */
+import { execFileSync } from 'node:child_process';
+import { mkdtempSync, readFileSync, rmSync, writeFileSync } from 'node:fs';
+import { cpus, tmpdir } from 'node:os';
+import { join, resolve } from 'node:path';
+import type { Page } from 'playwright-core';
+import { expect, it } from 'vitest';
+import { CAMERA_SAMPLES, SEED, requireDist } from './common';
+import {
+  SAMPLES,
+  WEB_ROOT,
+  launchChromium,
+  startVolstream,
+  volstreamBinary,
+  type RealServer,
+} from './harness';
+
+const DOCS = resolve(WEB_ROOT, '../docs');
+const BEGIN = '<!-- web:begin -->';
+const END = '<!-- web:end -->';
+const RUNS = Number(process.env['WEB_BENCH_RUNS'] ?? '3');
+const RATES = (process.env['WEB_BENCH_RATES'] ?? '1,10,30').split(',').map(Number);
+const MODES: Array<[string, string]> = [
+  ['slices-scalar', 'mode=slices&transparency=scalar'],
+  ['slices-binary', 'mode=slices&transparency=binary'],
+  ['raycast', 'mode=raycast'],
+  ['mip', 'mode=mip'],
+  ['xray', 'mode=xray'],
+  ['iso', 'mode=iso'],
+  ['mpr', 'mode=mpr'],
+];
+/** Render scales: 0.5 is where the page starts on software GL, 0.3 its floor when frames are slow. */
+const SCALES = [0.3, 0.5];
+
+/** Installed before the page's scripts: timestamps of #status changes on the page's clock. */
+function recorder(): void {
+  const w = window as unknown as { __timing: Record<string, number> };
+  w.__timing = {};
+  const t = w.__timing;
+  const frames: number[] = [];
+  (window as unknown as { __frames: number[] }).__frames = frames;
+  const look = (): void => {
+    const el = document.getElementById('status');
+    if (!el) return;
+    const now = performance.now();
+    const st = el.dataset['state'] ?? '';
+    const n = Number(el.dataset['frames'] ?? '0');
+    if (st && st !== 'loading' && t['firstImage'] === undefined && n > 0) t['firstImage'] = now;
+    if (st === 'exact' && t['exact'] === undefined) t['exact'] = now;
+    if (n > 0 && (frames.length === 0 || n !== frames.length)) {
+      while (frames.length < n) frames.push(now);
+    }
+  };
+  const start = (): void => {
+    const el = document.getElementById('status');
+    if (!el) return;
+    new MutationObserver(look).observe(el, { attributes: true });
+    look();
+  };
+  if (document.readyState === 'loading') document.addEventListener('DOMContentLoaded', start);
+  else start();
+}
+
+interface LoadRun {
+  readonly firstImageMs: number;
+  readonly losslessMs: number;
+  readonly bytes: number;
+}
+
+async function oneLoad(serverUrl: string, dataset: string): Promise<LoadRun> {
+  const b = await launchChromium();
+  try {
+    const page = await b.context.newPage();
+    await page.addInitScript(recorder);
+    await page.goto(`${serverUrl}/?dataset=${dataset}&${CAMERA_SAMPLES}&${SEED}`);
+    await page.waitForSelector('#status[data-state="exact"]', { timeout: 180_000, state: 'attached' });
+    await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
+    const t = await page.evaluate(() => (window as unknown as { __timing: Record<string, number> }).__timing);
+    const bytes = Number(await page.getAttribute('#status', 'data-bytes'));
+    return { firstImageMs: Math.round(t['firstImage']!), losslessMs: Math.round(t['exact']!), bytes };
+  } finally {
+    await b.close();
+  }
+}
+
+async function frameTimes(page: Page): Promise<number> {
+  // Spinning renders continuously; leave out the frame under way at the start.
+  await page.waitForSelector('#status[data-state="exact"]', { timeout: 120_000, state: 'attached' });
+  await page
+    .waitForSelector('#status[data-fading="0"]', { timeout: 60_000, state: 'attached' })
+    .catch(() => undefined); // a slow mode may still be fading: its frames cost the same
+  const count = (): Promise<number> =>
+    page.evaluate(() => (window as unknown as { __frames: number[] }).__frames.length);
+  const start = await count();
+  const deadline = Date.now() + 30_000;
+  while ((await count()) - start < 6 && Date.now() < deadline) await page.waitForTimeout(250);
+  const f = await page.evaluate(() => (window as unknown as { __frames: number[] }).__frames);
+  const xs = f.slice(start + 1);
+  const gaps = xs.slice(1).map((v, i) => v - xs[i]!);
+  gaps.sort((a, b) => a - b);
+  return gaps.length > 0 ? Math.round(gaps[Math.floor(gaps.length / 2)]!) : NaN;
+}
+
+const median = (v: readonly number[]): number => {
+  const s = [...v].sort((a, b) => a - b);
+  return s.length % 2 ? s[(s.length - 1) / 2]! : (s[s.length / 2 - 1]! + s[s.length / 2]!) / 2;
+};
+const fmt = (n: number): string => (Number.isFinite(n) ? String(Math.round(n)) : '–');
+const group = (n: number): string => String(Math.round(n)).replace(/\B(?=(\d{3})+(?!\d))/g, ' ');
+
+function rewriteSection(md: string, section: string): string {
+  const block = `${BEGIN}\n${section.trim()}\n${END}`;
+  const i = md.indexOf(BEGIN);
+  const j = md.indexOf(END);
+  if (i >= 0 && j > i) return md.slice(0, i) + block + md.slice(j + END.length);
+  return `${md.trimEnd()}\n\n${block}\n`;
+}
+
+it('measures the web client through volstream serve --max-rate', { timeout: 3_600_000 }, async () => {
+  requireDist();
+  const bin = volstreamBinary();
+  const cache = mkdtempSync(join(tmpdir(), 'volstream-bench-cache-'));
+  const servers: RealServer[] = [];
+  try {
+    // Ingest once, unthrottled; every throttled server re-uses the stores.
+    const fast = await startVolstream(bin, SAMPLES, { cache });
+    servers.push(fast);
+    const ids = fast.datasets;
+    const samples = [
+      ['chest', ids.find((d) => d.startsWith('ct_chest'))],
+      ['head', ids.find((d) => d.startsWith('ct_head'))],
+    ].filter((x): x is [string, string] => typeof x[1] === 'string');
+    expect(samples.length).toBeGreaterThan(0);
+    const meta: Record<string, { dims: number[]; voxel: string; compressed_bytes: number }> = {};
+    for (const d of (await (await fetch(`${fast.url}/api/datasets`)).json()) as Array<{
+      id: string;
+      dims: number[];
+      voxel: string;
+      compressed_bytes: number;
+    }>)
+      meta[d.id] = d;
+
+    const loads: Array<{ mbit: number; sample: string; dataset: string; runs: LoadRun[] }> = [];
+    for (const mbit of RATES) {
+      const rate = Math.round((mbit * 1_000_000) / 8);
+      const srv = await startVolstream(bin, SAMPLES, { cache, extra: ['--max-rate', String(rate)] });
+      servers.push(srv);
+      for (const [sample, id] of samples) {
+        const runs: LoadRun[] = [];
+        for (let r = 0; r < RUNS; r++) runs.push(await oneLoad(srv.url, id));
+        loads.push({ mbit, sample, dataset: id, runs });
+        console.log(mbit, 'Mbit/s', sample, JSON.stringify(runs));
+      }
+      await srv.close();
+    }
+
+    // Frame times: unthrottled server, spinning, fixed render scale.
+    const b = await launchChromium();
+    const frames: Array<{ sample: string; mode: string; scale: number; msPerFrame: number }> = [];
+    let renderer = '';
+    let canvas = '';
+    try {
+      for (const [sample, id] of samples) {
+        for (const [mode, q] of MODES) {
+          for (const scale of SCALES) {
+            const page = await b.context.newPage();
+            await page.addInitScript(recorder);
+            await page.goto(
+              `${fast.url}/?dataset=${id}&${q}&${CAMERA_SAMPLES}&${SEED}&quality=${scale}&spin=1`,
+            );
+            const ms = await frameTimes(page);
+            if (!renderer) {
+              renderer = await page.evaluate(() => {
+                const gl = document.createElement('canvas').getContext('webgl2');
+                const ext = gl?.getExtension('WEBGL_debug_renderer_info');
+                return String(
+                  ext ? gl!.getParameter(ext.UNMASKED_RENDERER_WEBGL) : (gl?.getParameter(gl.RENDERER) ?? ''),
+                );
+              });
+              canvas = await page.evaluate(() => {
+                const c = document.getElementById('gl')!;
+                return `${c.clientWidth}×${c.clientHeight}`;
+              });
+            }
+            frames.push({ sample, mode, scale, msPerFrame: ms });
+            console.log(sample, mode, scale, ms, 'ms/frame');
+            await page.close();
+          }
+        }
+      }
+    } finally {
+      await b.close();
+    }
+
+    const chromium = execFileSync(process.env['CHROMIUM'] ?? '/usr/bin/chromium', ['--version'])
+      .toString()
+      .trim();
+    const cpu = cpus();
+    const machine = `${cpu.length} cores (${cpu[0]?.model.trim() ?? 'unknown CPU'})`;
+    const result = {
+      written_by: 'web/e2e/web_timing.test.ts (make web-bench)',
+      date: new Date().toISOString(),
+      machine,
+      chromium,
+      webgl_renderer: renderer,
+      canvas,
+      runs_per_cell: RUNS,
+      loads,
+      frames,
+    };
+    writeFileSync(join(DOCS, 'web_timing.json'), `${JSON.stringify(result, null, 2)}\n`);
+
+    const lines: string[] = [];
+    lines.push('## Web client (`make web-bench`)');
+    lines.push('');
+    lines.push(
+      `Machine: ${machine}; ${chromium}, headless, WebGL2 on ${renderer.includes('SwiftShader') ? 'SwiftShader (software, no GPU)' : renderer}; ` +
+        `canvas ${canvas} CSS px in a 1160×720 window. Written by \`web/e2e/web_timing.test.ts\`; raw numbers in \`docs/web_timing.json\`.`,
+    );
+    lines.push('');
+    lines.push(
+      'Opening the sample with its default view (ray cast, ROI the centre half, texture budget from the device): ' +
+        '`volstream serve data/samples --max-rate R` with R = rate / 8 bytes per second; a fresh browser per run (cold cache: page, ' +
+        'WASM decoder and manifest fetched too). Times on the page clock from navigation: **first image** = first frame drawn ' +
+        '(`#status` leaves `loading`), **lossless ROI** = `data-state="exact"` with the badge at LOSSLESS. Bytes = packet bytes ' +
+        `received (\`data-bytes\`). Median (min–max) of ${RUNS} runs.`,
+    );
+    lines.push('');
+    lines.push('| rate | sample | stored bytes | first image ms | lossless ROI ms | packet bytes received |');
+    lines.push('| --- | --- | --- | --- | --- | --- |');
+    for (const l of loads) {
+      const f = l.runs.map((r) => r.firstImageMs);
+      const e = l.runs.map((r) => r.losslessMs);
+      const m = meta[l.dataset];
+      lines.push(
+        `| ${l.mbit} Mbit/s | ${l.dataset} (${m ? `${m.dims.join('×')} ${m.voxel}` : ''}) | ${m ? group(m.compressed_bytes) : ''} | ` +
+          `${fmt(median(f))} (${fmt(Math.min(...f))}–${fmt(Math.max(...f))}) | ${fmt(median(e))} (${fmt(Math.min(...e))}–${fmt(Math.max(...e))}) | ` +
+          `${group(median(l.runs.map((r) => r.bytes)))} |`,
+      );
+    }
+    lines.push('');
+    lines.push(
+      'Frame time per mode: median interval between frames while spinning (`spin=1`), the dataset fully loaded, ' +
+        'at a fixed render scale (`quality=`: the fraction of the canvas resolution rendered; 0.5 is where the page starts on software GL, ' +
+        '0.3 the floor it lowers to when frames are slow; full scale is too slow on SwiftShader to measure this way). ' +
+        'SwiftShader only: this task had no GPU machine to run a browser on.',
+    );
+    lines.push('');
+    const heads = samples.flatMap(([s]) => SCALES.map((sc) => `${s} ×${sc} ms`));
+    lines.push(`| mode | ${heads.join(' | ')} |`);
+    lines.push(`| --- | ${heads.map(() => '---').join(' | ')} |`);
+    for (const [mode] of MODES) {
+      const cells = samples.flatMap(([s]) =>
+        SCALES.map((sc) =>
+          fmt(frames.find((f) => f.sample === s && f.mode === mode && f.scale === sc)?.msPerFrame ?? NaN),
+        ),
+      );
+      lines.push(`| ${mode} | ${cells.join(' | ')} |`);
+    }
+    // Read the doc just before writing: other scripts write other sections.
+    const mdPath = join(DOCS, 'benchmarks.md');
+    writeFileSync(mdPath, rewriteSection(readFileSync(mdPath, 'utf8'), lines.join('\n')));
+  } finally {
+    for (const s of servers) await s.close();
+    rmSync(cache, { recursive: true, force: true });
+  }
+});
