@@ -130,7 +130,87 @@ function rewriteSection(md: string, section: string): string {
   return `${md.trimEnd()}\n\n${block}\n`;
 }
 
+interface BenchResult {
+  readonly machine: string;
+  readonly chromium: string;
+  readonly webgl_renderer: string;
+  readonly canvas: string;
+  readonly runs_per_cell: number;
+  readonly samples: Record<string, { dims: number[]; voxel: string; compressed_bytes: number }>;
+  readonly loads: ReadonlyArray<{ mbit: number; sample: string; dataset: string; runs: LoadRun[] }>;
+  readonly frames: ReadonlyArray<{ sample: string; mode: string; scale: number; msPerFrame: number }>;
+}
+
+/** Rewrites the web section of docs/benchmarks.md from a result (docs/web_timing.json). */
+function writeSection(r: BenchResult): void {
+  const scales = [...new Set(r.frames.map((f) => f.scale))].sort((a, b) => a - b);
+  const lines: string[] = [];
+  lines.push('## Web client (`make web-bench`)');
+  lines.push('');
+  lines.push(
+    `Machine: ${r.machine}; ${r.chromium}, headless, WebGL2 on ${r.webgl_renderer.includes('SwiftShader') ? 'SwiftShader (software, no GPU)' : r.webgl_renderer}; ` +
+      `canvas ${r.canvas} CSS px in a 1160×720 window. Written by \`web/e2e/web_timing.test.ts\`; raw numbers in \`docs/web_timing.json\`.`,
+  );
+  lines.push('');
+  lines.push(
+    'Opening the sample with its default view (ray cast, ROI the centre half, texture budget from the device): ' +
+      '`volstream serve data/samples --max-rate R` with R = rate / 8 bytes per second; a fresh browser per run (cold cache: page, ' +
+      'WASM decoder and manifest fetched too). Times on the page clock from navigation: **first image** = the overview has ' +
+      'arrived and its frame is submitted (`#status` leaves `loading`), **lossless ROI** = `data-state="exact"` with the badge at LOSSLESS. Bytes = packet bytes ' +
+      `received (\`data-bytes\`): the stream sends the ROI to level 0 and the whole volume to level 1, not the whole store. ` +
+      `Median (min–max) of ${r.runs_per_cell} runs.`,
+  );
+  lines.push('');
+  lines.push(
+    'Read the lossless column for the network: at 1 Mbit/s it is the transfer (8.3 s for the chest, 2.6 s for the head) plus about ' +
+      'a second. Below that, on this shared 2-core box, the times are start-up (page, WASM compile, manifest) and the first ' +
+      'SwiftShader frame of the ray caster (about a second at scale 0.5), and they vary with the load of the other work here ' +
+      'more than with the rate.',
+  );
+  lines.push('');
+  lines.push('| rate | sample | stored bytes | first image ms | lossless ROI ms | packet bytes received |');
+  lines.push('| --- | --- | --- | --- | --- | --- |');
+  for (const l of r.loads) {
+    const f = l.runs.map((x) => x.firstImageMs);
+    const e = l.runs.map((x) => x.losslessMs);
+    const m = r.samples[l.dataset];
+    lines.push(
+      `| ${l.mbit} Mbit/s | ${l.dataset} (${m ? `${m.dims.join('×')} ${m.voxel}` : ''}) | ${m ? group(m.compressed_bytes) : ''} | ` +
+        `${fmt(median(f))} (${fmt(Math.min(...f))}–${fmt(Math.max(...f))}) | ${fmt(median(e))} (${fmt(Math.min(...e))}–${fmt(Math.max(...e))}) | ` +
+        `${group(median(l.runs.map((x) => x.bytes)))} |`,
+    );
+  }
+  lines.push('');
+  lines.push(
+    'Frame time per mode: median interval between frames while spinning (`spin=1`), the dataset fully loaded, ' +
+      'at a fixed render scale (`quality=`: the fraction of the canvas resolution rendered; 0.5 is where the page starts on software GL, ' +
+      '0.3 the floor it lowers to when frames are slow; full scale is too slow on SwiftShader to measure this way). ' +
+      'SwiftShader only: this task had no GPU machine to run a browser on.',
+  );
+  lines.push('');
+  const names = [...new Set(r.frames.map((f) => f.sample))];
+  const heads = names.flatMap((s) => scales.map((sc) => `${s} ×${sc} ms`));
+  lines.push(`| mode | ${heads.join(' | ')} |`);
+  lines.push(`| --- | ${heads.map(() => '---').join(' | ')} |`);
+  for (const mode of [...new Set(r.frames.map((f) => f.mode))]) {
+    const cells = names.flatMap((s) =>
+      scales.map((sc) =>
+        fmt(r.frames.find((f) => f.sample === s && f.mode === mode && f.scale === sc)?.msPerFrame ?? NaN),
+      ),
+    );
+    lines.push(`| ${mode} | ${cells.join(' | ')} |`);
+  }
+  // Read the doc just before writing: other scripts write other sections.
+  const mdPath = join(DOCS, 'benchmarks.md');
+  writeFileSync(mdPath, rewriteSection(readFileSync(mdPath, 'utf8'), lines.join('\n')));
+}
+
 it('measures the web client through volstream serve --max-rate', { timeout: 3_600_000 }, async () => {
+  if (process.env['WEB_BENCH_RENDER_ONLY'] === '1') {
+    // Only re-render the doc section from the last docs/web_timing.json.
+    writeSection(JSON.parse(readFileSync(join(DOCS, 'web_timing.json'), 'utf8')) as BenchResult);
+    return;
+  }
   requireDist();
   const bin = volstreamBinary();
   const cache = mkdtempSync(join(tmpdir(), 'volstream-bench-cache-'));
@@ -219,61 +299,13 @@ it('measures the web client through volstream serve --max-rate', { timeout: 3_60
       webgl_renderer: renderer,
       canvas,
       runs_per_cell: RUNS,
+      samples: Object.fromEntries(samples.map(([, id]) => [id, meta[id]!])),
       loads,
       frames,
     };
     writeFileSync(join(DOCS, 'web_timing.json'), `${JSON.stringify(result, null, 2)}\n`);
 
-    const lines: string[] = [];
-    lines.push('## Web client (`make web-bench`)');
-    lines.push('');
-    lines.push(
-      `Machine: ${machine}; ${chromium}, headless, WebGL2 on ${renderer.includes('SwiftShader') ? 'SwiftShader (software, no GPU)' : renderer}; ` +
-        `canvas ${canvas} CSS px in a 1160×720 window. Written by \`web/e2e/web_timing.test.ts\`; raw numbers in \`docs/web_timing.json\`.`,
-    );
-    lines.push('');
-    lines.push(
-      'Opening the sample with its default view (ray cast, ROI the centre half, texture budget from the device): ' +
-        '`volstream serve data/samples --max-rate R` with R = rate / 8 bytes per second; a fresh browser per run (cold cache: page, ' +
-        'WASM decoder and manifest fetched too). Times on the page clock from navigation: **first image** = first frame drawn ' +
-        '(`#status` leaves `loading`), **lossless ROI** = `data-state="exact"` with the badge at LOSSLESS. Bytes = packet bytes ' +
-        `received (\`data-bytes\`). Median (min–max) of ${RUNS} runs.`,
-    );
-    lines.push('');
-    lines.push('| rate | sample | stored bytes | first image ms | lossless ROI ms | packet bytes received |');
-    lines.push('| --- | --- | --- | --- | --- | --- |');
-    for (const l of loads) {
-      const f = l.runs.map((r) => r.firstImageMs);
-      const e = l.runs.map((r) => r.losslessMs);
-      const m = meta[l.dataset];
-      lines.push(
-        `| ${l.mbit} Mbit/s | ${l.dataset} (${m ? `${m.dims.join('×')} ${m.voxel}` : ''}) | ${m ? group(m.compressed_bytes) : ''} | ` +
-          `${fmt(median(f))} (${fmt(Math.min(...f))}–${fmt(Math.max(...f))}) | ${fmt(median(e))} (${fmt(Math.min(...e))}–${fmt(Math.max(...e))}) | ` +
-          `${group(median(l.runs.map((r) => r.bytes)))} |`,
-      );
-    }
-    lines.push('');
-    lines.push(
-      'Frame time per mode: median interval between frames while spinning (`spin=1`), the dataset fully loaded, ' +
-        'at a fixed render scale (`quality=`: the fraction of the canvas resolution rendered; 0.5 is where the page starts on software GL, ' +
-        '0.3 the floor it lowers to when frames are slow; full scale is too slow on SwiftShader to measure this way). ' +
-        'SwiftShader only: this task had no GPU machine to run a browser on.',
-    );
-    lines.push('');
-    const heads = samples.flatMap(([s]) => SCALES.map((sc) => `${s} ×${sc} ms`));
-    lines.push(`| mode | ${heads.join(' | ')} |`);
-    lines.push(`| --- | ${heads.map(() => '---').join(' | ')} |`);
-    for (const [mode] of MODES) {
-      const cells = samples.flatMap(([s]) =>
-        SCALES.map((sc) =>
-          fmt(frames.find((f) => f.sample === s && f.mode === mode && f.scale === sc)?.msPerFrame ?? NaN),
-        ),
-      );
-      lines.push(`| ${mode} | ${cells.join(' | ')} |`);
-    }
-    // Read the doc just before writing: other scripts write other sections.
-    const mdPath = join(DOCS, 'benchmarks.md');
-    writeFileSync(mdPath, rewriteSection(readFileSync(mdPath, 'utf8'), lines.join('\n')));
+    writeSection(result);
   } finally {
     for (const s of servers) await s.close();
     rmSync(cache, { recursive: true, force: true });

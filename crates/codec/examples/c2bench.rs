@@ -11,18 +11,31 @@ use volstream_codec::{encode, CodecPolicy, EncodeOptions, Geometry, Reconstructo
 
 fn main() {
     let args: Vec<std::path::PathBuf> = std::env::args_os().skip(1).map(Into::into).collect();
-    let files = if args.is_empty() { nifti::shared_volumes() } else { args };
+    let files = if args.is_empty() {
+        nifti::shared_volumes()
+    } else {
+        args
+    };
     let policy = match std::env::var("VOLSTREAM_CODEC").as_deref() {
         Ok("zstd") => CodecPolicy::Zstd,
         Ok("smallest") => CodecPolicy::Smallest,
         _ => CodecPolicy::Context,
     };
-    let reps: usize = std::env::var("REPS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
+    let reps: usize = std::env::var("REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
     for f in files {
         let vol = nifti::read_nifti(&f).unwrap();
-        let opts = EncodeOptions { codec: policy, ..EncodeOptions::default() };
+        let opts = EncodeOptions {
+            codec: policy,
+            ..EncodeOptions::default()
+        };
         let packets = Mutex::new(Vec::new());
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
         let t = Instant::now();
         let summary = pool
             .install(|| {
@@ -52,7 +65,9 @@ fn main() {
             }
             let dec = t.elapsed().as_secs_f64();
             best = best.min(dec);
-            let out = pool.install(|| rec.extract(&vol.dims().full_box(), 0)).unwrap();
+            let out = pool
+                .install(|| rec.extract(&vol.dims().full_box(), 0))
+                .unwrap();
             assert_eq!(out.data(), vol.data());
         }
         println!(

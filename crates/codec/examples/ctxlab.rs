@@ -146,18 +146,25 @@ fn coarse_cost_cls(b: &Band, mode: u32, cls: Option<&Band>) -> f64 {
                 let act = (a.unwrap_or(0) - b.at(x - 1, y - 1, z).unwrap_or(0)).unsigned_abs()
                     + (bb.unwrap_or(0) - b.at(x - 1, y - 1, z).unwrap_or(0)).unsigned_abs()
                     + (cz.unwrap_or(0) - b.at(x - 1, y, z - 1).unwrap_or(0)).unsigned_abs();
-                if let Some(cl) = cls { c.cls = cl.at(x / 2, y / 2, z / 2).unwrap() as usize; }
+                if let Some(cl) = cls {
+                    c.cls = cl.at(x / 2, y / 2, z / 2).unwrap() as usize;
+                }
                 c.value(q(act, 16), v - pred);
             }
         }
     }
-    if cls.is_some() { println!("   by class {:?}", c.by_cls.map(|b| (b / 8.0) as u64)); }
+    if cls.is_some() {
+        println!("   by class {:?}", c.by_cls.map(|b| (b / 8.0) as u64));
+    }
     c.total()
 }
 
 fn main() {
     let files = nifti::shared_volumes();
-    let mode: u32 = std::env::var("MODE").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    let mode: u32 = std::env::var("MODE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
     for f in files {
         let v = nifti::read_nifti(&f).unwrap();
         let d = v.dims().to_array();
@@ -171,13 +178,26 @@ fn main() {
         };
         let levels = volstream_codec::default_levels(v.dims());
         if std::env::var("PIX").is_ok() {
-            let b = Band { n: d, v: vals.clone() };
+            let b = Band {
+                n: d,
+                v: vals.clone(),
+            };
             let cl = classes(&b);
-            let cc: Vec<u64> = (0..3).map(|m| coarse_cost_cls(&b, m, Some(&cl)) as u64).collect();
-            println!("{} pixel-domain {:?} ratio {:.3}", f.display(), cc, v.data().len() as f64 / cc[2] as f64);
+            let cc: Vec<u64> = (0..3)
+                .map(|m| coarse_cost_cls(&b, m, Some(&cl)) as u64)
+                .collect();
+            println!(
+                "{} pixel-domain {:?} ratio {:.3}",
+                f.display(),
+                cc,
+                v.data().len() as f64 / cc[2] as f64
+            );
             continue;
         }
-        *CLS.lock().unwrap() = Some(classes(&Band { n: d, v: vals.clone() }));
+        *CLS.lock().unwrap() = Some(classes(&Band {
+            n: d,
+            v: vals.clone(),
+        }));
         *BYCLS.lock().unwrap() = [0.0; 3];
         let mut cur = vals;
         let mut n = d;
@@ -213,13 +233,18 @@ fn main() {
                 let es: [usize; 3] =
                     std::array::from_fn(|a| if s >> a & 1 == 1 { nk[a] / 2 } else { h[a] });
                 let c = detail_cost(&bands, s, es, mode);
-                if std::env::var("SUB").is_ok() { println!("    level {} subband {} bytes {:.0}", k + 1, s, c); }
+                if std::env::var("SUB").is_ok() {
+                    println!("    level {} subband {} bytes {:.0}", k + 1, s, c);
+                }
                 lvl += c;
             }
             println!("  level {} bytes {:.0}", k + 1, lvl);
             total += lvl;
         }
-        println!("  level-1 by class {:?}", BYCLS.lock().unwrap().map(|b| b as u64));
+        println!(
+            "  level-1 by class {:?}",
+            BYCLS.lock().unwrap().map(|b| b as u64)
+        );
         let orig = v.data().len() as f64;
         println!("  total {:.0} ratio {:.3}", total, orig / total);
     }
@@ -228,13 +253,37 @@ fn main() {
 fn classes(b: &Band) -> Band {
     let h = b.n.map(|x| x.div_ceil(2));
     let mut v = vec![0i32; vol(h)];
-    for z in 0..h[2] { for y in 0..h[1] { for x in 0..h[0] {
-        let mut nz = 0; let mut cnt = 0;
-        for dz in 0..2 { for dy in 0..2 { for dx in 0..2 {
-            if let Some(w) = b.at((2*x+dx) as isize, (2*y+dy) as isize, (2*z+dz) as isize) { cnt += 1; if w != 0 { nz += 1; } }
-        }}}
-        v[(z*h[1]+y)*h[0]+x] = if nz == 0 { 0 } else if nz == cnt { 2 } else { 1 };
-    }}}
+    for z in 0..h[2] {
+        for y in 0..h[1] {
+            for x in 0..h[0] {
+                let mut nz = 0;
+                let mut cnt = 0;
+                for dz in 0..2 {
+                    for dy in 0..2 {
+                        for dx in 0..2 {
+                            if let Some(w) = b.at(
+                                (2 * x + dx) as isize,
+                                (2 * y + dy) as isize,
+                                (2 * z + dz) as isize,
+                            ) {
+                                cnt += 1;
+                                if w != 0 {
+                                    nz += 1;
+                                }
+                            }
+                        }
+                    }
+                }
+                v[(z * h[1] + y) * h[0] + x] = if nz == 0 {
+                    0
+                } else if nz == cnt {
+                    2
+                } else {
+                    1
+                };
+            }
+        }
+    }
     Band { n: h, v }
 }
 static CLS: std::sync::Mutex<Option<Band>> = std::sync::Mutex::new(None);
@@ -242,7 +291,13 @@ static BYCLS: std::sync::Mutex<[f64; 3]> = std::sync::Mutex::new([0.0; 3]);
 
 fn detail_cost(bands: &[Band], s: usize, es: [usize; 3], mode: u32) -> f64 {
     let a = 2 - (s.leading_zeros() as usize - (usize::BITS as usize - 3));
-    let a = if s >= 4 { 2 } else if s >= 2 { 1 } else { 0 };
+    let a = if s >= 4 {
+        2
+    } else if s >= 2 {
+        1
+    } else {
+        0
+    };
     let _ = a;
     let par = &bands[s - (1 << a)];
     let me = &bands[s];
@@ -260,7 +315,13 @@ fn detail_cost(bands: &[Band], s: usize, es: [usize; 3], mode: u32) -> f64 {
                 let pred = match mode {
                     0 => 0,
                     5 | 6 | 7 | 8 => -tendency(pm, p0, pp),
-                    9 => if s == 1 || s == 2 || s == 4 { -tendency(pm, p0, pp) } else { 0 },
+                    9 => {
+                        if s == 1 || s == 2 || s == 4 {
+                            -tendency(pm, p0, pp)
+                        } else {
+                            0
+                        }
+                    }
                     _ => (pp - pm) >> 2,
                 };
                 let l = me.at(x - 1, y, z).unwrap_or(0).unsigned_abs();
@@ -269,30 +330,104 @@ fn detail_cost(bands: &[Band], s: usize, es: [usize; 3], mode: u32) -> f64 {
                 let grad = (pp - pm).unsigned_abs();
                 let lb = &bands[0];
                 let l0 = lb.at(x, y, z).unwrap();
-                let mut lo = l0; let mut hi = l0;
-                for (dx, dy, dz) in [(1,0,0),(-1,0,0),(0,1,0),(0,-1,0),(0,0,1),(0,0,-1)] {
-                    if let Some(w) = lb.at(x+dx, y+dy, z+dz) { lo = lo.min(w); hi = hi.max(w); }
+                let mut lo = l0;
+                let mut hi = l0;
+                for (dx, dy, dz) in [
+                    (1, 0, 0),
+                    (-1, 0, 0),
+                    (0, 1, 0),
+                    (0, -1, 0),
+                    (0, 0, 1),
+                    (0, 0, -1),
+                ] {
+                    if let Some(w) = lb.at(x + dx, y + dy, z + dz) {
+                        lo = lo.min(w);
+                        hi = hi.max(w);
+                    }
                 }
                 let range = (hi - lo) as u32;
                 let mut cross = 0u32;
-                for s2 in 1..s { cross += bands[s2].at(x, y, z).unwrap().unsigned_abs(); }
+                for s2 in 1..s {
+                    cross += bands[s2].at(x, y, z).unwrap().unsigned_abs();
+                }
                 let ncross = (s - 1).max(1) as u32;
                 let ctx = match mode {
                     0 => 0,
                     1 => q((2 * (l + u + bz) + grad) / 2, 16),
-                    2 => q((2 * (l + u + bz) + grad) / 2, 16) * 4 + match range { 0 => 0, 1..=2 => 1, 3..=8 => 2, _ => 3 },
-                    3 => q((2 * (l + u + bz) + grad + range + 2 * cross / ncross) / 2, 16) * 4 + match range { 0 => 0, 1..=2 => 1, 3..=8 => 2, _ => 3 },
-                    7 | 9 => q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 4 + if l0 == 0 { (hi != 0) as usize } else { 2 + (range > 8) as usize },
-                    8 => q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 8 + if l0 == 0 { (hi != 0) as usize } else { 2 + (range > 2) as usize + (range > 8) as usize + (range > 32) as usize + 2 * (l0 > 100) as usize},
-                    6 => q((2 * (l + u + bz) + (pred.unsigned_abs()) + 2 * cross / ncross) / 2, 16) * 4 + match hi { 0 => 0, _ => (1 + (range>0) as usize + (range > 8) as usize) },
-                    _ => q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 4 + match hi { 0 => 0, _ => (1 + (range>0) as usize + (range > 8) as usize) },
+                    2 => {
+                        q((2 * (l + u + bz) + grad) / 2, 16) * 4
+                            + match range {
+                                0 => 0,
+                                1..=2 => 1,
+                                3..=8 => 2,
+                                _ => 3,
+                            }
+                    }
+                    3 => {
+                        q(
+                            (2 * (l + u + bz) + grad + range + 2 * cross / ncross) / 2,
+                            16,
+                        ) * 4
+                            + match range {
+                                0 => 0,
+                                1..=2 => 1,
+                                3..=8 => 2,
+                                _ => 3,
+                            }
+                    }
+                    7 | 9 => {
+                        q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 4
+                            + if l0 == 0 {
+                                (hi != 0) as usize
+                            } else {
+                                2 + (range > 8) as usize
+                            }
+                    }
+                    8 => {
+                        q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 8
+                            + if l0 == 0 {
+                                (hi != 0) as usize
+                            } else {
+                                2 + (range > 2) as usize
+                                    + (range > 8) as usize
+                                    + (range > 32) as usize
+                                    + 2 * (l0 > 100) as usize
+                            }
+                    }
+                    6 => {
+                        q(
+                            (2 * (l + u + bz) + (pred.unsigned_abs()) + 2 * cross / ncross) / 2,
+                            16,
+                        ) * 4
+                            + match hi {
+                                0 => 0,
+                                _ => (1 + (range > 0) as usize + (range > 8) as usize),
+                            }
+                    }
+                    _ => {
+                        q((2 * (l + u + bz) + grad + 2 * cross / ncross) / 2, 16) * 4
+                            + match hi {
+                                0 => 0,
+                                _ => (1 + (range > 0) as usize + (range > 8) as usize),
+                            }
+                    }
                 };
-                if let Some(cl) = CLS.lock().unwrap().as_ref() { if cl.n == me.n { c.cls = cl.at(x, y, z).unwrap() as usize; } else { c.cls = 0; } }
+                if let Some(cl) = CLS.lock().unwrap().as_ref() {
+                    if cl.n == me.n {
+                        c.cls = cl.at(x, y, z).unwrap() as usize;
+                    } else {
+                        c.cls = 0;
+                    }
+                }
                 let r = v - pred;
                 if std::env::var("SIGN").is_ok() && r != 0 {
                     let sg3 = |w: i32| (w.signum() + 1) as usize;
                     let mut sc = 0usize;
-                    for s2 in [1usize, 2, 4, 3] { if s2 < s { sc = sc * 3 + sg3(bands[s2].at(x, y, z).unwrap()); } }
+                    for s2 in [1usize, 2, 4, 3] {
+                        if s2 < s {
+                            sc = sc * 3 + sg3(bands[s2].at(x, y, z).unwrap());
+                        }
+                    }
                     sc = sc * 3 + sg3(pred);
                     sgc.code(sc, (r > 0) as usize);
                     c.raw -= 1.0;
@@ -302,7 +437,18 @@ fn detail_cost(bands: &[Band], s: usize, es: [usize; 3], mode: u32) -> f64 {
             }
         }
     }
-    if CLS.lock().unwrap().as_ref().map(|cl| cl.n == me.n).unwrap_or(false) { let mut b = BYCLS.lock().unwrap(); for i in 0..3 { b[i] += c.by_cls[i] / 8.0; } }
+    if CLS
+        .lock()
+        .unwrap()
+        .as_ref()
+        .map(|cl| cl.n == me.n)
+        .unwrap_or(false)
+    {
+        let mut b = BYCLS.lock().unwrap();
+        for i in 0..3 {
+            b[i] += c.by_cls[i] / 8.0;
+        }
+    }
     c.total() + sgc.total()
 }
 
@@ -310,12 +456,20 @@ fn tendency(b: i32, a: i32, n: i32) -> i32 {
     let mut diff = 0;
     if b >= a && a >= n {
         diff = (4 * b - 3 * n - a + 6) / 12;
-        if diff - (diff & 1) > 2 * (b - a) { diff = 2 * (b - a) + 1; }
-        if diff + (diff & 1) > 2 * (a - n) { diff = 2 * (a - n); }
+        if diff - (diff & 1) > 2 * (b - a) {
+            diff = 2 * (b - a) + 1;
+        }
+        if diff + (diff & 1) > 2 * (a - n) {
+            diff = 2 * (a - n);
+        }
     } else if b <= a && a <= n {
         diff = (4 * b - 3 * n - a - 6) / 12;
-        if diff + (diff & 1) < 2 * (b - a) { diff = 2 * (b - a) - 1; }
-        if diff - (diff & 1) < 2 * (a - n) { diff = 2 * (a - n); }
+        if diff + (diff & 1) < 2 * (b - a) {
+            diff = 2 * (b - a) - 1;
+        }
+        if diff - (diff & 1) < 2 * (a - n) {
+            diff = 2 * (a - n);
+        }
     }
     diff
 }

@@ -10,10 +10,10 @@
 #[path = "../../store/tests/common/nifti.rs"]
 mod nifti;
 
-use volstream_codec::ctx::train::{coarse_stats, detail_stats, Stats};
 use std::cell::RefCell;
 use std::rc::Rc;
-use volstream_codec::ctx::{NB, NF, NL, NM, PRED_W};
+use volstream_codec::ctx::train::{coarse_stats, detail_stats, Stats};
+use volstream_codec::ctx::{NB, NF, NL, NM, PRED_CLASSES, PRED_EDGE, PRED_W};
 use volstream_codec::transform::forward_cycle;
 use volstream_codec::{Geometry, PacketKind};
 use volstream_volume::VoxelType;
@@ -39,36 +39,46 @@ fn main() {
     // Predictor normal equations (IRLS around the current weights).
     type Ne = (Vec<Vec<f64>>, Vec<f64>);
     let ne: Rc<RefCell<Vec<Ne>>> = Rc::new(RefCell::new(
-        (0..7).map(|_| (vec![vec![0.0; NF]; NF], vec![0.0; NF])).collect(),
+        (0..7 * PRED_CLASSES)
+            .map(|_| (vec![vec![0.0; NF]; NF], vec![0.0; NF]))
+            .collect(),
     ));
     {
         let ne = ne.clone();
-        stats.cell = Some(Box::new(move |f: &[f32; NF], c: &[i32; 8], ex: &[bool; 8], _rng: u32| {
-            let mut ne = ne.borrow_mut();
-            for s in 1..8 {
-                if !ex[s] {
-                    continue;
-                }
-                let w = &PRED_W[s - 1];
-                let pred: f64 = (0..NF).map(|i| f64::from(w[i]) / 256.0 * f64::from(f[i])).sum();
-                let t = f64::from(c[s]);
-                let wt = 1.0 / (t - pred).abs().max(1.0);
-                let (a, b) = &mut ne[s - 1];
-                for i in 0..NF {
-                    let fi = f64::from(f[i]) * wt;
-                    b[i] += fi * t;
-                    let row = &mut a[i];
-                    for j in 0..NF {
-                        row[j] += fi * f64::from(f[j]);
+        stats.cell = Some(Box::new(
+            move |f: &[f32; NF], c: &[i32; 8], ex: &[bool; 8], rng: u32| {
+                let mut ne = ne.borrow_mut();
+                let class = usize::from(rng > PRED_EDGE);
+                for s in 1..8 {
+                    if !ex[s] {
+                        continue;
+                    }
+                    let w = &PRED_W[class][s - 1];
+                    let pred: f64 = (0..NF)
+                        .map(|i| f64::from(w[i]) / 256.0 * f64::from(f[i]))
+                        .sum();
+                    let t = f64::from(c[s]);
+                    let wt = 1.0 / (t - pred).abs().max(1.0);
+                    let (a, b) = &mut ne[class * 7 + s - 1];
+                    for i in 0..NF {
+                        let fi = f64::from(f[i]) * wt;
+                        b[i] += fi * t;
+                        let row = &mut a[i];
+                        for j in 0..NF {
+                            row[j] += fi * f64::from(f[j]);
+                        }
                     }
                 }
-            }
-        }));
+            },
+        ));
     }
     let mut total = 0usize;
     for f in &files {
         let vol = nifti::read_nifti(f).unwrap();
-        let bsz: u32 = std::env::var("BRICK").ok().and_then(|v| v.parse().ok()).unwrap_or(32);
+        let bsz: u32 = std::env::var("BRICK")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(32);
         let g = Geometry::new(vol.dims(), vol.voxel(), None, bsz).unwrap();
         let vals: Vec<i32> = match vol.voxel() {
             VoxelType::U8 => vol.data().iter().map(|&b| i32::from(b)).collect(),
@@ -91,7 +101,11 @@ fn main() {
             let hn = volume(h);
             let mut outb = vec![0; 8 * hn];
             forward_cycle(&cur, n, &mut outb);
-            for key in g.keys().into_iter().filter(|k2| k2.kind == PacketKind::Detail && k2.level == k) {
+            for key in g
+                .keys()
+                .into_iter()
+                .filter(|k2| k2.kind == PacketKind::Detail && k2.level == k)
+            {
                 let bx = g.brick_box(&key);
                 let e = bx.dims().to_array();
                 let odd = g.odd_mask(&key);
@@ -107,7 +121,9 @@ fn main() {
                     let es = volstream_codec::geometry::subband_extent(e, odd, s);
                     for z in 0..es[2] {
                         for y in 0..es[1] {
-                            let i = s * hn + ((bx.min[2] + z) * h[1] + bx.min[1] + y) * h[0] + bx.min[0];
+                            let i = s * hn
+                                + ((bx.min[2] + z) * h[1] + bx.min[1] + y) * h[0]
+                                + bx.min[0];
                             coeffs.extend_from_slice(&outb[i..i + es[0]]);
                         }
                     }
@@ -121,7 +137,11 @@ fn main() {
             cur = outb[..hn].to_vec();
             n = h;
         }
-        for key in g.keys().into_iter().filter(|k2| k2.kind == PacketKind::Coarse) {
+        for key in g
+            .keys()
+            .into_iter()
+            .filter(|k2| k2.kind == PacketKind::Coarse)
+        {
             let bx = g.brick_box(&key);
             let e = bx.dims().to_array();
             let mut v = Vec::new();
@@ -157,7 +177,10 @@ fn main() {
             }
         }
     }
-    println!("static cost bytes: tokens {:.0} zero {:.0} sign {:.0} coarse-tokens {:.0}", cost[0], cost[1], cost[2], cost[3]);
+    println!(
+        "static cost bytes: tokens {:.0} zero {:.0} sign {:.0} coarse-tokens {:.0}",
+        cost[0], cost[1], cost[2], cost[3]
+    );
     let Some(out) = out else { return };
 
     // Magnitude weights: least squares of 4|r| on the features.
@@ -178,7 +201,10 @@ fn main() {
         row[i] += 1e-3 * (1.0 + row[i]);
     }
     let w = solve(ata, atb);
-    let mag_w: Vec<u32> = w.iter().map(|&v| (v * 64.0).round().max(0.0) as u32).collect();
+    let mag_w: Vec<u32> = w
+        .iter()
+        .map(|&v| (v * 64.0).round().max(0.0) as u32)
+        .collect();
     stats.cell = None;
     let ne = Rc::try_unwrap(ne).ok().expect("one owner").into_inner();
     let mut pred_w = Vec::new();
@@ -188,20 +214,28 @@ fn main() {
             row[i] += 1e-3 * (1.0 + row[i]);
         }
         let w = solve_n(a, b);
-        pred_w.push(w.iter().map(|&v| (v * 256.0).round() as i16).collect::<Vec<_>>());
+        pred_w.push(
+            w.iter()
+                .map(|&v| (v * 256.0).round() as i16)
+                .collect::<Vec<_>>(),
+        );
     }
 
     let get = |t: u8, c: usize, s: usize| *stats.counts.get(&(t, c, s)).unwrap_or(&0) as f64;
     let mut src = String::new();
     src.push_str("//! Model constants of codec 2, generated by `cargo run -p volstream-codec --release --example ctxtrain -- crates/codec/src/ctx_tables.rs`.\n//! Part of the codec definition (docs/codec.md section 5): changing them changes the format.\n\n");
     src.push_str(&format!("/// Magnitude-estimate weights (see `ctx::MAG_W`).\npub const MAG_W: [u32; {NM}] = {mag_w:?};\n\n"));
-    src.push_str(&format!("/// Prediction weights (see `ctx::PRED_W`).\npub const PRED_W: [[i16; {NF}]; 7] = [\n"));
+    src.push_str(&format!(
+        "/// Prediction weights (see `ctx::PRED_W`).\npub const PRED_W: [[i16; {NF}]; 7] = [\n"
+    ));
     for w in &pred_w {
         src.push_str(&format!("    {w:?},\n"));
     }
     src.push_str("];\n\n");
     let table = |t: u8, ctxs: usize, src: &mut String, name: &str, doc: &str| {
-        src.push_str(&format!("/// {doc}\npub const {name}: [[u16; 16]; {ctxs}] = [\n"));
+        src.push_str(&format!(
+            "/// {doc}\npub const {name}: [[u16; 16]; {ctxs}] = [\n"
+        ));
         for c in 0..ctxs {
             let counts: Vec<f64> = (0..16).map(|s| get(t, c, s)).collect();
             let n: f64 = counts.iter().sum();
@@ -214,10 +248,24 @@ fn main() {
         }
         src.push_str("];\n\n");
     };
-    table(0, NB * NL, &mut src, "TOKEN_INIT", "Initial token frequencies of detail contexts `bucket * NL + lctx`.");
-    table(3, NB, &mut src, "COARSE_INIT", "Initial token frequencies of coarse contexts (buckets).");
+    table(
+        0,
+        NB * NL,
+        &mut src,
+        "TOKEN_INIT",
+        "Initial token frequencies of detail contexts `bucket * NL + lctx`.",
+    );
+    table(
+        3,
+        NB,
+        &mut src,
+        "COARSE_INIT",
+        "Initial token frequencies of coarse contexts (buckets).",
+    );
     let bits = |t: u8, ctxs: usize, src: &mut String, name: &str, doc: &str| {
-        src.push_str(&format!("/// {doc}\npub const {name}: [[u16; 2]; {ctxs}] = [\n"));
+        src.push_str(&format!(
+            "/// {doc}\npub const {name}: [[u16; 2]; {ctxs}] = [\n"
+        ));
         for c in 0..ctxs {
             let (a, b) = (get(t, c, 0), get(t, c, 1));
             let n = a + b;
@@ -226,8 +274,20 @@ fn main() {
         }
         src.push_str("];\n\n");
     };
-    bits(1, 4 * NL, &mut src, "ZERO_INIT", "Initial weights of the zero flags (`[not all zero, all zero]`), context `nz * NL + lctx`.");
-    bits(2, 63, &mut src, "SIGN_INIT", "Initial weights of the detail signs (`[positive, negative]`).");
+    bits(
+        1,
+        4 * NL,
+        &mut src,
+        "ZERO_INIT",
+        "Initial weights of the zero flags (`[not all zero, all zero]`), context `nz * NL + lctx`.",
+    );
+    bits(
+        2,
+        63,
+        &mut src,
+        "SIGN_INIT",
+        "Initial weights of the detail signs (`[positive, negative]`).",
+    );
     std::fs::write(&out, src).unwrap();
     println!("wrote {out}; MAG_W {mag_w:?}");
 }

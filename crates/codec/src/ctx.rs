@@ -53,7 +53,13 @@ pub const RATE: u8 = 6;
 /// -1..=1, z slowest, the centre left out), 12 face samples (for `a`, `b`
 /// in 0..2: x-face `(2i-1, 2j+a, 2k+b)`, y-face `(2i+a, 2j-1, 2k+b)`,
 /// z-face `(2i+a, 2j+b, 2k-1)`), tendencies along x, y, z.
-pub const PRED_W: [[i16; NF]; 7] = tables::PRED_W;
+pub const PRED_W: [[[i16; NF]; 7]; PRED_CLASSES] = tables::PRED_W;
+
+/// Predictor classes: weight set 0 for cells whose low-band range is at
+/// most [`PRED_EDGE`], set 1 above (edges).
+pub const PRED_CLASSES: usize = 2;
+/// See [`PRED_CLASSES`].
+pub const PRED_EDGE: u32 = 12;
 
 /// Magnitude-estimate features.
 pub const NM: usize = 10;
@@ -394,16 +400,20 @@ fn inverse_cell(c: &[i32; 8], n: [usize; 3]) -> [i32; 8] {
 
 /// [`PRED_W`] as `f32` (exact: multiples of 1/256), lane `s - 1` for
 /// subband `s`, lane 7 unused.
-const PRED_T: [[f32; 8]; NF] = {
-    let mut t = [[0f32; 8]; NF];
-    let mut i = 0;
-    while i < NF {
-        let mut s = 0;
-        while s < 7 {
-            t[i][s] = PRED_W[s][i] as f32 / 256.0;
-            s += 1;
+const PRED_T: [[[f32; 8]; NF]; PRED_CLASSES] = {
+    let mut t = [[[0f32; 8]; NF]; PRED_CLASSES];
+    let mut c = 0;
+    while c < PRED_CLASSES {
+        let mut i = 0;
+        while i < NF {
+            let mut s = 0;
+            while s < 7 {
+                t[c][i][s] = PRED_W[c][s][i] as f32 / 256.0;
+                s += 1;
+            }
+            i += 1;
         }
-        i += 1;
+        c += 1;
     }
     t
 };
@@ -441,7 +451,11 @@ fn low_features(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32, f: &mut [f32
                     if dz == 1 && dy == 1 && dx == 1 {
                         continue;
                     }
-                    let (qx, qy, qz) = ((x + dx).wrapping_sub(1), (y + dy).wrapping_sub(1), (z + dz).wrapping_sub(1));
+                    let (qx, qy, qz) = (
+                        (x + dx).wrapping_sub(1),
+                        (y + dy).wrapping_sub(1),
+                        (z + dz).wrapping_sub(1),
+                    );
                     let d = if qx < ex && qy < ey && qz < ez {
                         low[(qz * ey + qy) * ex + qx].wrapping_sub(lc)
                     } else {
@@ -477,7 +491,11 @@ fn face_features(
         for b in 0..2 {
             let xf = fine.cur(b, fy0 + a, fx0.wrapping_sub(1));
             let yf = fine.cur(b, fy0.wrapping_sub(1), fx0 + a);
-            let zf = if z > 0 { fine.prev(fy0 + b, fx0 + a) } else { None };
+            let zf = if z > 0 {
+                fine.prev(fy0 + b, fx0 + a)
+            } else {
+                None
+            };
             for v in [xf, yf, zf] {
                 let d = v.map_or(0, |v| v.wrapping_sub(lc));
                 fa = fa.saturating_add(d.unsigned_abs());
@@ -490,8 +508,10 @@ fn face_features(
     let at = |ok: bool, j: usize| if ok { low[j] } else { lc };
     let sxy = ex * ey;
     f[38] = tendency(at(x > 0, i.wrapping_sub(1)), lc, at(x + 1 < ex, i + 1)).wrapping_neg() as f32;
-    f[39] = tendency(at(y > 0, i.wrapping_sub(ex)), lc, at(y + 1 < ey, i + ex)).wrapping_neg() as f32;
-    f[40] = tendency(at(z > 0, i.wrapping_sub(sxy)), lc, at(z + 1 < ez, i + sxy)).wrapping_neg() as f32;
+    f[39] =
+        tendency(at(y > 0, i.wrapping_sub(ex)), lc, at(y + 1 < ey, i + ex)).wrapping_neg() as f32;
+    f[40] =
+        tendency(at(z > 0, i.wrapping_sub(sxy)), lc, at(z + 1 < ez, i + sxy)).wrapping_neg() as f32;
     fa >> 2
 }
 
@@ -499,9 +519,9 @@ fn face_features(
 /// `sum_i PRED_W[s-1][i] / 256 * f[i]` in `f32`, in feature order, rounded
 /// half away from zero (saturating).
 #[inline(always)]
-fn predict(f: &[f32; NF]) -> [i32; 8] {
+fn predict(f: &[f32; NF], class: usize) -> [i32; 8] {
     let mut acc = [0f32; 8];
-    for (w, &fi) in PRED_T.iter().zip(f.iter()) {
+    for (w, &fi) in PRED_T[class].iter().zip(f.iter()) {
         for l in 0..8 {
             acc[l] += w[l] * fi;
         }
@@ -577,7 +597,10 @@ pub(crate) fn detail<I: Io>(
     for (comp, lowc) in low.iter().enumerate() {
         let cbase = comp * lay.per_comp;
         let mut fine = Fine::new(fx, fy);
-        let mut st = [vec![CellState::default(); ex * ey], vec![CellState::default(); ex * ey]];
+        let mut st = [
+            vec![CellState::default(); ex * ey],
+            vec![CellState::default(); ex * ey],
+        ];
         for z in 0..ez {
             let nz_ = if z + 1 == ez && oddz == 1 { 1 } else { 2 };
             if z > 0 {
@@ -639,13 +662,19 @@ pub(crate) fn detail<I: Io>(
                         state.nz = true;
                         let fa = face_features(lowc, lay.e, [x, y, z], lc, &fine, &mut f);
                         io.note_cell(&f, &c, &exists, rng);
-                        let preds = predict(&f);
+                        let preds = predict(&f, usize::from(rng > PRED_EDGE));
                         let rng16 = rng.min(65535);
                         let fa16 = fa.min(65535);
                         // Polarity: is the cell brighter or darker than its
                         // six axis neighbours in the low band?
                         let axis_sum = f[4] + f[10] + f[12] + f[13] + f[15] + f[21];
-                        let polarity = if axis_sum < 0.0 { 0usize } else if axis_sum > 0.0 { 2 } else { 1 };
+                        let polarity = if axis_sum < 0.0 {
+                            0usize
+                        } else if axis_sum > 0.0 {
+                            2
+                        } else {
+                            1
+                        };
                         let mut cross = 0u32;
                         let mut k = 0u32;
                         for &s in &ORDER {
@@ -682,7 +711,11 @@ pub(crate) fn detail<I: Io>(
                             };
                             let sctx = (s - 1) * 9 + (pred.signum() + 1) as usize * 3 + implied;
                             let v = c[s].wrapping_sub(pred);
-                            io.note(Table::Token, b * NL + lctx, token(v.unsigned_abs() >> kshift(b)));
+                            io.note(
+                                Table::Token,
+                                b * NL + lctx,
+                                token(v.unsigned_abs() >> kshift(b)),
+                            );
                             io.note_mag(s, &feats, v.unsigned_abs());
                             if v != 0 {
                                 io.note(Table::Sign, sctx, usize::from(v < 0));
@@ -725,7 +758,13 @@ pub(crate) fn detail<I: Io>(
 }
 
 /// The walk of a coarse packet: a clamped 3-D planar predictor on the band.
-pub(crate) fn coarse<I: Io>(io: &mut I, m: &mut Models, e: [usize; 3], comps: usize, v: &mut [i32]) {
+pub(crate) fn coarse<I: Io>(
+    io: &mut I,
+    m: &mut Models,
+    e: [usize; 3],
+    comps: usize,
+    v: &mut [i32],
+) {
     let [ex, ey, ez] = e;
     let n = ex * ey * ez;
     for comp in 0..comps {
@@ -735,8 +774,7 @@ pub(crate) fn coarse<I: Io>(io: &mut I, m: &mut Models, e: [usize; 3], comps: us
                 for x in 0..ex {
                     let i = (z * ey + y) * ex + x;
                     let get = |dx: usize, dy: usize, dz: usize, b: &[i32]| -> Option<i32> {
-                        (x >= dx && y >= dy && z >= dz)
-                            .then(|| b[i - dx - dy * ex - dz * ex * ey])
+                        (x >= dx && y >= dy && z >= dz).then(|| b[i - dx - dy * ex - dz * ex * ey])
                     };
                     let a = get(1, 0, 0, b);
                     let bb = get(0, 1, 0, b);
@@ -762,7 +800,11 @@ pub(crate) fn coarse<I: Io>(io: &mut I, m: &mut Models, e: [usize; 3], comps: us
                         .saturating_add(b0.wrapping_sub(ab).unsigned_abs())
                         .saturating_add(c0.wrapping_sub(ac).unsigned_abs());
                     let bk = bucket(act.saturating_mul(4));
-                    io.note(Table::Coarse, bk, token(b[i].wrapping_sub(pred).unsigned_abs() >> kshift(bk)));
+                    io.note(
+                        Table::Coarse,
+                        bk,
+                        token(b[i].wrapping_sub(pred).unsigned_abs() >> kshift(bk)),
+                    );
                     let r = signed(
                         io,
                         &mut m.ctok[bk],
@@ -821,7 +863,12 @@ pub fn encode_coarse(e: [usize; 3], comps: usize, values: &[i32]) -> Vec<u8> {
 ///
 /// # Errors
 /// A short message when the stream is damaged.
-pub fn decode_coarse(e: [usize; 3], comps: usize, payload: &[u8], out: &mut [i32]) -> Result<(), String> {
+pub fn decode_coarse(
+    e: [usize; 3],
+    comps: usize,
+    payload: &[u8],
+    out: &mut [i32],
+) -> Result<(), String> {
     let mut dec = Decoder::new(payload).map_err(String::from)?;
     let mut m = Models::new();
     coarse(&mut dec, &mut m, e, comps, out);
@@ -864,7 +911,11 @@ pub mod train {
             Io::bits(&mut self.enc, v, n)
         }
         fn note(&mut self, table: Table, ctx: usize, sym: usize) {
-            *self.stats.counts.entry((table as u8, ctx, sym)).or_default() += 1;
+            *self
+                .stats
+                .counts
+                .entry((table as u8, ctx, sym))
+                .or_default() += 1;
         }
         fn note_cell(&mut self, f: &[f32; NF], c: &[i32; 8], exists: &[bool; 8], rng: u32) {
             if let Some(cb) = self.stats.cell.as_mut() {
@@ -917,7 +968,21 @@ mod tests {
 
     #[test]
     fn tokens_cover_every_magnitude() {
-        for hi in [0u32, 1, 3, 4, 5, 7, 8, 127, 128, 255, 256, 1 << 20, u32::MAX] {
+        for hi in [
+            0u32,
+            1,
+            3,
+            4,
+            5,
+            7,
+            8,
+            127,
+            128,
+            255,
+            256,
+            1 << 20,
+            u32::MAX,
+        ] {
             let t = token(hi);
             assert!(t < 16);
         }
@@ -929,7 +994,20 @@ mod tests {
 
     #[test]
     fn magnitudes_round_trip() {
-        let vals = [0i32, 1, -1, 5, -77, 128, -255, 256, 70000, -(1 << 30), i32::MIN, i32::MAX];
+        let vals = [
+            0i32,
+            1,
+            -1,
+            5,
+            -77,
+            128,
+            -255,
+            256,
+            70000,
+            -(1 << 30),
+            i32::MIN,
+            i32::MAX,
+        ];
         for k in [0u32, 1, 5, 9] {
             let mut enc = Encoder::new();
             let mut m = Cdf::uniform(4);
@@ -959,7 +1037,11 @@ mod tests {
         };
         let n = e[0] * e[1] * e[2];
         let low: Vec<Vec<i32>> = (0..2)
-            .map(|_| (0..n).map(|i| (i as i32 % 7) * 10 + (rnd() % 5) as i32).collect())
+            .map(|_| {
+                (0..n)
+                    .map(|i| (i as i32 % 7) * 10 + (rnd() % 5) as i32)
+                    .collect()
+            })
             .collect();
         let coeffs: Vec<i32> = (0..2 * lay.per_comp)
             .map(|_| match rnd() % 4 {
@@ -974,7 +1056,12 @@ mod tests {
 
     #[test]
     fn detail_packets_round_trip() {
-        for (e, odd) in [([3, 2, 2], 0b001), ([5, 4, 3], 0b111), ([1, 1, 1], 0b111), ([8, 8, 8], 0)] {
+        for (e, odd) in [
+            ([3, 2, 2], 0b001),
+            ([5, 4, 3], 0b111),
+            ([1, 1, 1], 0b111),
+            ([8, 8, 8], 0),
+        ] {
             let (low, coeffs) = brick(e, odd, 99);
             let lows: Vec<&[i32]> = low.iter().map(|v| v.as_slice()).collect();
             let bytes = encode_detail(e, odd, &lows, &coeffs);
@@ -982,7 +1069,10 @@ mod tests {
             decode_detail(e, odd, &lows, &bytes, &mut out).unwrap();
             assert_eq!(out, coeffs, "{e:?} {odd}");
             // Another low band decodes to something else or fails, never panics.
-            let other: Vec<Vec<i32>> = low.iter().map(|v| v.iter().map(|x| x + 1).collect()).collect();
+            let other: Vec<Vec<i32>> = low
+                .iter()
+                .map(|v| v.iter().map(|x| x + 1).collect())
+                .collect();
             let others: Vec<&[i32]> = other.iter().map(|v| v.as_slice()).collect();
             let mut out2 = vec![0; coeffs.len()];
             let _ = decode_detail(e, odd, &others, &bytes, &mut out2);

@@ -29,9 +29,9 @@
 //! which then also decodes; without it decoding uses the pure-Rust
 //! `ruzstd`. `parallel` (default) runs blocks and tiles on rayon.
 
+pub mod ctx;
 #[cfg(feature = "encode")]
 pub mod encoder;
-pub mod ctx;
 pub mod entropy;
 pub mod geometry;
 pub mod manifest;
@@ -49,12 +49,12 @@ pub use encoder::{
 };
 pub use geometry::{default_levels, Geometry, PacketKey, PacketKind, DEFAULT_BRICK};
 pub use manifest::{Histogram, HistogramSource, Manifest, ManifestError, PacketEntry};
-#[cfg(feature = "encode")]
-pub use packet::{encode_packet, encode_packet_with};
 pub use packet::{
     decode_packet, decode_payload, decode_payload_low, Codec, CodecPolicy, Coeffs, DecodedPacket,
     PacketError, PacketHeader,
 };
+#[cfg(feature = "encode")]
+pub use packet::{encode_packet, encode_packet_with};
 pub use plan::{plan, plan_keys, PlanError};
 pub use reconstruct::{ReconstructError, Reconstructor};
 

@@ -130,7 +130,9 @@ pub enum PacketError {
         value: u64,
     },
     /// An unknown codec id.
-    #[error("packet codec {0} is not supported by this decoder (known: 1 zstd-planes, 2 ctx-rans)")]
+    #[error(
+        "packet codec {0} is not supported by this decoder (known: 1 zstd-planes, 2 ctx-rans)"
+    )]
     UnsupportedCodec(u8),
     /// A codec-2 detail packet decoded without the low band of its brick.
     #[error("packet of level {level} brick {brick:?} (codec 2) needs the level-{level} low band of its brick, reconstructed from coarser packets")]
@@ -534,7 +536,9 @@ fn decode_context(
     }
     let mut out = vec![0i32; count];
     match key.kind {
-        PacketKind::Coarse => crate::ctx::decode_coarse(e, comps, payload, &mut out).map_err(fail)?,
+        PacketKind::Coarse => {
+            crate::ctx::decode_coarse(e, comps, payload, &mut out).map_err(fail)?
+        }
         PacketKind::Detail => {
             let low = low.ok_or(PacketError::NeedsLowBand {
                 level: key.level,
@@ -549,7 +553,8 @@ fn decode_context(
                 });
             }
             let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
-            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out).map_err(fail)?;
+            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out)
+                .map_err(fail)?;
         }
     }
     Ok(DecodedPacket {
@@ -592,13 +597,28 @@ pub fn encode_packet_with(
         PacketKind::Coarse => crate::ctx::encode_coarse(e, components as usize, coeffs),
         PacketKind::Detail => {
             let low = low.expect("checked");
-            assert_eq!(low.len(), components as usize, "encode_packet: low band components");
+            assert_eq!(
+                low.len(),
+                components as usize,
+                "encode_packet: low band components"
+            );
             crate::ctx::encode_detail(e, odd_mask, low, coeffs)
         }
     };
     let positions = e[0] * e[1] * e[2] * components as usize;
     let ctx_fits = positions <= payload.len() * CTX_MAX_POSITIONS_PER_BYTE;
-    let ctx = ctx_fits.then(|| assemble(key, Codec::Context, components, odd_mask, 1, extent, coeffs.len(), &payload));
+    let ctx = ctx_fits.then(|| {
+        assemble(
+            key,
+            Codec::Context,
+            components,
+            odd_mask,
+            1,
+            extent,
+            coeffs.len(),
+            &payload,
+        )
+    });
     match (policy, ctx) {
         (CodecPolicy::Context, Some(p)) => p,
         (CodecPolicy::Smallest, Some(p)) => {
@@ -751,7 +771,10 @@ mod tests {
             level: 2,
             brick: [1, 0, 3],
         };
-        let (e, odd) = ([3usize, 2, 2], if kind == PacketKind::Detail { 0b001 } else { 0 });
+        let (e, odd) = (
+            [3usize, 2, 2],
+            if kind == PacketKind::Detail { 0b001 } else { 0 },
+        );
         let n = subband_total(kind, e, odd);
         let coeffs: Vec<i32> = (0..n as i32).map(|i| (i * 7919 % 601) - 300).collect();
         let low = vec![(0..12).map(|i| i * 3).collect::<Vec<i32>>()];

@@ -134,7 +134,9 @@ impl Bit {
     /// A model with `P(0)` about `w0 / (w0 + w1)`.
     pub fn new(w0: u32, w1: u32, rate: u8) -> Bit {
         let sum = u64::from(w0) + u64::from(w1);
-        let p0 = (u64::from(w0) * u64::from(TOP2)).checked_div(sum).unwrap_or(u64::from(TOP2 / 2));
+        let p0 = (u64::from(w0) * u64::from(TOP2))
+            .checked_div(sum)
+            .unwrap_or(u64::from(TOP2 / 2));
         Bit {
             p0: p0 as u16,
             count: 0,
@@ -357,7 +359,11 @@ impl<'a> Decoder<'a> {
         let slot = self.x[self.i & 1] & (PROB_SCALE - 1);
         let f0 = u32::from(m.p0) + 1;
         let b = usize::from(slot >= f0);
-        let (start, freq) = if b == 0 { (0, f0) } else { (f0, PROB_SCALE - f0) };
+        let (start, freq) = if b == 0 {
+            (0, f0)
+        } else {
+            (f0, PROB_SCALE - f0)
+        };
         self.step(start, freq, slot);
         m.update(b);
         b

@@ -65,7 +65,9 @@ pub enum ReconstructError {
     Volume(#[from] VolumeError),
     /// A codec-2 packet cannot be decoded yet: the coarser packets that give
     /// the low band of its brick have not all been received.
-    #[error("{key} cannot be decoded before the {needs}, which gives part of the low band of its brick")]
+    #[error(
+        "{key} cannot be decoded before the {needs}, which gives part of the low band of its brick"
+    )]
     NotReady {
         /// The packet.
         key: PacketKey,
@@ -307,7 +309,11 @@ impl Reconstructor {
     /// # Errors
     /// [`ReconstructError::NotReady`] when a coarser packet it needs has
     /// not been decoded; [`ReconstructError::Packet`] for a damaged payload.
-    pub fn decode(&self, h: &PacketHeader, bytes: &[u8]) -> Result<DecodedPacket, ReconstructError> {
+    pub fn decode(
+        &self,
+        h: &PacketHeader,
+        bytes: &[u8],
+    ) -> Result<DecodedPacket, ReconstructError> {
         if !h.needs_low_band() {
             return Ok(decode_payload_low(h, bytes, None)?);
         }
@@ -398,7 +404,11 @@ impl Reconstructor {
                 let l = self.geom.levels;
                 let g = self.geom.grid(PacketKind::Detail, l);
                 if self.geom.coarse_split() {
-                    (l, key.brick.map(|v| v as usize), key.brick.map(|v| v as usize + 1))
+                    (
+                        l,
+                        key.brick.map(|v| v as usize),
+                        key.brick.map(|v| v as usize + 1),
+                    )
                 } else {
                     (l, [0; 3], g)
                 }
@@ -439,7 +449,10 @@ impl Reconstructor {
                 // Decoded (codec 1, or all zero): its descendants may now
                 // have all their ancestors.
                 Some(Slot::Ready(_)) => {
-                    if self.pending_at[..k.level as usize - 1].iter().any(|&n| n > 0) {
+                    if self.pending_at[..k.level as usize - 1]
+                        .iter()
+                        .any(|&n| n > 0)
+                    {
                         work.extend(self.children(&k));
                     }
                     continue;

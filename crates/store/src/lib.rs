@@ -679,7 +679,10 @@ impl Store {
         let all: Vec<usize> = (0..n).collect();
         let mut damaged: Vec<Damage> = Vec::new();
         for group in self.by_level(&all) {
-            let results: Vec<(usize, Result<Option<volstream_codec::DecodedPacket>, String>)> = group
+            let results: Vec<(
+                usize,
+                Result<Option<volstream_codec::DecodedPacket>, String>,
+            )> = group
                 .par_iter()
                 .map(|&i| {
                     let e = self.manifest.packets[i];

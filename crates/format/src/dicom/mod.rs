@@ -301,6 +301,35 @@ fn name_of(path: &Path) -> String {
     )
 }
 
+const RLE_LOSSLESS: &str = "1.2.840.10008.1.2.5";
+
+/// Checks the header of every RLE fragment before dicom-rs's RLE decoder
+/// sizes a buffer by its segment count: at least the 64-byte header, at
+/// most 15 segments (PS3.5 G.3.1), offsets inside the fragment.
+fn check_rle(obj: &dicom_object::DefaultDicomObject, name: &str) -> Result<()> {
+    let bad = |why: &str| invalid(format!("{name}: malformed RLE Lossless fragment: {why}"));
+    let Some(fragments) = obj.get(tags::PIXEL_DATA).and_then(|e| e.fragments()) else {
+        return Err(bad("no fragments"));
+    };
+    for frag in fragments {
+        if frag.len() < 64 {
+            return Err(bad("shorter than its 64-byte header"));
+        }
+        let n = u32::from_le_bytes([frag[0], frag[1], frag[2], frag[3]]);
+        if n > 15 {
+            return Err(bad(&format!("{n} segments, at most 15")));
+        }
+        for k in 0..n as usize {
+            let at = 4 + 4 * k;
+            let off = u32::from_le_bytes([frag[at], frag[at + 1], frag[at + 2], frag[at + 3]]);
+            if off as usize > frag.len() {
+                return Err(bad(&format!("segment {k} starts beyond the fragment")));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Runs a dependency's parser or decoder, turning a panic on malformed
 /// input (seen in the JPEG 2000 port under fuzzing) into an error.
 fn guarded<T>(name: &str, what: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
@@ -1216,6 +1245,9 @@ fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
                 .map_err(|e| dicom_error(&f.name, e))
         })?;
         drop(bytes);
+        if f.transfer_syntax == RLE_LOSSLESS {
+            check_rle(&obj, &f.name)?;
+        }
         let px = guarded(&f.name, "pixel data decoder", || {
             obj.decode_pixel_data()
                 .map_err(|e| invalid(format!("{}: cannot decode DICOM pixel data: {e}", f.name)))
