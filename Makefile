@@ -13,7 +13,7 @@ FUZZ_SECONDS ?= 20
 APT_GET := $(shell command -v apt-get 2>/dev/null)
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test setup setup-rust setup-web build wasm web lint rust-test wasm-test web-test e2e \
+.PHONY: run test setup setup-rust setup-web build wasm web lint rust-test wasm-test web-test e2e e2e-mock web-bench \
         fuzz loadtest bench demo-files clean
 
 ## Set-up -------------------------------------------------------------------
@@ -86,7 +86,16 @@ web-test:
 # Headless Debian Chromium (SwiftShader WebGL2) against a real `volstream serve`.
 e2e: wasm
 	$(CARGO) build --release -p volstream-cli
-	cd web && VOLSTREAM_BIN=../target/release/volstream npm run e2e
+	cd web && npm run build && VOLSTREAM_BIN=../$(VOLSTREAM) npm run e2e
+
+# The mock-server suite (fast cancellation checks by connection close).
+e2e-mock:
+	cd web && npm run build && npm run e2e:mock
+
+# Time to first render and to a lossless ROI at 1, 10, 30 Mbit/s; frame times per mode.
+web-bench: wasm
+	$(CARGO) build --release -p volstream-cli
+	cd web && npm run build && VOLSTREAM_BIN=../$(VOLSTREAM) npm run bench:web
 
 ## Fuzzing (cargo-fuzz on nightly) -----------------------------------------
 

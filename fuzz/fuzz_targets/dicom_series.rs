@@ -12,10 +12,9 @@ use volstream_format::dicom;
 static QUIET: std::sync::Once = std::sync::Once::new();
 
 fuzz_target!(|data: &[u8]| {
-    // volstream turns a panic of a dependency's decoder (the JPEG 2000
-    // port panics on some malformed codestreams) into an error: let such
-    // caught panics pass. A panic that escapes still aborts the run (the
-    // harness catches it), so it is still reported as a crash.
+    // volstream turns a panic inside a dependency's parser or decoder into
+    // an error: let such caught panics pass quietly. A panic that escapes
+    // still aborts the run (the harness catches it) and is reported.
     QUIET.call_once(|| std::panic::set_hook(Box::new(|_| {})));
     let mut files = Vec::new();
     let mut rest = data;

@@ -7,7 +7,9 @@ use libfuzzer_sys::fuzz_target;
 use volstream_format::nrrd;
 
 fuzz_target!(|data: &[u8]| {
-    let Ok(h) = nrrd::parse_header(data) else { return };
+    let Ok(h) = nrrd::parse_header(data) else {
+        return;
+    };
     // Detached headers would read files beside the fuzz input: only
     // attached data is read here (resolve_data_file is covered by tests).
     if h.data_file.is_some() {
@@ -17,7 +19,9 @@ fuzz_target!(|data: &[u8]| {
     let _ = std::fs::create_dir_all(&dir);
     let path = dir.join("in.nrrd");
     std::fs::write(&path, data).unwrap();
-    let Ok((vol, _)) = nrrd::read(&path) else { return };
+    let Ok((vol, _)) = nrrd::read(&path) else {
+        return;
+    };
     for name in ["out.nrrd", "out.nhdr"] {
         let out = dir.join(name);
         if name.ends_with("nhdr") {
@@ -29,6 +33,9 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(back.data(), vol.data());
         assert_eq!(back.dims(), vol.dims());
         assert_eq!(back.voxel(), vol.voxel());
-        assert_eq!(back.metadata().scaling.is_some(), vol.metadata().scaling.is_some());
+        assert_eq!(
+            back.metadata().scaling.is_some(),
+            vol.metadata().scaling.is_some()
+        );
     }
 });

@@ -11,7 +11,8 @@ with what nibabel, pydicom, pynrrd and tifffile read from the *source*:
   datatype, big-endian, scaled; NRRD attached/detached, gzip, big-endian,
   LPS/RAS; TIFF stacks (grey 8/16-bit, float, RGB, ImageJ spacing); DICOM
   series (uncompressed, RLE Lossless, explicit big endian, signed with
-  rescale, enhanced multi-frame).
+  rescale, JPEG 2000 Lossless and JPEG-LS Lossless when pylibjpeg-openjpeg
+  and pyjpegls are installed, enhanced multi-frame).
 
 Usage: crosscheck.py VOLSTREAM_BINARY [WORK_DIR]
 Needs numpy, nibabel, pydicom, pynrrd, tifffile (see `make crosscheck`).

@@ -409,7 +409,7 @@ describe('viewer against volstream serve', () => {
     await page.waitForSelector('#status[data-waiting="stream 503"]', { timeout: 20_000, state: 'attached' });
     await expect
       .poll(() => page.textContent('#progress .text'), { timeout: 5_000 })
-      .toMatch(/too many concurrent streams.*retrying in \d+ s/);
+      .toMatch(/Server busy \(503: too many concurrent streams.*retrying in \d+ s/);
     // Still waiting after a retry or two.
     await page.waitForTimeout(2_500);
     expect(await page.getAttribute('#status', 'data-state')).toBe('loading');

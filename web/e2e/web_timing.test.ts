@@ -161,10 +161,18 @@ function writeSection(r: BenchResult): void {
       `Median (min–max) of ${r.runs_per_cell} runs.`,
   );
   lines.push('');
+  const slowest = Math.min(...r.loads.map((l) => l.mbit));
+  const transfer = r.loads
+    .filter((l) => l.mbit === slowest)
+    .map((l) => {
+      const sec = (median(l.runs.map((x) => x.bytes)) * 8) / (l.mbit * 1e6);
+      const over = median(l.runs.map((x) => x.losslessMs)) / 1000 - sec;
+      return `${sec.toFixed(1)} s for the ${l.sample} + ${over.toFixed(1)} s`;
+    });
   lines.push(
-    'Read the lossless column for the network: at 1 Mbit/s it is the transfer (8.3 s for the chest, 2.6 s for the head) plus about ' +
-      'a second. Below that, on this shared 2-core box, the times are start-up (page, WASM compile, manifest) and the first ' +
-      'SwiftShader frame of the ray caster (about a second at scale 0.5), and they vary with the load of the other work here ' +
+    `Read the lossless column for the network: at ${slowest} Mbit/s it is the transfer plus start-up (${transfer.join(', ')}). ` +
+      'At the higher rates, on this shared 2-core box, the times are mostly start-up (page, WASM compile, manifest) and the first ' +
+      'SwiftShader frames of the ray caster (about a second each at scale 0.5), and they vary with the load of the other work here ' +
       'more than with the rate.',
   );
   lines.push('');

@@ -61,8 +61,11 @@ pub const PRED_CLASSES: usize = 2;
 /// See [`PRED_CLASSES`].
 pub const PRED_EDGE: u32 = 12;
 
+/// `256 / k` for the mean of the `k` residuals coded before in a cell.
+const RECIP: [u32; 8] = [0, 256, 128, 85, 64, 51, 43, 37];
+
 /// Magnitude-estimate features.
-pub const NM: usize = 10;
+pub const NM: usize = 6;
 /// Magnitude-estimate weights (units of 1/64, giving four times the
 /// expected magnitude) for: the residual magnitude of the same subband in
 /// the left, upper and previous-slice cells; the mean residual magnitude of
@@ -133,20 +136,6 @@ pub fn tendency(b: i32, a: i32, n: i32) -> i32 {
         }
     }
     diff as i32
-}
-
-/// Initial frequencies of the token models: bucket `b` starts from a
-/// geometric distribution whose mean grows with `b`.
-fn token_init(b: usize) -> [u32; 16] {
-    // Ratio of successive token weights, in 1/256, per bucket.
-    let r = (40 + 12 * b.min(17) as u32).min(245);
-    let mut f = [0u32; 16];
-    let mut w = 1u32 << 20;
-    for v in &mut f {
-        *v = w.max(1);
-        w = (w * r) >> 8;
-    }
-    f
 }
 
 /// Every adaptive model of one packet.
@@ -472,35 +461,59 @@ fn low_features(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32, f: &mut [f32
 }
 
 /// The 12 face features and 3 tendencies of a cell (see [`PRED_W`]);
-/// returns the face activity (sum of the face magnitudes over 4).
+/// face samples outside the brick or not decoded yet count as `lc`.
 #[inline(always)]
 fn face_features(
     low: &[i32],
     e: [usize; 3],
     p: [usize; 3],
     lc: i32,
+    full: bool,
     fine: &Fine,
     f: &mut [f32; NF],
-) -> u32 {
+) {
     let [ex, ey, ez] = e;
     let [x, y, z] = p;
     let (fx0, fy0) = (2 * x, 2 * y);
-    let mut fa = 0u32;
-    let mut k = 26;
-    for a in 0..2 {
-        for b in 0..2 {
-            let xf = fine.cur(b, fy0 + a, fx0.wrapping_sub(1));
-            let yf = fine.cur(b, fy0.wrapping_sub(1), fx0 + a);
-            let zf = if z > 0 {
-                fine.prev(fy0 + b, fx0 + a)
-            } else {
-                None
-            };
-            for v in [xf, yf, zf] {
-                let d = v.map_or(0, |v| v.wrapping_sub(lc));
-                fa = fa.saturating_add(d.unsigned_abs());
-                f[k] = d as f32;
-                k += 1;
+    if full && x > 0 && y > 0 && z > 0 {
+        // Every face sample exists: no checks.
+        let fx = fine.fx;
+        let (c0, c1, pv) = (&fine.cur[0], &fine.cur[1], &fine.prev);
+        let xr = fy0 * fx + fx0 - 1;
+        let yr = (fy0 - 1) * fx + fx0;
+        let zr = fy0 * fx + fx0;
+        let v = [
+            c0[xr],
+            c0[yr],
+            pv[zr],
+            c1[xr],
+            c1[yr],
+            pv[zr + fx],
+            c0[xr + fx],
+            c0[yr + 1],
+            pv[zr + 1],
+            c1[xr + fx],
+            c1[yr + 1],
+            pv[zr + fx + 1],
+        ];
+        for (k, v) in v.into_iter().enumerate() {
+            f[26 + k] = v.wrapping_sub(lc) as f32;
+        }
+    } else {
+        let mut k = 26;
+        for a in 0..2 {
+            for b in 0..2 {
+                let xf = fine.cur(b, fy0 + a, fx0.wrapping_sub(1));
+                let yf = fine.cur(b, fy0.wrapping_sub(1), fx0 + a);
+                let zf = if z > 0 {
+                    fine.prev(fy0 + b, fx0 + a)
+                } else {
+                    None
+                };
+                for v in [xf, yf, zf] {
+                    f[k] = v.map_or(0, |v| v.wrapping_sub(lc)) as f32;
+                    k += 1;
+                }
             }
         }
     }
@@ -512,7 +525,6 @@ fn face_features(
         tendency(at(y > 0, i.wrapping_sub(ex)), lc, at(y + 1 < ey, i + ex)).wrapping_neg() as f32;
     f[40] =
         tendency(at(z > 0, i.wrapping_sub(sxy)), lc, at(z + 1 < ez, i + sxy)).wrapping_neg() as f32;
-    fa >> 2
 }
 
 /// The predictions of the seven subbands of a cell (lane `s - 1`):
@@ -660,11 +672,9 @@ pub(crate) fn detail<I: Io>(
                         c[1..].fill(0);
                     } else {
                         state.nz = true;
-                        let fa = face_features(lowc, lay.e, [x, y, z], lc, &fine, &mut f);
+                        face_features(lowc, lay.e, [x, y, z], lc, full, &fine, &mut f);
                         io.note_cell(&f, &c, &exists, rng);
                         let preds = predict(&f, usize::from(rng > PRED_EDGE));
-                        let rng16 = rng.min(65535);
-                        let fa16 = fa.min(65535);
                         // Polarity: is the cell brighter or darker than its
                         // six axis neighbours in the low band?
                         let axis_sum = f[4] + f[10] + f[12] + f[13] + f[15] + f[21];
@@ -682,18 +692,14 @@ pub(crate) fn detail<I: Io>(
                                 continue;
                             }
                             let pred = preds[s - 1];
-                            let crossr = if k == 0 { 0 } else { cross / k };
+                            let crossr = (cross.min(1 << 20) * RECIP[k as usize]) >> 8;
                             let feats = [
                                 u32::from(left.r[s]),
                                 u32::from(up.r[s]),
                                 u32::from(back.r[s]),
-                                u32::from(left.mean),
                                 u32::from(up.mean),
-                                u32::from(back.mean),
                                 crossr.min(65535),
                                 pred.unsigned_abs().min(65535),
-                                rng16,
-                                fa16,
                             ];
                             let mut est = 0u32;
                             for i in 0..NM {
@@ -892,6 +898,7 @@ pub mod train {
         seen: usize,
         /// Called for every non-zero cell: features, coefficients, which
         /// subbands exist, low-band range.
+        #[allow(clippy::type_complexity)]
         pub cell: Option<Box<dyn FnMut(&[f32; NF], &[i32; 8], &[bool; 8], u32)>>,
     }
 

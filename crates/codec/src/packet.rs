@@ -622,7 +622,15 @@ pub fn encode_packet_with(
     match (policy, ctx) {
         (CodecPolicy::Context, Some(p)) => p,
         (CodecPolicy::Smallest, Some(p)) => {
-            let z = encode_packet(key, components, odd_mask, extent, coeffs, zstd_level);
+            // A quick zstd-1 trial first: only where it comes within 25 %
+            // of codec 2 can codec 1 at the configured level win, and the
+            // slow high zstd levels are spent only there.
+            let quick = encode_packet(key, components, odd_mask, extent, coeffs, 1);
+            let z = if zstd_level > 1 && quick.len() * 4 < p.len() * 5 {
+                encode_packet(key, components, odd_mask, extent, coeffs, zstd_level)
+            } else {
+                quick
+            };
             if z.len() < p.len() {
                 z
             } else {

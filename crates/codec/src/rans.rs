@@ -86,17 +86,19 @@ impl Cdf {
         (lo, self.cum(s + 1) - lo)
     }
 
-    /// The symbol whose range holds `slot` (`< 2^15`): the number of
-    /// symbols `i >= 1` with `e[i] + i <= slot`.
+    /// The symbol whose range holds `slot` (`< 2^15`): the largest `s`
+    /// with `e[s] + s <= slot` (binary search; the cumulative frequencies
+    /// increase).
     #[inline(always)]
     fn find(&self, slot: u32) -> usize {
-        let slot = slot as u16;
-        let mut s = 0u16;
-        for i in 1..16 {
-            // e[i] + i <= 32752 + 15 fits 16 bits.
-            s += u16::from(self.e[i] + i as u16 <= slot);
+        let mut s = 0usize;
+        for step in [8, 4, 2, 1] {
+            let t = s + step;
+            if u32::from(self.e[t]) + t as u32 <= slot {
+                s = t;
+            }
         }
-        s as usize
+        s
     }
 
     /// Moves the model towards symbol `s`: with `r` from [`shift`] and

@@ -438,8 +438,8 @@ fn malformed_files_fail_cleanly() {
 }
 
 /// Inputs the fuzz target `dicom_series` found, split as it splits them:
-/// each must read or be refused cleanly, never panic (a panic inside a
-/// decoder, as the JPEG 2000 port's in the fuzz build, becomes an error).
+/// each must read or be refused cleanly, never panic nor allocate by a
+/// lying header (a panic inside a decoder becomes an error).
 #[test]
 fn fuzz_regressions_fail_cleanly() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions/dicom_series");

@@ -380,15 +380,15 @@ export class App {
     this.waiting = m ? { ...m, until: performance.now() + m.delayMs } : null;
     const el = $('progress');
     el.classList.toggle('waiting', m !== null);
+    $('spinner').querySelector('span')!.textContent = m ? 'Waiting for the server…' : 'Loading overview…';
     if (m) {
-      const what =
-        m.what === 'manifest' ? 'The dataset is not ready yet' : 'The server cannot start the stream yet';
+      const what = m.what === 'manifest' ? 'Dataset not ready' : 'Server busy';
       const draw = (): void => {
         const w = this.waiting;
         if (!w) return;
         const left = Math.max(0, Math.ceil((w.until - performance.now()) / 1000));
         el.querySelector<HTMLElement>('.text')!.textContent =
-          `${what} (${w.status}: ${w.reason}) · retrying in ${left} s · attempt ${w.attempt + 1}`;
+          `${what} (${w.status}: ${w.reason}) · retrying in ${left} s, attempt ${w.attempt + 1}`;
       };
       clearTimeout(this.progressHideTimer);
       el.hidden = false;

@@ -331,7 +331,7 @@ fn check_rle(obj: &dicom_object::DefaultDicomObject, name: &str) -> Result<()> {
 }
 
 /// Runs a dependency's parser or decoder, turning a panic on malformed
-/// input (seen in the JPEG 2000 port under fuzzing) into an error.
+/// input (an out-of-bounds index in a decoder, say) into an error.
 fn guarded<T>(name: &str, what: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|_| {
         Err(invalid(format!(
@@ -443,7 +443,7 @@ fn header_from(
     let ts = obj
         .meta()
         .transfer_syntax()
-        .trim_end_matches(['\0', ' '])
+        .trim_end_matches(|c: char| c.is_whitespace() || c == '\0')
         .to_owned();
     let need = |tag: Tag, what: &str| {
         uint(&obj, tag)

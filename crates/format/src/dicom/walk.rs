@@ -26,7 +26,7 @@ pub(crate) enum Syntax {
 
 impl Syntax {
     pub(crate) fn of(ts: &str) -> Syntax {
-        match ts.trim_end_matches(['\0', ' ']) {
+        match ts.trim_end_matches(|c: char| c.is_whitespace() || c == '\0') {
             "1.2.840.10008.1.2" => Syntax::ImplicitLittle,
             "1.2.840.10008.1.2.2" => Syntax::ExplicitBig,
             "1.2.840.10008.1.2.1.99" => Syntax::DeflatedExplicitLittle,
@@ -123,6 +123,31 @@ fn long_length(vr: &[u8; 2]) -> bool {
     )
 }
 
+/// Bytes per value of a binary VR (1 for the others). dicom-rs reads
+/// `length / size` values of these, so a length that is not a multiple
+/// would put its parser and this walk out of step: such elements are refused.
+fn value_size(vr: &[u8; 2]) -> usize {
+    match vr {
+        b"US" | b"SS" | b"OW" => 2,
+        b"AT" | b"FL" | b"OF" | b"SL" | b"UL" | b"OL" => 4,
+        b"FD" | b"OD" | b"SV" | b"UV" | b"OV" => 8,
+        _ => 1,
+    }
+}
+
+/// The value size of an implicit-VR element, from the dictionary; the
+/// context-dependent VRs (US or SS, OB or OW) count as 2.
+fn implicit_value_size(group: u16, element: u16) -> usize {
+    match StandardDataDictionary
+        .by_tag(Tag(group, element))
+        .map(|e| e.vr())
+    {
+        Some(VirtualVr::Exact(vr)) => value_size(&vr.to_bytes()),
+        Some(VirtualVr::Xs | VirtualVr::Ox | VirtualVr::Px | VirtualVr::Lt) => 2,
+        _ => 1,
+    }
+}
+
 fn dictionary_says_sequence(group: u16, element: u16) -> bool {
     StandardDataDictionary
         .by_tag(Tag(group, element))
@@ -210,6 +235,15 @@ impl Walker<'_> {
             }
             let len = len as usize;
             self.c.need(len, end)?;
+            let size = match vr {
+                Some(v) => value_size(&v),
+                None => implicit_value_size(group, element),
+            };
+            if !sequence && len % size != 0 {
+                return Err(invalid(format!(
+                    "DICOM element ({group:04X},{element:04X}) at byte {at} has length {len}, not a multiple of its {size}-byte values"
+                )));
+            }
             if sequence {
                 let stop = self.c.pos + len;
                 self.sequence(stop, Some(stop), depth)?;
@@ -335,7 +369,7 @@ pub(crate) fn check(bytes: &[u8], header_only: bool) -> Result<Found> {
         c.need(len as usize, bytes.len())?;
         if (g, e) == (0x0002, 0x0010) {
             ts = String::from_utf8_lossy(&bytes[c.pos..c.pos + len as usize])
-                .trim_end_matches(['\0', ' '])
+                .trim_end_matches(|c: char| c.is_whitespace() || c == '\0')
                 .to_owned();
         }
         c.pos += len as usize;

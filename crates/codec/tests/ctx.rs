@@ -1,0 +1,300 @@
+//! Codec 2 (context modelling + rANS): bit-exact round trips on random and
+//! real volumes, packets in any order, damaged packets.
+
+#[path = "../../store/tests/common/nifti.rs"]
+mod nifti;
+
+use proptest::prelude::*;
+use std::sync::Mutex;
+use volstream_codec::packet::PacketHeader;
+use volstream_codec::{
+    encode, plan_keys, Codec, CodecPolicy, EncodeOptions, EncodedPacket, Geometry, PacketKind,
+    ReconstructError, Reconstructor,
+};
+use volstream_volume::{Box3, Dims, Volume, VoxelType};
+
+fn make_volume(dims: Dims, voxel: VoxelType, seed: u64, style: u8) -> Volume {
+    let n = dims.voxel_count().unwrap();
+    let mut s = seed | 1;
+    let mut rnd = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        s
+    };
+    let mut data = Vec::with_capacity(n * voxel.bytes_per_voxel());
+    for i in 0..n {
+        let (x, y, z) = (i % dims.x, (i / dims.x) % dims.y, i / (dims.x * dims.y));
+        for c in 0..voxel.components() {
+            let r = rnd();
+            let base: u64 = match style % 4 {
+                // Smooth ramp with a little noise.
+                0 => (x * 3 + y * 5 + z * 7 + c * 11) as u64 + r % 5,
+                // Noise.
+                1 => r,
+                // Sparse bright spots on zero, clipped like a windowed CT.
+                2 => {
+                    if r % 17 == 0 {
+                        60 + r % 190
+                    } else {
+                        0
+                    }
+                }
+                // A sphere with an edge and noise inside.
+                _ => {
+                    let d = (x as i64 - 10).pow(2) + (y as i64 - 9).pow(2) + (z as i64 - 8).pow(2);
+                    if d < 60 {
+                        900 + r % 40
+                    } else {
+                        r % 3
+                    }
+                }
+            };
+            match voxel {
+                VoxelType::U8 | VoxelType::Rgba8 => data.push(base as u8),
+                VoxelType::I16 => data.extend_from_slice(&(base as i16).to_le_bytes()),
+                VoxelType::U16 => data.extend_from_slice(&(base as u16).to_le_bytes()),
+                _ => {
+                    let bits = voxel.component_bits(c);
+                    let v = (base as u16) & ((1u32 << bits) - 1) as u16;
+                    data.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+        }
+    }
+    Volume::new(dims, voxel, data).unwrap()
+}
+
+fn encode_all(vol: &Volume, opts: &EncodeOptions) -> (Geometry, Vec<EncodedPacket>) {
+    let packets = Mutex::new(Vec::new());
+    let summary = encode(
+        vol,
+        opts,
+        &|p| {
+            packets.lock().unwrap().push(p);
+            Ok(())
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let mut packets = packets.into_inner().unwrap();
+    packets.sort_by_key(|p| summary.geometry.key_index(&p.key).unwrap());
+    (summary.geometry, packets)
+}
+
+fn voxel_strategy() -> impl Strategy<Value = VoxelType> {
+    prop_oneof![
+        4 => Just(VoxelType::U8),
+        2 => Just(VoxelType::I16),
+        2 => Just(VoxelType::U16),
+        1 => Just(VoxelType::Rgba8),
+        1 => Just(VoxelType::Rgbab64),
+    ]
+}
+
+fn shuffled(n: usize, seed: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut s = seed | 1;
+    for i in (1..order.len()).rev() {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        order.swap(i, (s >> 33) as usize % (i + 1));
+    }
+    order
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, .. ProptestConfig::default() })]
+
+    /// Codec 2 alone: every packet uses it (or is all zero), the whole volume
+    /// decodes bit for bit from packets in any order, and an ROI at a level
+    /// equals the codec-1 decode of the same volume.
+    #[test]
+    fn codec_two_round_trips_in_any_order(
+        nx in 1usize..48, ny in 1usize..48, nz in 1usize..40,
+        voxel in voxel_strategy(),
+        style in any::<u8>(),
+        seed in any::<u64>(),
+        brick in prop_oneof![Just(4u32), Just(8), Just(16)],
+        level_pick in any::<u32>(), target_pick in any::<u32>(),
+        roi_pick in any::<[usize; 6]>(),
+        shuffle in any::<u64>(),
+    ) {
+        let dims = Dims::new(nx, ny, nz);
+        let vol = make_volume(dims, voxel, seed, style);
+        let max_levels = volstream_codec::geometry::max_useful_levels(dims);
+        let levels = 1 + level_pick % max_levels.min(4);
+        let opts = EncodeOptions {
+            levels: Some(levels),
+            brick,
+            zstd_level: 1,
+            max_block_edge: (brick as usize) << 1,
+            codec: CodecPolicy::Context,
+        };
+        let (g, packets) = encode_all(&vol, &opts);
+        for p in &packets {
+            let h = PacketHeader::parse(&p.bytes).unwrap();
+            prop_assert!(h.codec == Codec::Context || h.param == 0, "{:?}", h);
+        }
+        // Everything, scrambled: the original voxels.
+        let mut rec = Reconstructor::from_geometry(g, voxel);
+        for i in shuffled(packets.len(), shuffle) {
+            rec.push_packet(&packets[i].bytes).unwrap();
+        }
+        prop_assert_eq!(rec.pending(), 0);
+        prop_assert_eq!(rec.received(), packets.len());
+        let full = dims.full_box();
+        prop_assert_eq!(rec.available_level(&full), Some(0));
+        let back = rec.extract(&full, 0).unwrap();
+        prop_assert_eq!(back.data(), vol.data());
+
+        // An ROI at a level from its planned packets only, scrambled, equals
+        // the codec-1 decode.
+        let target = target_pick % (levels + 1);
+        let d = dims.to_array();
+        let mut roi = Box3::new([0; 3], [0; 3]);
+        for a in 0..3 {
+            let p = roi_pick[a] % d[a];
+            let q = roi_pick[a + 3] % d[a];
+            roi.min[a] = p.min(q);
+            roi.max[a] = p.max(q) + 1;
+        }
+        let keys = plan_keys(&g, &roi, target, None).unwrap();
+        let idx: Vec<usize> = keys.iter().map(|k| g.key_index(k).unwrap()).collect();
+        let mut rec = Reconstructor::from_geometry(g, voxel);
+        for j in shuffled(idx.len(), shuffle ^ 0x9e37) {
+            rec.push_packet(&packets[idx[j]].bytes).unwrap();
+        }
+        prop_assert_eq!(rec.pending(), 0);
+        let got = rec.extract(&roi, target).unwrap();
+        let (g1, p1) = encode_all(&vol, &EncodeOptions { codec: CodecPolicy::Zstd, ..opts.clone() });
+        let mut r1 = Reconstructor::from_geometry(g1, voxel);
+        for p in &p1 {
+            r1.push_packet(&p.bytes).unwrap();
+        }
+        prop_assert_eq!(got, r1.extract(&roi, target).unwrap());
+    }
+
+    /// A damaged codec-2 packet (with its CRC made valid again) gives an
+    /// error or some coefficients, never a panic.
+    #[test]
+    fn damaged_codec_two_packets_never_panic(
+        seed in any::<u64>(),
+        style in any::<u8>(),
+        flips in proptest::collection::vec((any::<usize>(), 1u8..=255), 1..6),
+        pick in any::<usize>(),
+    ) {
+        let dims = Dims::new(21, 18, 11);
+        let vol = make_volume(dims, VoxelType::U16, seed, style);
+        let opts = EncodeOptions {
+            levels: Some(2),
+            brick: 8,
+            zstd_level: 1,
+            max_block_edge: 16,
+            codec: CodecPolicy::Context,
+        };
+        let (g, packets) = encode_all(&vol, &opts);
+        let i = pick % packets.len();
+        let mut bytes = packets[i].bytes.clone();
+        let body = bytes.len() - 4;
+        for &(at, x) in &flips {
+            // Payload bytes only: header damage is covered by the parser tests.
+            if body > 44 {
+                bytes[44 + at % (body - 44)] ^= x;
+            }
+        }
+        let crc = crc32c::crc32c(&bytes[..body]);
+        bytes[body..].copy_from_slice(&crc.to_le_bytes());
+        let mut rec = Reconstructor::from_geometry(g, VoxelType::U16);
+        for (j, p) in packets.iter().enumerate() {
+            if j != i {
+                rec.push_packet(&p.bytes).unwrap();
+            }
+        }
+        match rec.push_packet(&bytes) {
+            Ok(_) => {
+                let _ = rec.extract(&dims.full_box(), 0);
+            }
+            Err(ReconstructError::Packet(_)) => {}
+            Err(e) => prop_assert!(false, "unexpected error {e}"),
+        }
+    }
+}
+
+#[test]
+fn waiting_packets_decode_when_their_ancestors_arrive() {
+    let dims = Dims::new(40, 33, 20);
+    let vol = make_volume(dims, VoxelType::U8, 7, 3);
+    let opts = EncodeOptions {
+        levels: Some(3),
+        brick: 4,
+        zstd_level: 1,
+        max_block_edge: 16,
+        codec: CodecPolicy::Context,
+    };
+    let (g, packets) = encode_all(&vol, &opts);
+    let mut rec = Reconstructor::from_geometry(g, VoxelType::U8);
+    // Finest first: codec-2 detail packets wait for the coarse ones.
+    for p in packets.iter().rev() {
+        let h = PacketHeader::parse(&p.bytes).unwrap();
+        if p.key.kind == PacketKind::Coarse {
+            assert!(rec.pending() > 0);
+        }
+        rec.push_packet(&p.bytes).unwrap();
+        assert!(rec.has(&p.key));
+        if h.needs_low_band() && p.key.kind == PacketKind::Detail {
+            assert!(!rec.is_decoded(&p.key) || rec.first_missing_ancestor(&p.key).is_none());
+        }
+    }
+    assert_eq!(rec.pending(), 0);
+    assert_eq!(rec.extract(&dims.full_box(), 0).unwrap().data(), vol.data());
+    // `decode` says what a packet waits for.
+    let empty = Reconstructor::from_geometry(g, VoxelType::U8);
+    let last = packets.last().unwrap();
+    let h = PacketHeader::parse(&last.bytes).unwrap();
+    if h.needs_low_band() {
+        assert!(matches!(
+            empty.decode(&h, &last.bytes),
+            Err(ReconstructError::NotReady { .. })
+        ));
+    }
+}
+
+#[test]
+fn real_volumes_round_trip_with_codec_two() {
+    let files = nifti::shared_volumes();
+    if files.is_empty() {
+        eprintln!("note: no real volumes found; skipping");
+        return;
+    }
+    for f in files {
+        let vol = match nifti::read_nifti(&f) {
+            Ok(v) => v,
+            Err(e) => {
+                eprintln!("note: skipping {}: {e}", f.display());
+                continue;
+            }
+        };
+        let opts = EncodeOptions {
+            codec: CodecPolicy::Context,
+            ..EncodeOptions::default()
+        };
+        let (g, packets) = encode_all(&vol, &opts);
+        let bytes: usize = packets.iter().map(|p| p.bytes.len()).sum();
+        let mut rec = Reconstructor::from_geometry(g, vol.voxel());
+        for i in shuffled(packets.len(), 5) {
+            rec.push_packet(&packets[i].bytes).unwrap();
+        }
+        let back = rec.extract(&vol.dims().full_box(), 0).unwrap();
+        assert_eq!(back.data(), vol.data(), "{}", f.display());
+        println!(
+            "{:<55} {:>9} -> {:>9} codec-2 bytes (ratio {:.3})",
+            f.file_name().unwrap().to_string_lossy(),
+            vol.data().len(),
+            bytes,
+            vol.data().len() as f64 / bytes as f64
+        );
+        assert!(bytes * 2 < vol.data().len());
+    }
+}
