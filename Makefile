@@ -41,7 +41,8 @@ build: setup
 	$(MAKE) --no-print-directory wasm web
 
 wasm:
-	$(CARGO) build -p volstream-wasm --target wasm32-unknown-unknown --release
+	CARGO_PROFILE_RELEASE_DEBUG=0 CARGO_PROFILE_RELEASE_STRIP=symbols \
+	  $(CARGO) build -p volstream-wasm --target wasm32-unknown-unknown --release
 
 web: wasm
 	cd web && npm run build

@@ -12,18 +12,19 @@
 //!    previous-slice cells were non-zero, and the low-band class) says
 //!    whether every coefficient of the cell is 0;
 //! 2. otherwise each coefficient, in the order of subbands 4, 2, 6, 1, 3,
-//!    5, 7, is **predicted** by a fixed linear combination ([`PRED_W`]) of
-//!    41 features: the 26 low-band neighbours of the cell, the 12
-//!    level-`k-1` samples of the three faces the cell shares with cells
-//!    decoded before it, and three edge-preserving "tendencies" of the low
-//!    band, all relative to `L`;
+//!    5, 7, is **predicted** by a fixed linear combination ([`PRED_W`], one
+//!    set for smooth and one for edge cells) of 41 features: the 26
+//!    low-band neighbours of the cell, the 12 level-`k-1` samples of the
+//!    three faces the cell shares with cells decoded before it, and three
+//!    edge-preserving "tendencies" of the low band, all relative to `L`;
 //! 3. the residual's magnitude is coded as a token of an adaptive
-//!    16-symbol model chosen by a **magnitude context** (a fixed linear
-//!    estimate [`MAG_W`] of the expected magnitude from the residuals of
-//!    the neighbouring cells and of the cell's earlier coefficients, the
-//!    prediction and the low-band activity), with raw low bits; its sign
-//!    with a binary model (context: subband, sign of the prediction, sign of
-//!    the cell's first coefficient).
+//!    16-symbol model chosen by the subband, the low-band class and a
+//!    **magnitude context** (a fixed linear estimate [`MAG_W`] of the
+//!    expected magnitude from the residuals of the neighbouring cells and of
+//!    the cell's earlier coefficients and the prediction), with raw low
+//!    bits; its sign with a binary model (context: subband, sign of the
+//!    prediction, the signs the cell's axis coefficients imply or the cell's
+//!    polarity, the signs of the neighbours' residuals).
 //!
 //! Everything the contexts use lies inside the packet's brick: neighbours
 //! outside it count as equal to `L` (low band, faces) or as zero
@@ -43,6 +44,11 @@ pub const NF: usize = 41;
 pub const NB: usize = 48;
 /// Low-band classes.
 pub const NL: usize = 6;
+/// Sign contexts.
+pub const NSIGN: usize = 63 * 3;
+/// Subband groups of the token contexts: the pure-axis subbands 1, 2, 4
+/// and the mixed ones.
+pub const NG: usize = 7;
 /// Coding order of the subbands inside a cell.
 pub const ORDER: [usize; 7] = [4, 2, 6, 1, 3, 5, 7];
 /// Adaptation rate of every model.
@@ -65,14 +71,14 @@ pub const PRED_EDGE: u32 = 12;
 const RECIP: [u32; 8] = [0, 256, 128, 85, 64, 51, 43, 37];
 
 /// Magnitude-estimate features.
-pub const NM: usize = 6;
+pub const NM: usize = 8;
 /// Magnitude-estimate weights (units of 1/64, giving four times the
 /// expected magnitude) for: the residual magnitude of the same subband in
 /// the left, upper and previous-slice cells; the mean residual magnitude of
 /// those three cells; the mean residual magnitude of the cell's
 /// coefficients coded so far; the magnitude of the prediction; the
 /// low-band range; the face activity.
-pub const MAG_W: [u32; NM] = tables::MAG_W;
+pub const MAG_W: [[u32; NM]; 7] = tables::MAG_W;
 
 /// The bucket of a magnitude estimate `a` (four times the expected
 /// magnitude): `a` itself below 8, then four buckets per power of two (the
@@ -151,16 +157,18 @@ impl Models {
     /// The initial state of every packet's models.
     pub fn new() -> Models {
         let widen = |r: Option<&[u16; 16]>| r.map_or([1; 16], |r| r.map(u32::from));
-        let tok = (0..NB * NL)
+        let tok = (0..NB * NL * NG)
             .map(|i| Cdf::new(&widen(tables::TOKEN_INIT.get(i)), RATE))
             .collect();
         let zero = tables::ZERO_INIT
             .iter()
             .map(|r| Bit::new(r[0].into(), r[1].into(), RATE))
             .collect();
-        let sign = tables::SIGN_INIT
-            .iter()
-            .map(|r| Bit::new(r[0].into(), r[1].into(), RATE))
+        let sign = (0..NSIGN)
+            .map(|i| {
+                let r = tables::SIGN_INIT.get(i).copied().unwrap_or([1, 1]);
+                Bit::new(r[0].into(), r[1].into(), RATE)
+            })
             .collect();
         let ctok = (0..NB)
             .map(|i| Cdf::new(&widen(tables::COARSE_INIT.get(i)), RATE))
@@ -351,6 +359,8 @@ struct CellState {
     mean: u16,
     /// The cell has a non-zero coefficient.
     nz: bool,
+    /// Sign of each subband's residual (−1, 0, 1).
+    sg: [i8; 8],
 }
 
 /// Inverse S-transform of one cell: `c[s]` the low value (s = 0) and the
@@ -700,12 +710,14 @@ pub(crate) fn detail<I: Io>(
                                 u32::from(up.mean),
                                 crossr.min(65535),
                                 pred.unsigned_abs().min(65535),
+                                u32::from(left.mean),
+                                u32::from(back.mean),
                             ];
                             let mut est = 0u32;
                             for i in 0..NM {
-                                est += MAG_W[i] * feats[i];
+                                est += MAG_W[s - 1][i] * feats[i];
                             }
-                            let b = bucket(est >> 6);
+                            let b = bucket(est >> 7);
                             // A mixed subband's sign tends to the product of its
                             // axes' signs (a spot or a corner in the cell).
                             let implied = match s {
@@ -715,27 +727,23 @@ pub(crate) fn detail<I: Io>(
                                 7 => (c[1].signum() * c[2].signum() * c[4].signum() + 1) as usize,
                                 _ => polarity,
                             };
-                            let sctx = (s - 1) * 9 + (pred.signum() + 1) as usize * 3 + implied;
+                            let nsum =
+                                i32::from(left.sg[s]) + i32::from(up.sg[s]) + i32::from(back.sg[s]);
+                            let sctx = ((s - 1) * 9 + (pred.signum() + 1) as usize * 3 + implied)
+                                * 3
+                                + (nsum.signum() + 1) as usize;
                             let v = c[s].wrapping_sub(pred);
-                            io.note(
-                                Table::Token,
-                                b * NL + lctx,
-                                token(v.unsigned_abs() >> kshift(b)),
-                            );
+                            let tctx = (b * NL + lctx) * NG + s - 1;
+                            io.note(Table::Token, tctx, token(v.unsigned_abs() >> kshift(b)));
                             io.note_mag(s, &feats, v.unsigned_abs());
                             if v != 0 {
                                 io.note(Table::Sign, sctx, usize::from(v < 0));
                             }
-                            let r = signed(
-                                io,
-                                &mut m.tok[b * NL + lctx],
-                                &mut m.sign[sctx],
-                                kshift(b),
-                                v,
-                            );
+                            let r = signed(io, &mut m.tok[tctx], &mut m.sign[sctx], kshift(b), v);
                             c[s] = pred.wrapping_add(r);
                             let mag = r.unsigned_abs();
                             state.r[s] = mag.min(65535) as u16;
+                            state.sg[s] = r.signum() as i8;
                             cross = cross.saturating_add(mag);
                             k += 1;
                         }

@@ -176,7 +176,15 @@ pub fn memory_bound(
     } else {
         8 << 20
     };
-    let leaf = s * s * s * (voxel.bytes_per_voxel() as u64 + 8 * c) + brick_bufs + zstd;
+    // Codec 2: the symbols of one packet (4 bytes each, at most about 3 per
+    // coefficient plus a zero flag per cell), a copy of its coefficients
+    // and low band, and its models.
+    let ctx: u64 = if opts.codec == CodecPolicy::Zstd {
+        0
+    } else {
+        7 * b * b * b * c * (3 * 4 + 4) + b * b * b * 4 * c + (64 << 10)
+    };
+    let leaf = s * s * s * (voxel.bytes_per_voxel() as u64 + 8 * c) + brick_bufs + zstd + ctx;
     let nodes = u64::from(geom.levels - m) * 12 * (2 * b).pow(3) * c;
     let coarse = (crate::geometry::COARSE_SINGLE_MAX as u64) * 4 * c;
     w * leaf + nodes + coarse

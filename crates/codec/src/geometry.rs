@@ -103,6 +103,16 @@ pub fn default_levels(dims: Dims) -> u32 {
     l
 }
 
+/// True for the voxel types the codec codes: `u8`, `i16`, `u16`, `rgba8`
+/// and `rgbab64`. Floats are refused (the codec is lossless on integers),
+/// and so, for now, are the other integer types (`i8`, `u32`, `i32`).
+pub fn supports(voxel: VoxelType) -> bool {
+    matches!(
+        voxel,
+        VoxelType::U8 | VoxelType::I16 | VoxelType::U16 | VoxelType::Rgba8 | VoxelType::Rgbab64
+    )
+}
+
 /// The largest number of levels that still does work: enough cycles to
 /// bring every axis to one sample (at least 1).
 pub fn max_useful_levels(dims: Dims) -> u32 {
@@ -116,15 +126,16 @@ impl Geometry {
     /// [`default_levels`].
     ///
     /// # Errors
-    /// [`CodecError::UnsupportedVoxel`] for `f32`, [`CodecError::Dims`],
-    /// [`CodecError::Levels`] or [`CodecError::Brick`].
+    /// [`CodecError::UnsupportedVoxel`] for a type the codec does not code
+    /// (see [`supports`]), [`CodecError::Dims`], [`CodecError::Levels`] or
+    /// [`CodecError::Brick`].
     pub fn new(
         dims: Dims,
         voxel: VoxelType,
         levels: Option<u32>,
         brick: u32,
     ) -> Result<Self, CodecError> {
-        if voxel.is_float() {
+        if !supports(voxel) {
             return Err(CodecError::UnsupportedVoxel(voxel));
         }
         Self::with_components(dims, voxel.components(), levels, brick)
@@ -371,6 +382,17 @@ pub fn subband_total(kind: PacketKind, e: [usize; 3], odd: u8) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unsupported_types_are_refused() {
+        for v in VoxelType::ALL {
+            let r = Geometry::new(Dims::new(4, 4, 4), v, None, 8);
+            assert_eq!(r.is_ok(), supports(v), "{v}");
+            if let Err(e) = r {
+                assert!(e.to_string().contains(v.name()), "{e}");
+            }
+        }
+    }
 
     #[test]
     fn default_levels_follow_the_rule() {

@@ -47,7 +47,7 @@ pub use encoder::{
     encode, leaf_levels, memory_bound, EncodeError, EncodeOptions, EncodeSummary, EncodedPacket,
     SinkError, DEFAULT_ZSTD_LEVEL,
 };
-pub use geometry::{default_levels, Geometry, PacketKey, PacketKind, DEFAULT_BRICK};
+pub use geometry::{default_levels, supports, Geometry, PacketKey, PacketKind, DEFAULT_BRICK};
 pub use manifest::{Histogram, HistogramSource, Manifest, ManifestError, PacketEntry};
 pub use packet::{
     decode_packet, decode_payload, decode_payload_low, Codec, CodecPolicy, Coeffs, DecodedPacket,
@@ -64,8 +64,8 @@ use volstream_volume::{Dims, VoxelType};
 #[derive(Debug, thiserror::Error, PartialEq, Eq, Clone)]
 #[non_exhaustive]
 pub enum CodecError {
-    /// The codec codes integers only.
-    #[error("voxel type {0} is not supported by the lossless codec: only integer types (u8, i16, u16, rgba8, rgbab64) are")]
+    /// A voxel type the codec does not code (floats; `i8`, `u32`, `i32`).
+    #[error("voxel type {0} is not supported by the lossless codec: only u8, i16, u16, rgba8 and rgbab64 are")]
     UnsupportedVoxel(VoxelType),
     /// Zero or too large dimensions.
     #[error("dimensions {0} cannot be coded: every extent must be 1 to 2^31")]

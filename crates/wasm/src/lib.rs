@@ -9,7 +9,7 @@
 //! | `vs_alloc(len) -> ptr` / `vs_free(ptr) -> 0 \| -1` | a buffer in module memory for the caller to fill |
 //! | `vs_decoder_new(ptr, len) -> handle` (0: error) | a decoder from manifest JSON (checked) |
 //! | `vs_decoder_free(handle)` | drops it |
-//! | `vs_push_packet(handle, ptr, len) -> index` (-1: error) | checks, decodes and keeps one packet; returns its manifest index |
+//! | `vs_push_packet(handle, ptr, len) -> index` (-1: error) | checks, decodes and keeps one packet (a codec-2 packet that arrives before the coarser packets it needs is kept and decoded when they arrive); returns its manifest index |
 //! | `vs_available_level(handle, x0, y0, z0, x1, y1, z1) -> level` (-1: none) | finest level extractable for a box |
 //! | `vs_extract(handle, level, x0, y0, z0, x1, y1, z1) -> 0 \| -1` | reconstructs the box into the output buffer |
 //! | `vs_output_ptr(handle)`, `vs_output_len(handle)`, `vs_output_dim(handle, axis)` | the last extraction |
@@ -17,6 +17,12 @@
 //! | `vs_plan_ptr(handle) -> *u32` | the last plan |
 //! | `vs_received(handle)`, `vs_coefficient_bytes(handle)` | progress and memory |
 //! | `vs_error_ptr()`, `vs_error_len()` | UTF-8 text of the last error |
+//!
+//! Both packet codecs decode here (codec 1 with the pure-Rust `ruzstd`,
+//! codec 2 with the same code as natively; the Node test checks both bit
+//! for bit). The workspace's `.cargo/config.toml` builds this target with
+//! 128-bit SIMD (`+simd128`), which every current browser and Node >= 16
+//! run.
 //!
 //! Buffers passed in are looked up by address among those `vs_alloc`
 //! handed out, so a wrong pointer or length is an error, never undefined
