@@ -13,12 +13,12 @@ FUZZ_SECONDS ?= 20
 APT_GET := $(shell command -v apt-get 2>/dev/null)
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test setup setup-rust setup-web build wasm web lint rust-test wasm-test web-test e2e e2e-mock web-bench \
-        fuzz loadtest bench demo-files clean
+.PHONY: run test setup setup-rust setup-web setup-python build wasm web lint rust-test wasm-test web-test e2e e2e-mock web-bench \
+        crosscheck-venv crosscheck fuzz loadtest bench demo-files clean
 
 ## Set-up -------------------------------------------------------------------
 
-setup: setup-rust setup-web
+setup: setup-rust setup-web setup-python
 
 setup-rust:
 	@command -v rustup >/dev/null || { echo "rustup is required (https://rustup.rs)"; exit 1; }
@@ -33,6 +33,19 @@ setup-web:
 	  echo "installing Debian chromium for the browser tests"; \
 	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq chromium >/dev/null; fi
 	cd web && if [ ! -d node_modules ] || [ package-lock.json -nt node_modules/.package-lock.json ]; then npm ci --no-audit --no-fund; fi
+
+# Python for the cross-check (tests/crosscheck): a python3 >= 3.12 where
+# there is one (find-python.sh); Debian's python3 needs python3-venv for
+# `python3 -m venv` (ensurepip), installed from Debian like chromium.
+CROSSCHECK_VENV := target/crosscheck-venv
+CROSSCHECK_REQ := tests/crosscheck/requirements.txt
+CROSSCHECK_PY = $(shell sh tests/crosscheck/find-python.sh)
+
+setup-python:
+	@[ -n "$(CROSSCHECK_PY)" ] || { [ -n "$(APT_GET)" ] && $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq python3 >/dev/null; }
+	@if ! $(or $(CROSSCHECK_PY),python3) -c 'import ensurepip, venv' >/dev/null 2>&1 && [ -n "$(APT_GET)" ]; then \
+	  echo "installing Debian python3-venv for the cross-check"; \
+	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq python3-venv >/dev/null; fi
 
 ## Build and run ------------------------------------------------------------
 
@@ -74,8 +87,27 @@ lint:
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
 	cd web && npm run lint
 
-rust-test:
+# rust-test needs the cross-check's Python: crates/cli/tests/formats.rs
+# skips `crosscheck_against_reference_libraries` without it.
+rust-test: crosscheck-venv
 	$(CARGO) test --workspace
+
+# target/crosscheck-venv with nibabel, pydicom, pynrrd, tifffile (pinned);
+# a stamp keeps it quick when already there and current.
+crosscheck-venv: $(CROSSCHECK_VENV)/.installed
+
+$(CROSSCHECK_VENV)/.installed: $(CROSSCHECK_REQ)
+	@$(MAKE) --no-print-directory setup-python
+	@if [ ! -x $(CROSSCHECK_VENV)/bin/python ] || ! $(CROSSCHECK_VENV)/bin/python -c 'import sys' 2>/dev/null; then \
+	  rm -rf $(CROSSCHECK_VENV); $(or $(CROSSCHECK_PY),python3) -m venv $(CROSSCHECK_VENV); fi
+	$(CROSSCHECK_VENV)/bin/python -m pip install -q --disable-pip-version-check -r $(CROSSCHECK_REQ)
+	@touch $@
+
+# nibabel, pydicom, pynrrd and tifffile against `volstream convert`, on
+# ../shared/data and generated inputs of every format.
+crosscheck: crosscheck-venv
+	$(CARGO) build --release -p volstream-cli
+	$(CROSSCHECK_VENV)/bin/python tests/crosscheck/crosscheck.py $(VOLSTREAM) target/crosscheck-work
 
 wasm-test: wasm
 	$(CARGO) run -q -p volstream-store --example wasm_fixture -- $(WASM_FIXTURE)

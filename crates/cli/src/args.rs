@@ -96,6 +96,11 @@ pub enum Command {
         /// Brick edge B of the detail packets.
         #[arg(long, value_name = "B", default_value_t = 32)]
         brick: u32,
+        /// Packet codec: `smallest` (per packet the smaller of the two),
+        /// `context` (codec 2: context model + rANS, smallest stores) or
+        /// `zstd` (codec 1: byte planes + zstd, fastest decoding).
+        #[arg(long, value_enum, default_value_t = CodecChoice::Smallest)]
+        codec: CodecChoice,
         #[command(flatten)]
         raw: RawArgs,
     },
@@ -238,4 +243,25 @@ pub fn parse_window(s: &str) -> Result<(f64, f64), String> {
         return Err(bad());
     }
     Ok((lo, hi))
+}
+
+/// `encode --codec`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CodecChoice {
+    /// Per packet the smaller of codec 1 and codec 2.
+    Smallest,
+    /// Codec 2 only (context model + rANS).
+    Context,
+    /// Codec 1 only (byte planes + zstd).
+    Zstd,
+}
+
+impl From<CodecChoice> for volstream_store::CodecPolicy {
+    fn from(c: CodecChoice) -> Self {
+        match c {
+            CodecChoice::Smallest => volstream_store::CodecPolicy::Smallest,
+            CodecChoice::Context => volstream_store::CodecPolicy::Context,
+            CodecChoice::Zstd => volstream_store::CodecPolicy::Zstd,
+        }
+    }
 }

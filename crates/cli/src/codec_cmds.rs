@@ -31,6 +31,7 @@ pub fn encode(
     output: &Path,
     levels: Option<u32>,
     brick: u32,
+    codec: volstream_store::CodecPolicy,
     raw: &RawArgs,
 ) -> Result<(), Failure> {
     let spec = raw_spec(raw)?;
@@ -38,6 +39,7 @@ pub fn encode(
     let options = EncodeOptions {
         levels,
         brick,
+        codec,
         ..EncodeOptions::default()
     };
     let bar = Progress::bar(format!("encoding {}", input.display()));
@@ -100,7 +102,7 @@ pub fn verify(store_path: &Path) -> Result<(), Failure> {
             report.damaged.len()
         )));
     }
-    println!(
+    outln!(
         "{}: ok, {} packets, {} bytes checked",
         store_path.display(),
         report.packets,
@@ -132,27 +134,29 @@ pub fn info(store_path: &Path, as_json: bool) -> Result<(), Failure> {
             "original_bytes": m.original_bytes,
             "packets": m.packets.len(),
         });
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(&v).map_err(Failure::runtime)?
         );
     } else {
-        println!("store    {}", store_path.display());
-        println!("dims     {} x {} x {}", m.dims.x, m.dims.y, m.dims.z);
-        println!("voxel    {}", m.voxel);
-        println!(
+        outln!("store    {}", store_path.display());
+        outln!("dims     {} x {} x {}", m.dims.x, m.dims.y, m.dims.z);
+        outln!("voxel    {}", m.voxel);
+        outln!(
             "levels   {} (brick {}, codec {})",
-            m.levels, m.brick, m.codec_name
+            m.levels,
+            m.brick,
+            m.codec_name
         );
-        println!("packets  {}", m.packets.len());
-        println!(
+        outln!("packets  {}", m.packets.len());
+        outln!(
             "bytes    {} original, {} compressed ({:.2}:1)",
             m.original_bytes,
             m.compressed_bytes,
             m.original_bytes as f64 / m.compressed_bytes.max(1) as f64
         );
         for (k, b) in m.bytes_per_level.iter().enumerate() {
-            println!("level {k:<2} {b} bytes");
+            outln!("level {k:<2} {b} bytes");
         }
     }
     Ok(())

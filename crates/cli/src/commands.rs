@@ -23,8 +23,9 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             output,
             levels,
             brick,
+            codec,
             raw,
-        } => crate::codec_cmds::encode(&input, &output, levels, brick, &raw),
+        } => crate::codec_cmds::encode(&input, &output, levels, brick, codec.into(), &raw),
         Command::Decode {
             store,
             output,
@@ -198,12 +199,12 @@ fn info(file: &Path, as_json: bool, raw: &RawArgs) -> Result<(), Failure> {
     }
     let info = format::probe_path(file, spec.as_ref()).at(file)?;
     if as_json {
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(&info_json(&info)).map_err(Failure::runtime)?
         );
     } else {
-        print_info(file, &info);
+        print_info(file, &info)?;
     }
     Ok(())
 }
@@ -274,19 +275,19 @@ fn print_series(
             })
             .collect();
         let v = json!({"format": "dicom", "series_count": series.len(), "series": list});
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(&v).map_err(Failure::runtime)?
         );
     } else {
-        println!("file     {}", file.display());
-        println!("format   dicom folder, {} series", series.len());
+        outln!("file     {}", file.display());
+        outln!("format   dicom folder, {} series", series.len());
         for s in series {
             let shape = match (&s.stack, &s.problem) {
                 (Some(t), _) => format!("{} x {} x {} {}", t.dims.x, t.dims.y, t.dims.z, t.voxel),
                 (None, p) => format!("not a volume: {}", p.as_deref().unwrap_or("?")),
             };
-            println!(
+            outln!(
                 "series   {} id {} {} {} images: {shape}",
                 pick(s),
                 s.id,
@@ -298,34 +299,34 @@ fn print_series(
     Ok(())
 }
 
-fn print_info(file: &Path, i: &FileInfo) {
+fn print_info(file: &Path, i: &FileInfo) -> Result<(), Failure> {
     let mut kind = i.format.name().to_string();
     if let (Some(v), Some(f)) = (i.variant, i.flavor) {
         kind = format!("{kind} {v} ({})", f.name());
     }
     let triple = |a: [f64; 3]| format!("{} x {} x {}", a[0], a[1], a[2]);
-    println!("file     {}", file.display());
-    println!("format   {kind}");
-    println!("dims     {} x {} x {}", i.dims.x, i.dims.y, i.dims.z);
-    println!("voxel    {}", i.voxel);
-    println!("spacing  {}", i.spacing.map_or("unknown".into(), triple));
+    outln!("file     {}", file.display());
+    outln!("format   {kind}");
+    outln!("dims     {} x {} x {}", i.dims.x, i.dims.y, i.dims.z);
+    outln!("voxel    {}", i.voxel);
+    outln!("spacing  {}", i.spacing.map_or("unknown".into(), triple));
     if let Some(o) = i.origin {
-        println!("origin   {}", triple(o));
+        outln!("origin   {}", triple(o));
     }
     if let Some(c) = i.chunk {
-        println!("chunk    {} x {} x {}", c[0], c[1], c[2]);
+        outln!("chunk    {} x {} x {}", c[0], c[1], c[2]);
     }
     if let Some((slope, inter)) = i.scaling {
-        println!("scaling  value = {slope} * stored + {inter} (not applied)");
+        outln!("scaling  value = {slope} * stored + {inter} (not applied)");
     }
     if let Some(o) = i.metadata.orientation {
         let d = o
             .directions
             .map(|v| format!("({}, {}, {})", v[0], v[1], v[2]));
-        println!("axes     {} in {}", d.join(" "), o.space.name());
+        outln!("axes     {} in {}", d.join(" "), o.space.name());
     }
     if let Some(d) = &i.dicom {
-        println!(
+        outln!(
             "series   {} of {} (id {}), {} {}, {} files, {}",
             d.series_index,
             d.series_count,
@@ -336,7 +337,8 @@ fn print_info(file: &Path, i: &FileInfo) {
             d.transfer_syntaxes.join(", ")
         );
     }
-    println!("bytes    {}", i.file_bytes);
+    outln!("bytes    {}", i.file_bytes);
+    Ok(())
 }
 
 /// A progress bar on stderr when it is a terminal (hidden otherwise).

@@ -40,6 +40,14 @@ impl Failure {
             broken_pipe,
         }
     }
+    /// Writing to standard output failed (a closed pipe is not reported).
+    pub fn stdout(err: std::io::Error) -> Self {
+        Self {
+            code: 1,
+            message: format!("cannot write to standard output: {err}"),
+            broken_pipe: err.kind() == std::io::ErrorKind::BrokenPipe,
+        }
+    }
     /// Exit status.
     pub fn code(&self) -> u8 {
         self.code

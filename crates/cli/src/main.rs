@@ -3,6 +3,15 @@
 //! Exit status: 0 on success, 1 on an I/O or runtime failure, 2 on bad usage
 //! or a bad input file. Errors are one line on stderr naming the file.
 
+/// `println!` that returns a [`Failure`] instead of panicking when standard
+/// output is closed (`volstream info x | head`).
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($t)*).map_err($crate::failure::Failure::stdout)?;
+    }};
+}
+
 mod args;
 mod codec_cmds;
 mod commands;

@@ -335,3 +335,15 @@ fn usage_errors_exit_two() {
     assert_eq!(r.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&r.stderr).contains(".vols"));
 }
+
+/// `volstream info FILE | head` must not panic when the reader goes away:
+/// the pipe is closed before volstream writes, and it exits quietly.
+#[test]
+fn a_closed_stdout_pipe_is_not_a_crash() {
+    let bin = env!("CARGO_BIN_EXE_volstream");
+    let file = sample("ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let script = format!("(sleep 0.3; '{bin}' info '{file}' 2>&1 >&3 | cat >&2) 3>&1 | true");
+    let out = Command::new("sh").arg("-c").arg(&script).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked") && !err.contains("error"), "{err}");
+}

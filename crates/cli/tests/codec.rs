@@ -208,3 +208,96 @@ fn overview_of_a_large_ct_is_under_one_percent() {
     ok(&["decode", s(&store), "-o", s(&back)]);
     assert!(std::fs::read(&back).unwrap() == big, "lossless");
 }
+
+/// Every integer voxel type encodes and decodes bit for bit through the
+/// binary, with each `--codec`; the store's `info` names the type.
+#[test]
+fn every_integer_type_round_trips_with_every_codec() {
+    let dir = tempfile::tempdir().unwrap();
+    let (x, y, z) = (23usize, 17usize, 11usize);
+    for (ty, bytes) in [("i8", 1usize), ("u32", 4), ("i32", 4), ("u16", 2)] {
+        // A smooth field plus noise, spanning negative and large values.
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        let mut data = Vec::new();
+        for i in 0..x * y * z {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            let v = (i as i64 % 97) * 1_000_003 - 40_000_000 + (rng % 7) as i64;
+            data.extend_from_slice(&v.to_le_bytes()[..bytes]);
+        }
+        let raw = dir.path().join(format!("{ty}.raw"));
+        std::fs::write(&raw, &data).unwrap();
+        let dims = format!("{x},{y},{z}");
+        for codec in ["smallest", "context", "zstd"] {
+            let store = dir.path().join(format!("{ty}-{codec}.store"));
+            ok(&[
+                "encode",
+                s(&raw),
+                "--dims",
+                &dims,
+                "--type",
+                ty,
+                "--codec",
+                codec,
+                "-o",
+                s(&store),
+            ]);
+            let info: serde_json::Value =
+                serde_json::from_str(&ok(&["info", s(&store), "--json"])).unwrap();
+            assert_eq!(info["voxel"], ty, "{info}");
+            let back = dir.path().join(format!("{ty}-{codec}.raw"));
+            ok(&["decode", s(&store), "-o", s(&back)]);
+            assert_eq!(std::fs::read(&back).unwrap(), data, "{ty} {codec}");
+            ok(&["verify", s(&store)]);
+        }
+    }
+    // Floats are refused with a one-line error naming the type.
+    let f = dir.path().join("f.raw");
+    std::fs::write(&f, vec![0u8; 4 * 8]).unwrap();
+    let out = run(&[
+        "encode",
+        s(&f),
+        "--dims",
+        "2,2,2",
+        "--type",
+        "f32",
+        "-o",
+        s(&dir.path().join("f.store")),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("f32") && err.lines().count() == 1, "{err}");
+    assert!(!dir.path().join("f.store").exists());
+}
+
+/// The source's axis directions reach the manifest (the viewer orients the
+/// patient by them) and survive a decode to NIfTI.
+#[test]
+fn orientation_reaches_the_manifest_and_decodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = sample("ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let store = dir.path().join("head.store");
+    ok(&["encode", s(&src), "-o", s(&store)]);
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(store.join("manifest.json")).unwrap()).unwrap();
+    let o = &m["orientation"];
+    assert!(matches!(o["space"].as_str(), Some("ras" | "lps")), "{m}");
+    let dirs: Vec<Vec<f64>> = serde_json::from_value(o["directions"].clone()).unwrap();
+    for d in &dirs {
+        let norm = d.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-6, "{dirs:?}");
+    }
+    let src_info: serde_json::Value =
+        serde_json::from_str(&ok(&["info", s(&src), "--json"])).unwrap();
+    let back = dir.path().join("back.nii.gz");
+    ok(&["decode", s(&store), "-o", s(&back)]);
+    let back_info: serde_json::Value =
+        serde_json::from_str(&ok(&["info", s(&back), "--json"])).unwrap();
+    for key in ["orientation", "spacing", "origin"] {
+        assert_eq!(
+            src_info[key], back_info[key],
+            "{key}: {src_info} vs {back_info}"
+        );
+    }
+}

@@ -34,7 +34,7 @@ use crate::geometry::{subband_extent, Geometry, PacketKey, PacketKind};
 use crate::manifest::{Histogram, HistogramSource};
 use crate::packet::{encode_packet_with, CodecPolicy};
 use crate::transform::{forward_cycle, forward_cycle_from, half_dims};
-use crate::voxels::{histogram_offset, to_planar, Stats};
+use crate::voxels::{histogram_offset, histogram_shift, to_planar, Stats};
 use crate::CodecError;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
@@ -93,6 +93,8 @@ pub struct EncodeSummary {
     pub spacing: Option<[f64; 3]>,
     /// The source's origin.
     pub origin: Option<[f64; 3]>,
+    /// The source's axis directions.
+    pub orientation: Option<volstream_volume::Orientation>,
     /// Smallest and largest component value.
     pub value_range: [f64; 2],
     /// The histogram of the manifest.
@@ -286,7 +288,12 @@ pub fn encode(
     } else {
         HistogramSource::Value
     };
-    let histogram = Histogram::from_table(source_kind, &stats.table, histogram_offset(voxel));
+    let histogram = Histogram::from_table(
+        source_kind,
+        &stats.table,
+        histogram_offset(voxel),
+        histogram_shift(voxel),
+    );
     let value_range = if stats.min > stats.max {
         [0.0, 0.0]
     } else {
@@ -297,6 +304,7 @@ pub fn encode(
         voxel,
         spacing: source.spacing(),
         origin: source.origin(),
+        orientation: source.orientation(),
         value_range,
         histogram,
         packets: geom.packet_count(),

@@ -103,14 +103,11 @@ pub fn default_levels(dims: Dims) -> u32 {
     l
 }
 
-/// True for the voxel types the codec codes: `u8`, `i16`, `u16`, `rgba8`
-/// and `rgbab64`. Floats are refused (the codec is lossless on integers),
-/// and so, for now, are the other integer types (`i8`, `u32`, `i32`).
+/// True for the voxel types the codec codes: every integer type (`u8`,
+/// `i8`, `u16`, `i16`, `u32`, `i32`, `rgba8`, `rgbab64`). Floats are
+/// refused: the codec is lossless on integers.
 pub fn supports(voxel: VoxelType) -> bool {
-    matches!(
-        voxel,
-        VoxelType::U8 | VoxelType::I16 | VoxelType::U16 | VoxelType::Rgba8 | VoxelType::Rgbab64
-    )
+    !voxel.is_float()
 }
 
 /// The largest number of levels that still does work: enough cycles to

@@ -64,8 +64,8 @@ use volstream_volume::{Dims, VoxelType};
 #[derive(Debug, thiserror::Error, PartialEq, Eq, Clone)]
 #[non_exhaustive]
 pub enum CodecError {
-    /// A voxel type the codec does not code (floats; `i8`, `u32`, `i32`).
-    #[error("voxel type {0} is not supported by the lossless codec: only u8, i16, u16, rgba8 and rgbab64 are")]
+    /// A voxel type the codec does not code (floats).
+    #[error("voxel type {0} is not supported by the lossless codec: it codes integer types only (u8, i8, u16, i16, u32, i32, rgba8, rgbab64)")]
     UnsupportedVoxel(VoxelType),
     /// Zero or too large dimensions.
     #[error("dimensions {0} cannot be coded: every extent must be 1 to 2^31")]

@@ -53,9 +53,16 @@ impl Histogram {
             .min(HISTOGRAM_BINS - 1)
     }
 
-    /// Rebins a table of counts indexed by `value - offset`.
+    /// Rebins a table of counts indexed by `(value - offset) >> shift`
+    /// (entry `i` counts the values `offset + (i << shift) ..
+    /// offset + ((i + 1) << shift)`; the range covers whole entries).
     #[cfg(feature = "encode")]
-    pub(crate) fn from_table(source: HistogramSource, table: &[u64], offset: i64) -> Histogram {
+    pub(crate) fn from_table(
+        source: HistogramSource,
+        table: &[u64],
+        offset: i64,
+        shift: u32,
+    ) -> Histogram {
         let first = table.iter().position(|&c| c > 0);
         let last = table.iter().rposition(|&c| c > 0);
         let (Some(lo), Some(hi)) = (first, last) else {
@@ -73,8 +80,8 @@ impl Histogram {
         }
         Histogram {
             source,
-            min: (lo as i64 + offset) as f64,
-            max: (hi as i64 + offset) as f64,
+            min: ((lo as i64) << shift) as f64 + offset as f64,
+            max: ((((hi as i64) + 1) << shift) - 1) as f64 + offset as f64,
             counts,
         }
     }
@@ -123,6 +130,10 @@ pub struct Manifest {
     pub spacing: Option<[f64; 3]>,
     /// Position of voxel (0, 0, 0), where known.
     pub origin: Option<[f64; 3]>,
+    /// Directions of the voxel axes in patient space (RAS or LPS), where
+    /// the source says; absent otherwise (and in stores written before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<volstream_volume::Orientation>,
     /// Number of levels `L`.
     pub levels: u32,
     /// Brick edge `B`.
@@ -339,14 +350,14 @@ mod tests {
         for (i, t) in table.iter_mut().enumerate() {
             *t = i as u64 % 3 + 1;
         }
-        let h = Histogram::from_table(HistogramSource::Value, &table, 0);
+        let h = Histogram::from_table(HistogramSource::Value, &table, 0, 0);
         assert_eq!((h.min, h.max), (0.0, 255.0));
         assert_eq!(h.counts[..4], [1, 2, 3, 1]);
         assert_eq!(h.bin(17.0), 17);
         let mut wide = vec![0u64; 65536];
         wide[1000] = 5;
         wide[3047] = 7;
-        let h = Histogram::from_table(HistogramSource::Value, &wide, -32768);
+        let h = Histogram::from_table(HistogramSource::Value, &wide, -32768, 0);
         assert_eq!((h.min, h.max), (-31768.0, -29721.0));
         assert_eq!((h.counts[0], h.counts[255]), (5, 7));
         assert_eq!(h.counts.iter().sum::<u64>(), 12);
@@ -362,6 +373,7 @@ mod tests {
             voxel: VoxelType::U8,
             spacing: None,
             origin: None,
+            orientation: None,
             levels: 1,
             brick: 4,
             coarse_split: true,

@@ -109,6 +109,7 @@ pub struct Reconstructor {
     voxel: VoxelType,
     spacing: Option<[f64; 3]>,
     origin: Option<[f64; 3]>,
+    orientation: Option<volstream_volume::Orientation>,
     coarse: Vec<Slot>,
     details: Vec<Vec<Slot>>,
     /// Decoded packets per slot: `0..L` detail levels `1..=L`, `L` coarse.
@@ -130,7 +131,8 @@ impl Reconstructor {
         let g = manifest.validate()?;
         Ok(Self::from_geometry(g, manifest.voxel)
             .with_spacing(manifest.spacing)
-            .with_origin(manifest.origin))
+            .with_origin(manifest.origin)
+            .with_orientation(manifest.orientation))
     }
 
     /// A reconstructor from a bare geometry.
@@ -144,6 +146,7 @@ impl Reconstructor {
             voxel,
             spacing: None,
             origin: None,
+            orientation: None,
             coarse,
             details,
             received: vec![0; geom.levels as usize + 1],
@@ -164,6 +167,14 @@ impl Reconstructor {
     #[must_use]
     pub fn with_origin(mut self, origin: Option<[f64; 3]>) -> Self {
         self.origin = origin;
+        self
+    }
+
+    /// Sets the axis directions given to extracted volumes (and used to
+    /// move their origin).
+    #[must_use]
+    pub fn with_orientation(mut self, orientation: Option<volstream_volume::Orientation>) -> Self {
+        self.orientation = orientation;
         self
     }
 
@@ -622,15 +633,29 @@ impl Reconstructor {
 
         let scale = f64::from(1u32 << level.min(31));
         let spacing = self.spacing.map(|s| s.map(|v| v * scale));
+        // The centre of the first output voxel, in level-0 voxel units along
+        // each axis, then in world units along the axis directions.
         let origin = match (self.origin, self.spacing) {
-            (Some(o), Some(s)) => Some(std::array::from_fn(|a| {
-                o[a] + s[a] * ((region.min[a] as f64) * scale + (scale - 1.0) / 2.0)
-            })),
+            (Some(o), Some(s)) => {
+                let steps: [f64; 3] = std::array::from_fn(|a| {
+                    s[a] * ((region.min[a] as f64) * scale + (scale - 1.0) / 2.0)
+                });
+                let dirs = self
+                    .orientation
+                    .map_or([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], |o| {
+                        o.directions
+                    });
+                Some(std::array::from_fn(|w| {
+                    o[w] + (0..3).map(|a| dirs[a][w] * steps[a]).sum::<f64>()
+                }))
+            }
             (o, _) => o,
         };
-        Ok(Volume::new(od, self.voxel, data)?
+        let mut volume = Volume::new(od, self.voxel, data)?
             .with_spacing(spacing)
-            .with_origin(origin))
+            .with_origin(origin);
+        volume.metadata_mut().orientation = self.orientation;
+        Ok(volume)
     }
 
     /// Reconstructs one tile (level-`t` coordinates) and writes it into the

@@ -1,5 +1,10 @@
 //! Conversions between canonical voxel bytes and planar `i32` components,
 //! and the value statistics of the manifest.
+//!
+//! Every integer type becomes `i32` components: `u8`, `i8`, `u16`, `i16`
+//! and `i32` by value; `u32` offset by `-2^31` (bit 31 flipped), so that
+//! the floor averages of the transform stay averages of the stored values
+//! (`floor((a + b) / 2)` commutes with a constant offset).
 
 use volstream_volume::VoxelType;
 
@@ -17,6 +22,15 @@ pub(crate) fn to_planar(data: &[u8], voxel: VoxelType) -> Vec<Vec<i32>> {
         VoxelType::U16 => vec![data
             .chunks_exact(2)
             .map(|p| i32::from(u16::from_le_bytes([p[0], p[1]])))
+            .collect()],
+        VoxelType::I8 => vec![data.iter().map(|&b| i32::from(b as i8)).collect()],
+        VoxelType::I32 => vec![data
+            .chunks_exact(4)
+            .map(|p| i32::from_le_bytes([p[0], p[1], p[2], p[3]]))
+            .collect()],
+        VoxelType::U32 => vec![data
+            .chunks_exact(4)
+            .map(|p| (u32::from_le_bytes([p[0], p[1], p[2], p[3]]) ^ U32_FLIP) as i32)
             .collect()],
         VoxelType::Rgba8 => (0..c)
             .map(|k| {
@@ -38,11 +52,32 @@ pub(crate) fn to_planar(data: &[u8], voxel: VoxelType) -> Vec<Vec<i32>> {
     }
 }
 
+/// The bit that maps `u32` values to `i32` components and back.
+const U32_FLIP: u32 = 0x8000_0000;
+
+/// The stored value an `i32` component of `voxel` stands for.
+pub(crate) fn component_value(voxel: VoxelType, v: i32) -> i64 {
+    match voxel {
+        VoxelType::U32 => i64::from((v as u32) ^ U32_FLIP),
+        _ => i64::from(v),
+    }
+}
+
 /// Writes component `comp` of a run of voxels (`values`, one per voxel)
 /// into canonical bytes `row` (`values.len()` voxels).
 pub(crate) fn write_row(voxel: VoxelType, comp: usize, values: &[i32], row: &mut [u8]) {
     match voxel {
-        VoxelType::U8 => row.iter_mut().zip(values).for_each(|(o, &v)| *o = v as u8),
+        VoxelType::U8 | VoxelType::I8 => {
+            row.iter_mut().zip(values).for_each(|(o, &v)| *o = v as u8);
+        }
+        VoxelType::I32 => row
+            .chunks_exact_mut(4)
+            .zip(values)
+            .for_each(|(o, &v)| o.copy_from_slice(&v.to_le_bytes())),
+        VoxelType::U32 => row
+            .chunks_exact_mut(4)
+            .zip(values)
+            .for_each(|(o, &v)| o.copy_from_slice(&((v as u32) ^ U32_FLIP).to_le_bytes())),
         VoxelType::I16 | VoxelType::U16 => row
             .chunks_exact_mut(2)
             .zip(values)
@@ -57,8 +92,10 @@ pub(crate) fn write_row(voxel: VoxelType, comp: usize, values: &[i32], row: &mut
     }
 }
 
-/// The value a voxel contributes to the histogram: the value of scalar
-/// types (`i16` offset by 32768), the BT.601 luma of colour types.
+/// The value a voxel contributes to the histogram table: the value of
+/// 8- and 16-bit scalar types (`i8` offset by 128, `i16` by 32768), the
+/// top 16 bits of 32-bit ones (`i32` offset by 2^31), the BT.601 luma of
+/// colour types.
 ///
 /// * `rgba8`: `(19595 R + 38470 G + 7471 B + 32768) >> 16`, 0..=255;
 /// * `rgbab64`: the same weights on R, G, B scaled to 16 bits
@@ -70,6 +107,11 @@ pub fn histogram_value(voxel: VoxelType, v: &[u8]) -> usize {
         VoxelType::U8 => v[0].into(),
         VoxelType::I16 => (i32::from(i16::from_le_bytes([v[0], v[1]])) + 32768) as usize,
         VoxelType::U16 => u16_at(0) as usize,
+        VoxelType::I8 => (i32::from(v[0] as i8) + 128) as usize,
+        VoxelType::U32 => (u32::from_le_bytes([v[0], v[1], v[2], v[3]]) >> 16) as usize,
+        VoxelType::I32 => {
+            ((u32::from_le_bytes([v[0], v[1], v[2], v[3]]) ^ U32_FLIP) >> 16) as usize
+        }
         VoxelType::Rgba8 => luma(v[0].into(), v[1].into(), v[2].into()),
         _ => luma(
             (u16_at(0) & 0x3ff) << 6,
@@ -84,7 +126,7 @@ pub fn histogram_value(voxel: VoxelType, v: &[u8]) -> usize {
 #[cfg(feature = "encode")]
 pub(crate) fn histogram_domain(voxel: VoxelType) -> usize {
     match voxel {
-        VoxelType::U8 | VoxelType::Rgba8 => 256,
+        VoxelType::U8 | VoxelType::I8 | VoxelType::Rgba8 => 256,
         _ => 65536,
     }
 }
@@ -93,7 +135,19 @@ pub(crate) fn histogram_domain(voxel: VoxelType) -> usize {
 #[cfg(feature = "encode")]
 pub(crate) fn histogram_offset(voxel: VoxelType) -> i64 {
     match voxel {
+        VoxelType::I8 => -128,
         VoxelType::I16 => -32768,
+        VoxelType::I32 => -(1 << 31),
+        _ => 0,
+    }
+}
+
+/// Bits dropped from a value for its histogram table index (16 for the
+/// 32-bit types, whose table has 65536 entries of 65536 values each).
+#[cfg(feature = "encode")]
+pub(crate) fn histogram_shift(voxel: VoxelType) -> u32 {
+    match voxel {
+        VoxelType::U32 | VoxelType::I32 => 16,
         _ => 0,
     }
 }
@@ -121,8 +175,9 @@ impl Stats {
     pub fn add(&mut self, voxel: VoxelType, data: &[u8], planes: &[Vec<i32>]) {
         for p in planes {
             if let (Some(&lo), Some(&hi)) = (p.iter().min(), p.iter().max()) {
-                self.min = self.min.min(lo.into());
-                self.max = self.max.max(hi.into());
+                // The component mapping is monotonic.
+                self.min = self.min.min(component_value(voxel, lo));
+                self.max = self.max.max(component_value(voxel, hi));
             }
         }
         self.add_histogram(voxel, data);
@@ -169,8 +224,11 @@ mod tests {
     fn planar_round_trip_every_type() {
         for voxel in [
             VoxelType::U8,
+            VoxelType::I8,
             VoxelType::I16,
             VoxelType::U16,
+            VoxelType::U32,
+            VoxelType::I32,
             VoxelType::Rgba8,
             VoxelType::Rgbab64,
         ] {
@@ -185,6 +243,21 @@ mod tests {
             }
             assert_eq!(back, data, "{voxel}");
         }
+    }
+
+    #[test]
+    fn u32_components_keep_order_and_averages() {
+        let vals = [0u32, 1, 0x7fff_ffff, 0x8000_0000, u32::MAX];
+        let data: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let p = &to_planar(&data, VoxelType::U32)[0];
+        assert!(p.windows(2).all(|w| w[0] < w[1]));
+        for (&c, &v) in p.iter().zip(&vals) {
+            assert_eq!(component_value(VoxelType::U32, c), i64::from(v));
+        }
+        // floor((a + b) / 2) of the components maps to that of the values.
+        let (a, b) = (p[2], p[3]);
+        let avg = a + ((b - a) >> 1);
+        assert_eq!(component_value(VoxelType::U32, avg), 0x7fff_ffff);
     }
 
     #[test]

@@ -3,8 +3,8 @@
 use proptest::prelude::*;
 use std::sync::Mutex;
 use volstream_codec::{
-    decode_packet, encode, plan_keys, EncodeOptions, EncodedPacket, Geometry, PacketKind,
-    Reconstructor,
+    decode_packet, encode, plan_keys, CodecPolicy, EncodeOptions, EncodedPacket, Geometry,
+    PacketKind, Reconstructor,
 };
 use volstream_volume::{Box3, Dims, Volume, VoxelType};
 
@@ -55,7 +55,14 @@ fn components(vol: &Volume) -> Vec<Vec<i64>> {
                     let d = vol.data();
                     match voxel {
                         VoxelType::U8 | VoxelType::Rgba8 => i64::from(d[o]),
+                        VoxelType::I8 => i64::from(d[o] as i8),
                         VoxelType::I16 => i64::from(i16::from_le_bytes([d[o], d[o + 1]])),
+                        VoxelType::U32 => {
+                            i64::from(u32::from_le_bytes([d[o], d[o + 1], d[o + 2], d[o + 3]]))
+                        }
+                        VoxelType::I32 => {
+                            i64::from(i32::from_le_bytes([d[o], d[o + 1], d[o + 2], d[o + 3]]))
+                        }
                         _ => i64::from(u16::from_le_bytes([d[o], d[o + 1]])),
                     }
                 })
@@ -107,6 +114,15 @@ fn make_volume(dims: Dims, voxel: VoxelType, seed: u64, smooth: bool) -> Volume 
                 VoxelType::U8 | VoxelType::Rgba8 => data.push(base as u8),
                 VoxelType::I16 => data.extend_from_slice(&(base as i16).to_le_bytes()),
                 VoxelType::U16 => data.extend_from_slice(&(base as u16).to_le_bytes()),
+                VoxelType::I8 => data.push(base as i8 as u8),
+                // 32-bit values span less than 2^31 (the range over which
+                // the low bands are exact averages, docs/codec.md 2.1),
+                // placed high in the type's range.
+                VoxelType::U32 => data.extend_from_slice(
+                    &(0xb000_0000u32.wrapping_add((base as u32) >> 2)).to_le_bytes(),
+                ),
+                VoxelType::I32 => data
+                    .extend_from_slice(&(((base as u32) >> 2) as i32 - 0x3000_0000).to_le_bytes()),
                 _ => {
                     let bits = voxel.component_bits(c);
                     let v = (base as u16) & ((1u32 << bits) - 1) as u16;
@@ -144,6 +160,9 @@ fn voxel_strategy() -> impl Strategy<Value = VoxelType> {
         4 => Just(VoxelType::U8),
         2 => Just(VoxelType::I16),
         2 => Just(VoxelType::U16),
+        1 => Just(VoxelType::I8),
+        1 => Just(VoxelType::U32),
+        1 => Just(VoxelType::I32),
         1 => Just(VoxelType::Rgba8),
         1 => Just(VoxelType::Rgbab64),
     ]
@@ -318,4 +337,43 @@ fn f32_is_refused() {
     let vol = Volume::zeros(Dims::new(4, 4, 4), VoxelType::F32).unwrap();
     let err = encode(&vol, &EncodeOptions::default(), &|_| Ok(()), &|_, _| {}).unwrap_err();
     assert!(err.to_string().contains("f32"), "{err}");
+}
+
+/// 32-bit volumes spanning their whole type range (random bits) still round
+/// trip exactly at level 0 with every codec: the transform wraps, and its
+/// lifting steps invert in wrapping arithmetic.
+#[test]
+fn full_range_32_bit_volumes_round_trip() {
+    for voxel in [VoxelType::U32, VoxelType::I32] {
+        for codec in [
+            CodecPolicy::Zstd,
+            CodecPolicy::Context,
+            CodecPolicy::Smallest,
+        ] {
+            let dims = Dims::new(19, 11, 9);
+            let mut s = 0x9e37_79b9_7f4a_7c15u64;
+            let data: Vec<u8> = (0..dims.voxel_count().unwrap() * 4)
+                .map(|_| {
+                    s ^= s << 13;
+                    s ^= s >> 7;
+                    s ^= s << 17;
+                    s as u8
+                })
+                .collect();
+            let vol = Volume::new(dims, voxel, data).unwrap();
+            let opts = EncodeOptions {
+                brick: 4,
+                zstd_level: 1,
+                codec,
+                ..EncodeOptions::default()
+            };
+            let (g, packets) = encode_all(&vol, &opts);
+            let mut rec = Reconstructor::from_geometry(g, voxel);
+            for p in &packets {
+                rec.push_packet(&p.bytes).unwrap();
+            }
+            let back = rec.extract(&dims.full_box(), 0).unwrap();
+            assert_eq!(back.data(), vol.data(), "{voxel} {codec:?}");
+        }
+    }
 }

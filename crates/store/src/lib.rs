@@ -35,7 +35,7 @@ use volstream_codec::{
 };
 use volstream_volume::{Box3, Volume, VoxelSource};
 
-pub use volstream_codec::{EncodeOptions, Manifest};
+pub use volstream_codec::{CodecPolicy, EncodeOptions, Manifest};
 
 /// File name of the manifest.
 pub const MANIFEST_FILE: &str = "manifest.json";
@@ -361,6 +361,7 @@ pub fn encode_to_store(
         voxel: summary.voxel,
         spacing: summary.spacing,
         origin: summary.origin,
+        orientation: summary.orientation,
         levels,
         brick: g.brick,
         coarse_split: g.coarse_split(),
@@ -548,6 +549,7 @@ impl Store {
         Reconstructor::from_geometry(self.geom, self.manifest.voxel)
             .with_spacing(self.manifest.spacing)
             .with_origin(self.manifest.origin)
+            .with_orientation(self.manifest.orientation)
     }
 
     /// Reads packet `index` and checks its header against the index and

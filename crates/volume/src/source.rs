@@ -1,6 +1,6 @@
 //! Reading a volume box by box, so that large volumes need not be in memory.
 
-use crate::{Box3, Dims, Volume, VoxelType};
+use crate::{Box3, Dims, Orientation, Volume, VoxelType};
 
 /// The error type of a [`VoxelSource`]: readers wrap their own errors.
 pub type SourceError = Box<dyn std::error::Error + Send + Sync>;
@@ -20,6 +20,11 @@ pub trait VoxelSource: Sync {
     }
     /// Position of voxel (0, 0, 0), where known.
     fn origin(&self) -> Option<[f64; 3]> {
+        None
+    }
+    /// Directions of the voxel axes in patient space, where known (so a
+    /// viewer can show anterior, superior and the patient's left correctly).
+    fn orientation(&self) -> Option<Orientation> {
         None
     }
     /// The voxels inside `roi` (which lies within [`VoxelSource::dims`]),
@@ -42,6 +47,9 @@ impl VoxelSource for Volume {
     }
     fn origin(&self) -> Option<[f64; 3]> {
         Volume::origin(self)
+    }
+    fn orientation(&self) -> Option<Orientation> {
+        self.metadata().orientation
     }
     fn read_box(&self, roi: &Box3) -> Result<Volume, SourceError> {
         Ok(self.crop(roi)?)
