@@ -224,10 +224,11 @@ def run_json(cmd, env=None):
     return json.loads(r.stdout)
 
 
-def volstream_inproc(v, threads):
-    w = v["dir"] / f"inproc-{threads}"
+def volstream_inproc(v, threads, policy="smallest"):
+    w = v["dir"] / (f"inproc-{threads}" if policy == "smallest" else f"inproc-{policy}-{threads}")
     w.mkdir(exist_ok=True)
-    return run_json([RUST_BENCH, "codec", v["raw"], ",".join(map(str, v["dims"])), v["voxel"], w, 1, threads])
+    return run_json([RUST_BENCH, "codec", v["raw"], ",".join(map(str, v["dims"])), v["voxel"], w, 1, threads,
+                     policy])
 
 
 def volstream_cli(v):
@@ -364,6 +365,11 @@ def bench_codecs(v):
                                        "packets", "compressed_bytes", "manifest_bytes", "bytes_per_level")}
             extra["store"] = j["store"]
             add("volstream", threads, j["encode_s"][0], j["decode_s"][0], size, extra)
+            # Codec 1 alone (zigzag, byte planes, zstd): the fast-decoding
+            # choice, `volstream encode --codec zstd`.
+            j1 = volstream_inproc(v, 0 if threads == NCORES else 1, "zstd")
+            add("volstream codec 1 (--codec zstd)", threads, j1["encode_s"][0], j1["decode_s"][0],
+                j1["compressed_bytes"] + j1["manifest_bytes"])
             for p in ps:
                 add(p["name"], threads, *peer_round(p, v, threads))
         te, td, size = volstream_cli(v)

@@ -77,15 +77,26 @@ fn packet_codecs(store: &Store) -> Res<Value> {
 }
 
 fn codec(a: &[String]) -> Res<Value> {
-    let [raw, dims, voxel, work, runs, threads] = a else {
-        return Err("codec RAW X,Y,Z TYPE WORKDIR RUNS THREADS".into());
+    let (raw, dims, voxel, work, runs, threads, policy) = match a {
+        [r, d, v, w, n, t] => (r, d, v, w, n, t, "smallest"),
+        [r, d, v, w, n, t, p] => (r, d, v, w, n, t, p.as_str()),
+        _ => return Err("codec RAW X,Y,Z TYPE WORKDIR RUNS THREADS [smallest|context|zstd]".into()),
     };
     let vol = read_volume(raw, dims, voxel)?;
     let runs: usize = runs.parse()?;
     let threads: usize = threads.parse()?;
     let pool = pool(threads)?;
     let dir = PathBuf::from(work).join("store");
-    let opts = EncodeOptions::default();
+    let codec = match policy {
+        "smallest" => volstream_codec::CodecPolicy::Smallest,
+        "context" => volstream_codec::CodecPolicy::Context,
+        "zstd" => volstream_codec::CodecPolicy::Zstd,
+        other => return Err(format!("unknown codec policy {other}").into()),
+    };
+    let opts = EncodeOptions {
+        codec,
+        ..EncodeOptions::default()
+    };
     let (mut enc, mut dec) = (Vec::new(), Vec::new());
     for _ in 0..runs {
         if dir.exists() {

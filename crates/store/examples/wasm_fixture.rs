@@ -59,13 +59,11 @@ fn main() {
             EncodeOptions::default(),
         ),
     ];
-    if let Some(dir) = nifti::shared_data() {
-        let p = dir.join("ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
-        match nifti::read_nifti(&p) {
-            Ok(v) => stores.push(("ct_head".into(), v, EncodeOptions::default())),
-            Err(e) => eprintln!("note: {}: {e}", p.display()),
-        }
-    }
+    // A real CT, from the repository's bundled samples (always present).
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let head = nifti::read_nifti(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    stores.push(("ct_head".into(), head, EncodeOptions::default()));
     let mut cases = Vec::new();
     for (name, vol, opts) in &stores {
         let dir = out.join(name);
