@@ -33,7 +33,9 @@ import pydicom
 import tifffile
 from pydicom.dataset import Dataset, FileMetaDataset
 from pydicom.uid import (
+    DeflatedExplicitVRLittleEndian,
     ExplicitVRBigEndian,
+    ImplicitVRLittleEndian,
     ExplicitVRLittleEndian,
     RLELossless,
     generate_uid,
@@ -67,12 +69,14 @@ def info(binary, path):
     return json.loads(run(binary, "info", path, "--json"))
 
 
-def compare(name, binary, src, want, spacing, affine_ras=None, slope=None, work=None, rgb=False):
-    """Converts src with volstream and compares the outputs with `want`
-    (an array indexed [x, y, z] or [x, y, z, c]), spacing and affine."""
+def compare(name, binary, src, want, spacing, affine_ras=None, slope=None, work=None, rgb=False, extra=()):
+    """Converts src with volstream (`extra`: more arguments of `convert`,
+    such as a raw input's layout) and compares the NIfTI and NRRD outputs
+    with `want` (an array indexed [x, y, z] or [x, y, z, c]), spacing and
+    affine (RAS, as nibabel gives it)."""
     out = Path(work) / (Path(str(src)).name.replace("#", "_") + ".nii.gz")
     try:
-        run(binary, "convert", src, out)
+        run(binary, "convert", src, out, *extra)
     except RuntimeError as e:
         check(name, False, str(e))
         return
@@ -103,16 +107,24 @@ def compare(name, binary, src, want, spacing, affine_ras=None, slope=None, work=
     # The NRRD export carries the same voxels and spacing (pynrrd reads x fastest).
     nout = Path(work) / (Path(str(src)).name.replace("#", "_") + ".nrrd")
     try:
-        run(binary, "convert", src, nout)
+        run(binary, "convert", src, nout, *extra)
         data, header = nrrd.read(str(nout))
         if rgb and data.ndim == 4:
             data = np.moveaxis(data, 0, -1)
         check(f"{name}: NRRD voxels", data.shape == want.shape and np.array_equal(data, want),
               f"shape {data.shape} vs {want.shape}")
         if spacing is not None and "space directions" in header:
+            # NRRD's spacing is the length of each space direction: the
+            # affine's column lengths (pixdim may differ from those of an
+            # sform with shear or scaling).
+            want_sp = spacing if affine_ras is None else np.linalg.norm(np.asarray(affine_ras)[:3, :3], axis=0)
             dirs = np.array([d for d in header["space directions"] if not np.any(np.isnan(d))], dtype=float)
-            check(f"{name}: NRRD spacing", np.allclose(np.linalg.norm(dirs, axis=1), spacing, rtol=1e-6),
-                  f"{np.linalg.norm(dirs, axis=1)} vs {spacing}")
+            check(f"{name}: NRRD spacing", np.allclose(np.linalg.norm(dirs, axis=1), want_sp, rtol=1e-6),
+                  f"{np.linalg.norm(dirs, axis=1)} vs {want_sp}")
+        if affine_ras is not None:
+            got_aff = nrrd_affine_ras(header)
+            check(f"{name}: NRRD orientation", got_aff is not None and np.allclose(got_aff[:3], np.asarray(affine_ras)[:3], atol=1e-3),
+                  f"\n{got_aff}\nvs\n{affine_ras}")
     except RuntimeError as e:
         check(f"{name}: NRRD", False, str(e))
 
@@ -138,7 +150,11 @@ def dicom_source(files):
     normal = np.cross(iop[:3], iop[3:])
     ds.sort(key=lambda d: float(np.dot(np.array(d.ImagePositionPatient, dtype=float), normal)))
     # pixel_array: (rows, columns); the volume is [x = column, y = row, z].
-    vol = np.stack([d.pixel_array for d in ds], axis=-1).transpose(1, 0, 2)
+    rgb = ds[0].SamplesPerPixel == 3
+    if rgb:  # (rows, columns, 3) per image
+        vol = np.stack([d.pixel_array for d in ds], axis=2).transpose(1, 0, 2, 3)
+    else:
+        vol = np.stack([d.pixel_array for d in ds], axis=-1).transpose(1, 0, 2)
     ps = [float(v) for v in ds[0].PixelSpacing]
     p0 = np.array(ds[0].ImagePositionPatient, dtype=float)
     p1 = np.array(ds[-1].ImagePositionPatient, dtype=float)
@@ -153,7 +169,7 @@ def dicom_source(files):
     slope = None
     if "RescaleSlope" in ds[0] and (float(ds[0].RescaleSlope), float(ds[0].RescaleIntercept)) != (1.0, 0.0):
         slope = (float(ds[0].RescaleSlope), float(ds[0].RescaleIntercept))
-    return vol, [ps[1], ps[0], dz], ras, slope
+    return vol, [ps[1], ps[0], dz], ras, slope, rgb
 
 
 def multiframe_source(path):
@@ -170,6 +186,22 @@ def multiframe_source(path):
     return vol, [ps[1], ps[0], dz]
 
 
+def nrrd_affine_ras(header):
+    """The RAS voxel-to-world affine of a NRRD header (space directions and
+    origin), or None without them."""
+    if "space directions" not in header or "space" not in header:
+        return None
+    dirs = np.array([d for d in header["space directions"] if not np.any(np.isnan(d))], dtype=float)
+    flip = {"right-anterior-superior": [1, 1, 1], "left-anterior-superior": [-1, 1, 1],
+            "left-posterior-superior": [-1, -1, 1]}.get(header["space"])
+    if flip is None or dirs.shape != (3, 3):
+        return None
+    aff = np.eye(4)
+    aff[:3, :3] = np.diag(flip) @ dirs.T
+    aff[:3, 3] = np.diag(flip) @ np.asarray(header.get("space origin", np.zeros(3)), dtype=float)
+    return aff
+
+
 def nrrd_source(path):
     data, header = nrrd.read(str(path))
     spacing = None
@@ -181,7 +213,7 @@ def nrrd_source(path):
     rgb = data.ndim == 4
     if rgb:
         data = np.moveaxis(data, 0, -1)
-    return data, spacing, rgb
+    return data, spacing, nrrd_affine_ras(header), rgb
 
 
 def tiff_source(path):
@@ -237,6 +269,27 @@ def gen_nifti(d):
     rgb["B"] = rng.integers(0, 255, size=(3, 2, 2))
     p = d / "gen_rgb24.nii"
     nib.save(nib.Nifti1Image(rgb, aff), str(p))
+    out.append(p)
+    rgba = np.zeros((3, 2, 2), dtype=[("R", "u1"), ("G", "u1"), ("B", "u1"), ("A", "u1")])
+    for c in "RGBA":
+        rgba[c] = rng.integers(0, 255, size=(3, 2, 2))
+    p = d / "gen_rgba32.nii.gz"
+    nib.save(nib.Nifti1Image(rgba, aff), str(p))
+    out.append(p)
+    # qform only (sform_code 0): the affine is the qform's
+    img = nib.Nifti1Image(a, None)
+    img.set_qform(aff, code=1)
+    img.set_sform(np.eye(4), code=0)
+    p = d / "gen_qform_only.nii"
+    nib.save(img, str(p))
+    out.append(p)
+    # sform (oblique) and qform both set: nibabel (and the NIfTI rule) take the sform
+    oblique = np.array([[0.8, -0.3, 0.1, 4], [0.3, 0.8, 0.2, -7], [-0.1, -0.2, 1.9, 12], [0, 0, 0, 1]])
+    img = nib.Nifti1Image(a, None)
+    img.set_qform(aff, code=1)
+    img.set_sform(oblique, code=2)
+    p = d / "gen_sform_oblique.nii.gz"
+    nib.save(img, str(p))
     out.append(p)
     return out
 
@@ -302,7 +355,7 @@ def gen_tiff(d):
 
 
 def dicom_file(path, arr, pos, iop, ps, uid, series, instance, ts=ExplicitVRLittleEndian, signed=False,
-               rescale=None, frames=None):
+               rescale=None, frames=None, bits=16, rgb=False, legacy_frames=None):
     meta = FileMetaDataset()
     meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.4"
     meta.MediaStorageSOPInstanceUID = uid
@@ -317,14 +370,28 @@ def dicom_file(path, arr, pos, iop, ps, uid, series, instance, ts=ExplicitVRLitt
     ds.SeriesInstanceUID = series
     ds.StudyInstanceUID = generate_uid()
     ds.InstanceNumber = instance
-    ds.Rows, ds.Columns = arr.shape[-2], arr.shape[-1]
-    ds.SamplesPerPixel = 1
-    ds.PhotometricInterpretation = "MONOCHROME2"
-    ds.BitsAllocated = 16
-    ds.BitsStored = 12 if not signed else 16
+    if rgb:
+        ds.Rows, ds.Columns = arr.shape[-3], arr.shape[-2]
+        ds.SamplesPerPixel = 3
+        ds.PhotometricInterpretation = "RGB"
+        ds.PlanarConfiguration = 0
+    else:
+        ds.Rows, ds.Columns = arr.shape[-2], arr.shape[-1]
+        ds.SamplesPerPixel = 1
+        ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = bits
+    ds.BitsStored = 8 if bits == 8 else (12 if not signed else 16)
     ds.HighBit = ds.BitsStored - 1
     ds.PixelRepresentation = 1 if signed else 0
-    if frames is None:
+    if legacy_frames is not None:
+        # legacy multi-frame: no functional groups, frames along the normal
+        ds.NumberOfFrames = legacy_frames
+        ds.ImagePositionPatient = list(pos)
+        ds.ImageOrientationPatient = list(iop)
+        ds.PixelSpacing = list(ps)
+        ds.SliceThickness = 1.0
+        ds.SpacingBetweenSlices = 1.75
+    elif frames is None:
         ds.ImagePositionPatient = list(pos)
         ds.ImageOrientationPatient = list(iop)
         ds.PixelSpacing = list(ps)
@@ -350,8 +417,10 @@ def dicom_file(path, arr, pos, iop, ps, uid, series, instance, ts=ExplicitVRLitt
         ds.PerFrameFunctionalGroupsSequence = per
     if rescale:
         ds.RescaleSlope, ds.RescaleIntercept = rescale
-    dtype = "<i2" if signed else "<u2"
+    dtype = ("<i1" if signed else "<u1") if bits == 8 else ("<i2" if signed else "<u2")
     ds.PixelData = arr.astype(dtype).tobytes()
+    if bits == 8:
+        ds["PixelData"].VR = "OB"
     if ts in COMPRESSED:
         ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
         ds.compress(ts)
@@ -359,7 +428,7 @@ def dicom_file(path, arr, pos, iop, ps, uid, series, instance, ts=ExplicitVRLitt
         ds.PixelData = arr.astype(">i2" if signed else ">u2").tobytes()
         ds["PixelData"].VR = "OW"
     ds.save_as(str(path), enforce_file_format=True, little_endian=ts != ExplicitVRBigEndian,
-               implicit_vr=False)
+               implicit_vr=ts == ImplicitVRLittleEndian)
 
 
 def gen_dicom(d):
@@ -373,6 +442,8 @@ def gen_dicom(d):
         ("gen_dicom_ct", ExplicitVRLittleEndian, True, (1.0, -1024.0)),
         ("gen_dicom_j2k", JPEG2000Lossless, False, None),
         ("gen_dicom_jpegls", JPEGLSLossless, False, None),
+        ("gen_dicom_implicit", ImplicitVRLittleEndian, False, None),
+        ("gen_dicom_deflated", DeflatedExplicitVRLittleEndian, True, (2.0, -10.0)),
     ]:
         if ts in COMPRESSED and not get_encoder(ts).is_available:
             print(f"note: no {ts.name} encoder (pylibjpeg-openjpeg, pyjpegls): {name} skipped")
@@ -396,7 +467,163 @@ def gen_dicom(d):
     arr = rng.integers(0, 4095, size=(4, 5, 6))
     dicom_file(p, arr, None, [1, 0, 0, 0, 1, 0], [0.5, 0.4], generate_uid(), generate_uid(), 1,
                frames=frames)
-    return out, p
+    # 8-bit grey and 8-bit RGB series
+    for name, rgb in [("gen_dicom_u8", False), ("gen_dicom_rgb", True)]:
+        folder = d / name
+        folder.mkdir(exist_ok=True)
+        series = generate_uid()
+        for k in range(3):
+            shape = (6, 7, 3) if rgb else (6, 7)
+            arr = rng.integers(0, 255, size=shape)
+            dicom_file(folder / f"img{k}.dcm", arr, [1.0, 2.0, 3.0 + 1.25 * [2, 0, 1][k]], [1, 0, 0, 0, 1, 0],
+                       [0.7, 0.9], generate_uid(), series, k + 1, bits=8, rgb=rgb)
+        out.append(folder)
+    legacy = d / "gen_legacy_multiframe.dcm"
+    arr = rng.integers(0, 4095, size=(3, 5, 6))
+    dicom_file(legacy, arr, [5.0, -3.0, 1.0], [0.0, 1.0, 0.0, 0.0, 0.0, -1.0], [0.5, 0.4], generate_uid(),
+               generate_uid(), 1, legacy_frames=3)
+    return out, p, legacy
+
+
+def legacy_multiframe_source(path):
+    """A legacy multi-frame file: frame k at ImagePositionPatient + k x
+    SpacingBetweenSlices along the normal."""
+    d = pydicom.dcmread(str(path))
+    arr = d.pixel_array  # (frames, rows, columns)
+    iop = np.array(d.ImageOrientationPatient, dtype=float)
+    normal = np.cross(iop[:3], iop[3:])
+    ps = [float(v) for v in d.PixelSpacing]
+    step = float(d.SpacingBetweenSlices)
+    lps = np.eye(4)
+    lps[:3, 0] = iop[:3] * ps[1]
+    lps[:3, 1] = iop[3:] * ps[0]
+    lps[:3, 2] = normal * step
+    lps[:3, 3] = np.array(d.ImagePositionPatient, dtype=float)
+    return arr.transpose(2, 1, 0), [ps[1], ps[0], step], np.diag([-1.0, -1.0, 1.0, 1.0]) @ lps
+
+
+# --- formats without a reference library: raw, PNG folders, VOL ----------
+
+def png_bytes(arr):
+    """A PNG (grey 8/16-bit, RGB 8-bit) written with zlib, independently of
+    volstream's reader."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        c = kind + data
+        return struct.pack(">I", len(data)) + c + struct.pack(">I", zlib.crc32(c) & 0xFFFFFFFF)
+
+    h, w = arr.shape[:2]
+    color = 2 if arr.ndim == 3 else 0
+    depth = 16 if arr.dtype.itemsize == 2 else 8
+    rows = arr.astype(">u2" if depth == 16 else "u1").reshape(h, -1)
+    raw = b"".join(b"\0" + r.tobytes() for r in rows)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, depth, color, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+def gen_png(d):
+    """Folders of numbered PNGs (img1 ... img11: natural order); returns
+    (folder, expected [x, y, z(, c)] array, rgb)."""
+    rng = np.random.default_rng(13)
+    out = []
+    for name, dtype, shape in [("gen_png_u8", "uint8", (4, 5)), ("gen_png_u16", "uint16", (3, 4)),
+                               ("gen_png_rgb", "uint8", (3, 4, 3))]:
+        folder = d / name
+        folder.mkdir(exist_ok=True)
+        planes = []
+        for k in range(1, 12):
+            a = rng.integers(0, np.iinfo(dtype).max, size=shape, dtype=dtype, endpoint=True)
+            (folder / f"img{k}.png").write_bytes(png_bytes(a))
+            planes.append(a)
+        vol = np.stack(planes, axis=2)  # [row, column, z(, c)]
+        out.append((folder, vol.swapaxes(0, 1), len(shape) == 3))
+    return out
+
+
+def gen_raw(d):
+    """Headerless raw files; returns (file, convert arguments, expected array)."""
+    rng = np.random.default_rng(17)
+    out = []
+    for name, dtype, vtype, endian, offset in [
+        ("gen_raw_u8.raw", "u1", "u8", "little", 0),
+        ("gen_raw_i16_be.raw", ">i2", "i16", "big", 7),
+        ("gen_raw_u16_le.raw", "<u2", "u16", "little", 100),
+        ("gen_raw_f32_be.raw", ">f4", "f32", "big", 3),
+        ("gen_raw_f64.raw", "<f8", "f64", "little", 0),
+        ("gen_raw_i32_be.raw", ">i4", "i32", "big", 1),
+    ]:
+        dims = (5, 4, 3)
+        if dtype[-2] in "fF" or dtype.endswith(("f4", "f8")):
+            a = rng.normal(size=dims).astype(dtype)
+        else:
+            info_ = np.iinfo(np.dtype(dtype))
+            a = rng.integers(info_.min, info_.max, size=dims, endpoint=True).astype(dtype)
+        p = d / name
+        p.write_bytes(bytes(range(offset)) + a.tobytes(order="F"))
+        args = ["--dims", ",".join(map(str, dims)), "--type", vtype, "--endian", endian, "--offset", str(offset)]
+        out.append((p, args, a.astype(a.dtype.newbyteorder("=")), False))
+    rgba = rng.integers(0, 255, size=(3, 2, 4, 4), dtype="uint8")
+    p = d / "gen_raw_rgba8.raw"
+    p.write_bytes(np.moveaxis(rgba, -1, 0).tobytes(order="F"))
+    out.append((p, ["--dims", "3,2,4", "--type", "rgba8"], rgba, True))
+    return out
+
+
+def vol_v1(magic, arr):
+    """A VOL V1 file (docs/formats/vol.md): X slowest, Z fastest."""
+    import struct
+    x, y, z = arr.shape[:3]
+    return magic + struct.pack(">iii", x, y, z) + np.ascontiguousarray(arr).tobytes()
+
+
+def read_vol_v1(path):
+    import struct
+    b = Path(path).read_bytes()
+    magic = b[:5]
+    x, y, z = struct.unpack(">iii", b[5:17])
+    comps = 4 if magic == b"VOLB\n" else 1
+    a = np.frombuffer(b[17:], dtype="u1").reshape((x, y, z, comps) if comps > 1 else (x, y, z))
+    return magic, a
+
+
+def check_vol(binary, gen, work):
+    """VOL has no reference library: files written here by the spec are
+    read by volstream, and volstream's VOL exports (V1, V2 chunked) are read
+    back here (V1) or through NIfTI (V2), all voxel for voxel."""
+    rng = np.random.default_rng(19)
+    grey = rng.integers(0, 255, size=(6, 5, 4), dtype="uint8")
+    rgba = rng.integers(0, 255, size=(4, 3, 5, 4), dtype="uint8")
+    p = gen / "gen_v1.vols"
+    p.write_bytes(vol_v1(b"VOLS\n", grey))
+    compare("gen_v1.vols", binary, p, grey, [1.0, 1.0, 1.0], None, None, work)
+    p = gen / "gen_v1.volb"
+    p.write_bytes(vol_v1(b"VOLB\n", rgba))
+    compare("gen_v1.volb", binary, p, rgba, None, None, None, work, rgb=True)
+    # exports: V1 read here, V2 (chunked, edge chunks padded) back through NIfTI
+    src = gen / "gen_uint8.nii.gz"
+    want = np.asanyarray(nib.load(str(src)).dataobj)
+    for out, extra in [("exp_v1.vols", []), ("exp_v2.vols", ["--chunk", "2"])]:
+        o = Path(work) / out
+        try:
+            run(binary, "convert", src, o, *extra)
+            if not extra:
+                magic, got = read_vol_v1(o)
+                check(f"{out}: VOL V1 voxels", magic == b"VOLS\n" and np.array_equal(got, want), f"{magic}")
+            back = Path(work) / (out + ".nii")
+            run(binary, "convert", o, back)
+            got = np.asanyarray(nib.load(str(back)).dataobj)
+            check(f"{out}: round trip voxels", np.array_equal(got, want), f"shape {got.shape}")
+        except RuntimeError as e:
+            check(out, False, str(e))
+    p = Path(work) / "exp.volb"
+    try:
+        run(binary, "convert", gen / "gen_v1.volb", p)
+        magic, got = read_vol_v1(p)
+        check("exp.volb: VOL V1 voxels", magic == b"VOLB\n" and np.array_equal(got, rgba), f"{magic}")
+    except RuntimeError as e:
+        check("exp.volb", False, str(e))
 
 
 def main():
@@ -416,7 +643,7 @@ def main():
     gen = work / "generated"
     gen.mkdir(exist_ok=True)
     sources += gen_nifti(gen) + gen_nrrd(gen) + gen_tiff(gen)
-    folders, multiframe = gen_dicom(gen)
+    folders, multiframe, legacy = gen_dicom(gen)
     sources += folders
     for src in sources:
         name = src.name
@@ -425,8 +652,8 @@ def main():
                 data, zooms, affine, slope, rgb = nifti_source(src)
                 compare(name, binary, src, data, zooms, affine, slope, work, rgb=rgb)
             elif name.endswith((".nrrd", ".nhdr")):
-                data, spacing, rgb = nrrd_source(src)
-                compare(name, binary, src, data, spacing, None, None, work, rgb=rgb)
+                data, spacing, affine, rgb = nrrd_source(src)
+                compare(name, binary, src, data, spacing, affine, None, work, rgb=rgb)
             elif name.endswith((".tif", ".tiff")):
                 data, rgb = tiff_source(src)
                 compare(name, binary, src, data, None, None, None, work, rgb=rgb)
@@ -441,12 +668,19 @@ def main():
                       and len(p.stderr.strip().splitlines()) == 1, p.stderr)
             elif src.is_dir() and any(src.glob("*.dcm")):
                 files = sorted(src.glob("*.dcm"))
-                vol, spacing, ras, slope = dicom_source(files)
-                compare(name, binary, src, vol, spacing, ras, slope, work)
+                vol, spacing, ras, slope, rgb = dicom_source(files)
+                compare(name, binary, src, vol, spacing, ras, slope, work, rgb=rgb)
         except Exception as e:  # a crash of the reference side is a failure too
             check(name, False, f"{type(e).__name__}: {e}")
     vol, spacing = multiframe_source(multiframe)
     compare(multiframe.name, binary, multiframe, vol, spacing, None, None, work)
+    vol, spacing, ras = legacy_multiframe_source(legacy)
+    compare(legacy.name, binary, legacy, vol, spacing, ras, None, work)
+    for folder, want, rgb in gen_png(gen):
+        compare(folder.name, binary, folder, want, None, None, None, work, rgb=rgb)
+    for path, args, want, rgb in gen_raw(gen):
+        compare(path.name, binary, path, want, [1.0, 1.0, 1.0], None, None, work, rgb=rgb, extra=args)
+    check_vol(binary, gen, work)
     # ImageJ spacing in mm
     try:
         i = info(binary, gen / "gen_imagej.tif")

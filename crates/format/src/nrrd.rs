@@ -766,6 +766,15 @@ fn fmt_f(v: f64) -> String {
     }
 }
 
+/// The transform a volume read from NIfTI maps voxels to RAS with: the
+/// sform when its code is set, else the qform.
+fn nifti_primary(meta: &Metadata) -> Option<volstream_volume::Affine> {
+    let x = meta.nifti?;
+    x.sform
+        .filter(|_| x.sform_code > 0)
+        .or(x.qform.filter(|_| x.qform_code > 0))
+}
+
 /// The header text for a volume; `data_file` names a detached data file.
 ///
 /// # Errors
@@ -805,21 +814,30 @@ pub fn header_text(vol: &Volume, encoding: Encoding, data_file: Option<&str>) ->
             Space::Lps => "left-posterior-superior",
         };
         let s = vol.spacing().unwrap_or([1.0; 3]);
+        // A NIfTI source's own transform (the sform when its code is set,
+        // else the qform) is the voxel-to-world map readers use: its
+        // columns may be longer or shorter than pixdim (an sform with
+        // shear or scaling), so they are written as they are.
+        let primary = nifti_primary(meta).filter(|_| o.space == Space::Ras);
+        let axis = |a: usize| -> [f64; 3] {
+            match primary {
+                Some(m) => [m[0][a], m[1][a], m[2][a]],
+                None => o.directions[a].map(|d| d * s[a]),
+            }
+        };
         let dirs: Vec<String> = (0..3)
             .map(|a| {
-                let d = o.directions[a];
-                format!(
-                    "({},{},{})",
-                    fmt_f(d[0] * s[a]),
-                    fmt_f(d[1] * s[a]),
-                    fmt_f(d[2] * s[a])
-                )
+                let d = axis(a);
+                format!("({},{},{})", fmt_f(d[0]), fmt_f(d[1]), fmt_f(d[2]))
             })
             .collect();
         h += &format!("space: {space}\n");
         let none = if kind.is_some() { "none " } else { "" };
         h += &format!("space directions: {none}{}\n", dirs.join(" "));
-        let org = vol.origin().unwrap_or([0.0; 3]);
+        let org = primary.map_or_else(
+            || vol.origin().unwrap_or([0.0; 3]),
+            |m| [m[0][3], m[1][3], m[2][3]],
+        );
         h += &format!(
             "space origin: ({},{},{})\n",
             fmt_f(org[0]),

@@ -87,24 +87,76 @@ impl Dataset {
     }
 }
 
-/// Cache folder name: the id plus a CRC32C of (path, size, mtime), so a
-/// changed file gets a new store and a stale one is never served.
+/// Cache folder name: the id plus a CRC32C of the dataset's name and of
+/// the name, size and modification time of every file it is read from, so
+/// a changed file gets a new store and a stale one is never served. A
+/// folder (a DICOM series, `FOLDER#N` or `FOLDER#ID` included, or numbered
+/// images) is read from every file directly inside it; a detached NRRD
+/// header from itself and its data file; anything else from itself.
 pub fn cache_key(entry: &Entry) -> String {
-    let meta = std::fs::metadata(&entry.path).ok();
-    let size = meta.as_ref().map_or(0, std::fs::Metadata::len);
-    let mtime = meta
-        .and_then(|m| m.modified().ok())
-        .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
-        .map_or(0, |d| d.as_nanos());
-    let key = format!("{}\0{size}\0{mtime}", entry.name);
+    let mut key = format!("{}\0", entry.name);
+    for f in dataset_files(&entry.path) {
+        let meta = std::fs::metadata(&f).ok();
+        let size = meta.as_ref().map_or(0, std::fs::Metadata::len);
+        let mtime = meta
+            .and_then(|m| m.modified().ok())
+            .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        let name = f.file_name().map(|n| n.to_string_lossy().into_owned());
+        key += &format!("{}\0{size}\0{mtime}\0", name.unwrap_or_default());
+    }
     format!("{}-{:08x}", entry.id, crc32c::crc32c(key.as_bytes()))
+}
+
+/// The files a dataset is read from, in name order.
+fn dataset_files(path: &Path) -> Vec<PathBuf> {
+    let (base, _) = volstream_format::dicom::split_selector(path);
+    if base.is_dir() {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&base)
+            .map(|rd| {
+                rd.filter_map(|e| e.ok())
+                    .map(|e| e.path())
+                    .filter(|p| p.is_file())
+                    .collect()
+            })
+            .unwrap_or_default();
+        files.sort();
+        return files;
+    }
+    let mut files = vec![base.clone()];
+    let detached = base
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("nhdr"));
+    if detached {
+        let mut head = Vec::new();
+        let _ = std::fs::File::open(&base).and_then(|f| {
+            std::io::Read::read_to_end(&mut std::io::Read::take(f, 1 << 20), &mut head)
+        });
+        let data = volstream_format::nrrd::parse_header(&head)
+            .ok()
+            .and_then(|h| h.data_file)
+            .and_then(|d| volstream_format::nrrd::resolve_data_file(&base, &d).ok());
+        files.extend(data);
+    }
+    files
 }
 
 /// Encodes every dataset in turn (one at a time: the encoder itself is
 /// parallel). Runs on its own thread until done.
 pub fn run(datasets: Vec<Arc<Dataset>>, options: EncodeOptions) {
     for d in &datasets {
-        ingest_one(d, &options);
+        // A bug in a reader or the codec must not stop the other datasets
+        // from being ingested: it fails this one, with a status saying so.
+        let outcome =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| ingest_one(d, &options)));
+        if outcome.is_err() {
+            let error = format!(
+                "{}: internal error while ingesting (a bug in volstream; please report it)",
+                d.entry.name
+            );
+            tracing::error!(dataset = %d.entry.id, %error, "ingest panicked");
+            d.set_status(Status::Failed { error });
+        }
     }
 }
 
@@ -178,4 +230,108 @@ fn publish(d: &Dataset, store: Store) {
     }
     *d.store.write().expect("lock") = Some(Arc::new(store));
     d.set_status(Status::Ready);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use volstream_volume::{Axis, Volume};
+
+    fn entry(id: &str, path: PathBuf) -> Entry {
+        Entry {
+            id: id.into(),
+            name: id.into(),
+            path,
+        }
+    }
+
+    fn touch(path: &Path, secs: u64) {
+        let f = std::fs::OpenOptions::new().write(true).open(path).unwrap();
+        f.set_modified(UNIX_EPOCH + std::time::Duration::from_secs(secs))
+            .unwrap();
+    }
+
+    #[test]
+    fn a_series_key_covers_every_file_of_its_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let series = dir.path().join("ct");
+        std::fs::create_dir(&series).unwrap();
+        // `FOLDER#N` and `FOLDER#ID` do not exist as paths.
+        for sel in ["#2", "#s0123456789ab", ""] {
+            for n in ["a.dcm", "b.dcm"] {
+                std::fs::write(series.join(n), b"0123").unwrap();
+                touch(&series.join(n), 1_000_000);
+            }
+            let path = PathBuf::from(format!("{}{sel}", series.display()));
+            let e = entry("ct", path);
+            let k0 = cache_key(&e);
+            assert_eq!(k0, cache_key(&e), "stable");
+            // Same size, new mtime.
+            touch(&series.join("b.dcm"), 2_000_000);
+            let k1 = cache_key(&e);
+            assert_ne!(k0, k1, "{sel}: a touched file changes the key");
+            // Same mtime, new size.
+            std::fs::write(series.join("b.dcm"), b"012345").unwrap();
+            touch(&series.join("b.dcm"), 2_000_000);
+            let k2 = cache_key(&e);
+            assert_ne!(k1, k2, "{sel}: a resized file changes the key");
+            // A new file.
+            std::fs::write(series.join("c.dcm"), b"").unwrap();
+            assert_ne!(k2, cache_key(&e), "{sel}: an added file changes the key");
+            std::fs::remove_file(series.join("c.dcm")).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_detached_nrrd_key_covers_its_data_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let h = dir.path().join("v.nhdr");
+        std::fs::write(
+            &h,
+            "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 1 1\nencoding: raw\ndata file: v.raw\n",
+        )
+        .unwrap();
+        std::fs::write(dir.path().join("v.raw"), [1u8, 2]).unwrap();
+        touch(&dir.path().join("v.raw"), 1_000_000);
+        let e = entry("v", h);
+        let k0 = cache_key(&e);
+        touch(&dir.path().join("v.raw"), 1_000_001);
+        assert_ne!(k0, cache_key(&e));
+    }
+
+    /// A folder dataset, ingested, then one of its files changed: the next
+    /// start does not take the old store from the cache but ingests anew.
+    #[test]
+    fn a_changed_folder_file_is_ingested_again() {
+        let dir = tempfile::tempdir().unwrap();
+        let images = dir.path().join("stack");
+        std::fs::create_dir(&images).unwrap();
+        let write = |k: usize, v: u8| {
+            let vol = Volume::new(Dims::new(4, 3, 1), VoxelType::U8, vec![v; 12]).unwrap();
+            let img = vol.slice(Axis::Z, 0).unwrap();
+            let p = images.join(format!("img{k}.png"));
+            volstream_format::png_out::write(&img, (0.0, 255.0), &p).unwrap();
+        };
+        write(1, 10);
+        write(2, 20);
+        let cache = dir.path().join("cache");
+        let ingest = || {
+            let d = Dataset::new(entry("stack", images.clone()), &cache);
+            ingest_one(&d, &EncodeOptions::default());
+            assert_eq!(*d.status.read().unwrap(), Status::Ready);
+            let from_cache = *d.from_cache.read().unwrap();
+            (d, from_cache)
+        };
+        let (first, cached) = ingest();
+        assert!(!cached);
+        let (again, cached) = ingest();
+        assert!(cached, "unchanged: served from the cache");
+        assert_eq!(first.store_dir, again.store_dir);
+        // The second image changes (same size: only its mtime tells).
+        write(2, 30);
+        touch(&images.join("img2.png"), 3_000_000);
+        let (changed, cached) = ingest();
+        assert!(!cached, "a changed file is ingested again");
+        assert_ne!(changed.store_dir, first.store_dir);
+    }
 }

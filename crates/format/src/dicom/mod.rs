@@ -31,8 +31,11 @@
 //!
 //! Before dicom-object sees a file, [`walk`] checks its element stream:
 //! every length must fit its container, so no buffer is sized by a header
-//! field beyond the bytes present.
+//! field beyond the bytes present; [`codestream`] checks the JPEG, JPEG-LS
+//! and JPEG 2000 image headers inside compressed pixel data against the
+//! DICOM header before a decoder allocates by them.
 
+mod codestream;
 mod walk;
 
 use crate::error::{invalid, FormatError, Result};
@@ -1247,6 +1250,18 @@ fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
         drop(bytes);
         if f.transfer_syntax == RLE_LOSSLESS {
             check_rle(&obj, &f.name)?;
+        }
+        if let Some(family) = codestream::Family::of(&f.transfer_syntax) {
+            let fragments = obj
+                .get(tags::PIXEL_DATA)
+                .and_then(|e| e.fragments())
+                .unwrap_or_default();
+            let expect = codestream::Expect {
+                columns: dims.x as u32,
+                rows: dims.y as u32,
+                samples: u32::from(format.samples),
+            };
+            codestream::check(family, fragments, expect, &f.name)?;
         }
         let px = guarded(&f.name, "pixel data decoder", || {
             obj.decode_pixel_data()
