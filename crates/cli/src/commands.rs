@@ -128,6 +128,27 @@ pub(crate) fn prepare_for_output(
             .map_err(|e| Failure::usage(format!("{}: {e}", input.display())))?,
         None => vol,
     };
+    // VOL and raw files have no field for geometry: say what is not kept.
+    if matches!(target, OutputFormat::Vol(_) | OutputFormat::Raw) {
+        let mut dropped = Vec::new();
+        if vol.spacing().is_some() {
+            dropped.push("spacing");
+        }
+        if vol.origin().is_some() {
+            dropped.push("origin");
+        }
+        if vol.metadata().orientation.is_some() {
+            dropped.push("orientation");
+        }
+        if !dropped.is_empty() {
+            eprintln!(
+                "volstream: note: {} holds voxels only; {} of {} not kept (use .nii or .nrrd to keep them)",
+                output.display(),
+                dropped.join(", "),
+                input.display()
+            );
+        }
+    }
     if target.holds(vol.voxel()) {
         return Ok(vol);
     }
