@@ -121,13 +121,8 @@ pub(crate) fn prepare_for_output(
     output: &Path,
     window: Option<(f64, f64)>,
 ) -> Result<Volume, Failure> {
+    let vol = convert_for_output(vol, input, output, window)?;
     let target = OutputFormat::for_path(output).at(output)?;
-    let vol = match window {
-        Some((lo, hi)) => vol
-            .window_to_u8(lo, hi)
-            .map_err(|e| Failure::usage(format!("{}: {e}", input.display())))?,
-        None => vol,
-    };
     // VOL and raw files have no field for geometry: say what is not kept.
     if matches!(target, OutputFormat::Vol(_) | OutputFormat::Raw) {
         let mut dropped = Vec::new();
@@ -149,6 +144,22 @@ pub(crate) fn prepare_for_output(
             );
         }
     }
+    Ok(vol)
+}
+
+fn convert_for_output(
+    vol: Volume,
+    input: &Path,
+    output: &Path,
+    window: Option<(f64, f64)>,
+) -> Result<Volume, Failure> {
+    let target = OutputFormat::for_path(output).at(output)?;
+    let vol = match window {
+        Some((lo, hi)) => vol
+            .window_to_u8(lo, hi)
+            .map_err(|e| Failure::usage(format!("{}: {e}", input.display())))?,
+        None => vol,
+    };
     if target.holds(vol.voxel()) {
         return Ok(vol);
     }
