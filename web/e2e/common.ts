@@ -16,12 +16,16 @@ export const SEED = 'seed=1';
  */
 export const CAMERA_Z_UP = 'camera=0.545,-0.14,-0.2057,0.8007,2.8,0,0,0';
 /**
- * The bundled samples (vtk.js LIDC2 chest and headsq) are stored head first
- * along +z (and front to back along -y) whatever their identity NIfTI
- * affine says: `flip=1` turns them over so that the default view shows them
- * upright, MPR in radiological orientation.
+ * An anterior three-quarter view in the patient (RAS) world of an oriented
+ * volume: from the front, the patient's right and above, superior up.
  */
-export const CAMERA_SAMPLES = `flip=1&${CAMERA_Z_UP}`;
+export const CAMERA_ANTERIOR = 'camera=0.14,0.545,0.8007,0.2057,2.8,0,0,0';
+/**
+ * The bundled samples (vtk.js LIDC2 chest and headsq) have headers that say
+ * how they are stored (LAI: data/samples/ATTRIBUTION.md), so the default
+ * anterior view shows them upright, face forward, MPR with correct markers.
+ */
+export const CAMERA_SAMPLES = CAMERA_ANTERIOR;
 /** A tight texture budget makes the page use context + ROI textures (the multi-resolution path). */
 export const LIMITS = 'budget=2&quality=0.5';
 

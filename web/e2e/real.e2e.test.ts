@@ -38,6 +38,7 @@ import {
   type RealServer,
 } from './harness';
 import { compareBaseline, decode, foregroundDiff, stats } from './images';
+import { colourfulness, writeColourRepo } from './colour_volume';
 
 const externalUrl = process.env['VOLSTREAM_E2E_URL']?.replace(/\/+$/, '') ?? null;
 const CAMERA = `${CAMERA_SAMPLES}&${SEED}`;
@@ -187,6 +188,42 @@ function watchStreams(page: Page): SeenStream[] {
 }
 
 const count = (text: string, re: RegExp): number => (text.match(new RegExp(re.source, 'g')) ?? []).length;
+
+describe('a colour (rgba8) volume', () => {
+  it('renders in colour in slices, raycast and MPR, refining to exact', async (ctx) => {
+    if (externalUrl) ctx.skip();
+    const repo = writeColourRepo();
+    const colourServer = await startVolstream(volstreamBinary(), repo, {});
+    try {
+      expect(colourServer.datasets).toHaveLength(1);
+      const id = colourServer.datasets[0]!;
+      const manifest = (await (await fetch(`${colourServer.url}/api/datasets/${id}`)).json()) as {
+        voxel: string;
+      };
+      expect(manifest.voxel).toBe('rgba8');
+      const colourPages = new Pages(browser, colourServer.url);
+      for (const mode of ['mode=slices&transparency=scalar&opacity=0.4', 'mode=raycast', 'mode=mpr']) {
+        const page = await colourPages.open(`dataset=${id}&${mode}&${SEED}&quality=0.5`);
+        await settle(page);
+        expect(await page.getAttribute('#status', 'data-level')).toBe('0');
+        await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
+        const png = await shotViewport(page);
+        const name = mode.split('&')[0]!.replace('mode=', '');
+        writeFileSync(join(shots, `colour-${name}.png`), png);
+        const c = colourfulness(decode(png).data);
+        expect(c.fraction, `${name}: too few coloured pixels`).toBeGreaterThan(0.01);
+        expect(c.red, `${name}: no red`).toBeGreaterThan(0.001);
+        expect(c.green, `${name}: no green`).toBeGreaterThan(0.001);
+        expect(c.blue, `${name}: no blue`).toBeGreaterThan(0.001);
+        await page.close();
+      }
+      expect(colourPages.take()).toEqual([]);
+    } finally {
+      await colourServer.close();
+      rmSync(repo, { recursive: true, force: true });
+    }
+  });
+});
 
 describe('viewer against volstream serve', () => {
   it('shows a first image, then refines to exact and lossless', async () => {

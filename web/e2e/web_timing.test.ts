@@ -15,7 +15,7 @@
  */
 import { execFileSync } from 'node:child_process';
 import { mkdtempSync, readFileSync, rmSync, writeFileSync } from 'node:fs';
-import { cpus, tmpdir } from 'node:os';
+import { cpus, loadavg, tmpdir } from 'node:os';
 import { join, resolve } from 'node:path';
 import type { Page } from 'playwright-core';
 import { expect, it } from 'vitest';
@@ -79,19 +79,47 @@ interface LoadRun {
   readonly firstImageMs: number;
   readonly losslessMs: number;
   readonly bytes: number;
+  /**
+   * The page's own marks (performance.mark, ms from navigation): `open` (the
+   * manifest requested), `manifest`, `first-volume` (the overview texture
+   * arrived), `first-frame` (its frame submitted), `first-frame-done` (its
+   * GPU work finished: the image is there).
+   */
+  readonly marks?: Record<string, number>;
 }
 
-async function oneLoad(serverUrl: string, dataset: string): Promise<LoadRun> {
+/** Opens `/?dataset=...` (or the plain `/` that `make run` prints, dataset null). */
+async function oneLoad(serverUrl: string, dataset: string | null): Promise<LoadRun> {
   const b = await launchChromium();
   try {
     const page = await b.context.newPage();
     await page.addInitScript(recorder);
-    await page.goto(`${serverUrl}/?dataset=${dataset}&${CAMERA_SAMPLES}&${SEED}`);
+    await page.goto(dataset ? `${serverUrl}/?dataset=${dataset}&${CAMERA_SAMPLES}&${SEED}` : `${serverUrl}/`);
     await page.waitForSelector('#status[data-state="exact"]', { timeout: 180_000, state: 'attached' });
     await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
+    // The first image is there when its frame's GPU work is done (the page marks it).
+    await page.waitForFunction(
+      () => performance.getEntriesByName('volstream:first-frame-done').length > 0,
+      null,
+      {
+        timeout: 60_000,
+      },
+    );
     const t = await page.evaluate(() => (window as unknown as { __timing: Record<string, number> }).__timing);
     const bytes = Number(await page.getAttribute('#status', 'data-bytes'));
-    return { firstImageMs: Math.round(t['firstImage']!), losslessMs: Math.round(t['exact']!), bytes };
+    const marks = await page.evaluate(() => {
+      const o: Record<string, number> = {};
+      for (const m of performance.getEntriesByType('mark')) {
+        if (m.name.startsWith('volstream:')) o[m.name.slice(10)] = Math.round(m.startTime);
+      }
+      return o;
+    });
+    return {
+      firstImageMs: marks['first-frame-done'] ?? Math.round(t['firstImage']!),
+      losslessMs: Math.round(t['exact']!),
+      bytes,
+      marks,
+    };
   } finally {
     await b.close();
   }
@@ -138,6 +166,10 @@ interface BenchResult {
   readonly runs_per_cell: number;
   readonly samples: Record<string, { dims: number[]; voxel: string; compressed_bytes: number }>;
   readonly loads: ReadonlyArray<{ mbit: number; sample: string; dataset: string; runs: LoadRun[] }>;
+  /** The plain URL `make run` prints (`/`: the page picks the first dataset), unthrottled. */
+  readonly plain?: { dataset: string; runs: LoadRun[] };
+  /** os.loadavg()[0] before and after: this box is shared. */
+  readonly load_average?: readonly [number, number];
   readonly frames: ReadonlyArray<{ sample: string; mode: string; scale: number; msPerFrame: number }>;
 }
 
@@ -155,8 +187,9 @@ function writeSection(r: BenchResult): void {
   lines.push(
     'Opening the sample with its default view (ray cast, ROI the centre half, texture budget from the device): ' +
       '`volstream serve data/samples --max-rate R` with R = rate / 8 bytes per second; a fresh browser per run (cold cache: page, ' +
-      'WASM decoder and manifest fetched too). Times on the page clock from navigation: **first image** = the overview has ' +
-      'arrived and its frame is submitted (`#status` leaves `loading`), **lossless ROI** = `data-state="exact"` with the badge at LOSSLESS. Bytes = packet bytes ' +
+      'WASM decoder and manifest fetched too). Times on the page clock from navigation: **first image** = the first frame ' +
+      'with data is drawn (its GPU fence completed: `volstream:first-frame-done`; earlier versions of this table took the ' +
+      'moment `#status` left `loading`, before any frame), **lossless ROI** = `data-state="exact"` with the badge at LOSSLESS. Bytes = packet bytes ' +
       `received (\`data-bytes\`): the stream sends the ROI to level 0 and the whole volume to level 1, not the whole store. ` +
       `Median (min–max) of ${r.runs_per_cell} runs.`,
   );
@@ -176,6 +209,46 @@ function writeSection(r: BenchResult): void {
       'more than with the rate.',
   );
   lines.push('');
+  if (r.load_average) {
+    lines.push(
+      `This box is shared: the 1-minute load average was ${r.load_average[0].toFixed(1)} when the run started and ` +
+        `${r.load_average[1].toFixed(1)} when it ended (2 cores); no GPU machine was lent to this task.`,
+    );
+    lines.push('');
+  }
+  const breakdown = (label: string, runs: readonly LoadRun[]): string => {
+    const col = (k: string): string => {
+      const v = runs.map((x) => x.marks?.[k]).filter((x): x is number => typeof x === 'number');
+      return v.length ? `${fmt(median(v))} (${fmt(Math.min(...v))}–${fmt(Math.max(...v))})` : '–';
+    };
+    return `| ${label} | ${col('open')} | ${col('manifest')} | ${col('first-volume')} | ${col('first-frame')} | ${col('first-frame-done')} |`;
+  };
+  const fastest = Math.max(...r.loads.map((l) => l.mbit));
+  lines.push(
+    "Where the first image's time goes (the page's `performance.mark`s, ms from navigation, median (min–max)): the page " +
+      'starts compiling the WASM decoder and the shaders of its mode at load, before a dataset is chosen (a SwiftShader warm-up ' +
+      'draw into one pixel); a `?dataset=` link requests its manifest at once, without waiting for the dataset list; the worker ' +
+      'posts the manifest before its decoder is ready; the stream opens before the decoder is ready; the overview (the coarse band, a few KB) is drawn as soon as it ' +
+      'reaches the page, without waiting for an animation frame. **open** = the manifest requested, **manifest** = it reached the page, **overview** = ' +
+      "the first texture reached the page, **submitted** = its frame submitted, **drawn** = that frame's GPU work done " +
+      '(a fence), i.e. the image is on screen.',
+  );
+  lines.push('');
+  lines.push('| URL | open | manifest | overview | submitted | drawn |');
+  lines.push('| --- | --- | --- | --- | --- | --- |');
+  if (r.plain)
+    lines.push(breakdown(`\`/\` (what \`make run\` prints; opens ${r.plain.dataset})`, r.plain.runs));
+  for (const l of r.loads.filter((x) => x.mbit === fastest)) {
+    lines.push(breakdown(`\`/?dataset=${l.dataset}\` at ${l.mbit} Mbit/s`, l.runs));
+  }
+  lines.push('');
+  lines.push(
+    'On this box the first image is bound by SwiftShader, not by the network: from the overview reaching the page to its ' +
+      'frame drawn is most of a second of software rasterising (the ray caster at render scale 0.5), and where the lossless ' +
+      'column is below the first-image column the whole request had arrived (and `#status` said `exact`) before that first ' +
+      'frame was done. On a GPU that step is a few milliseconds.',
+  );
+  lines.push('');
   lines.push('| rate | sample | stored bytes | first image ms | lossless ROI ms | packet bytes received |');
   lines.push('| --- | --- | --- | --- | --- | --- |');
   for (const l of r.loads) {
@@ -193,7 +266,7 @@ function writeSection(r: BenchResult): void {
     'Frame time per mode: median interval between frames while spinning (`spin=1`), the dataset fully loaded, ' +
       'at a fixed render scale (`quality=`: the fraction of the canvas resolution rendered; 0.5 is where the page starts on software GL, ' +
       '0.3 the floor it lowers to when frames are slow; full scale is too slow on SwiftShader to measure this way). ' +
-      'SwiftShader only: this task had no GPU machine to run a browser on.',
+      'SwiftShader only, on this shared 2-core box: no GPU machine was lent to this task.',
   );
   lines.push('');
   const names = [...new Set(r.frames.map((f) => f.sample))];
@@ -242,6 +315,11 @@ it('measures the web client through volstream serve --max-rate', { timeout: 3_60
     }>)
       meta[d.id] = d;
 
+    const loadStart = loadavg()[0]!;
+    // The URL `make run` prints: the page picks the first ready dataset (the chest).
+    const plainRuns: LoadRun[] = [];
+    for (let r = 0; r < RUNS; r++) plainRuns.push(await oneLoad(fast.url, null));
+    console.log('plain /', JSON.stringify(plainRuns));
     const loads: Array<{ mbit: number; sample: string; dataset: string; runs: LoadRun[] }> = [];
     for (const mbit of RATES) {
       const rate = Math.round((mbit * 1_000_000) / 8);
@@ -309,6 +387,8 @@ it('measures the web client through volstream serve --max-rate', { timeout: 3_60
       runs_per_cell: RUNS,
       samples: Object.fromEntries(samples.map(([, id]) => [id, meta[id]!])),
       loads,
+      plain: { dataset: samples[0]![1], runs: plainRuns },
+      load_average: [loadStart, loadavg()[0]!] as const,
       frames,
     };
     writeFileSync(join(DOCS, 'web_timing.json'), `${JSON.stringify(result, null, 2)}\n`);

@@ -6,6 +6,7 @@ import { PacketTable } from '../src/base/schedule';
 import { encodeStream } from '../src/base/stream_frames';
 import type { Box, DatasetSummary, Manifest } from '../src/base/types';
 import { ServerError, type VolumeSource } from '../src/backend/http_source';
+import { DeferredDecoder } from '../src/backend/decoder_loader';
 import { Session } from '../src/backend/session';
 import { MockVolumeDecoder } from '../e2e/mock/mock_decoder';
 import { mockManifest, mockPacket } from '../e2e/mock/mock_store';
@@ -99,6 +100,42 @@ const volumes = (posts: FromWorker[]): VolumeMessage[] =>
   posts.filter((p): p is VolumeMessage => p.type === 'volume');
 
 describe('worker session', () => {
+  it('opens the stream before the decoder is ready, and decodes once it is', async () => {
+    const source = new FakeSource();
+    const posts: FromWorker[] = [];
+    let resolve!: (d: MockVolumeDecoder) => void;
+    const made = new Promise<MockVolumeDecoder>((r) => (resolve = r));
+    const session = new Session(manifest, new DeferredDecoder(made), source, (m) => posts.push(m), {
+      extractIntervalMs: 0,
+      ready: made,
+    });
+    const roi: Box = [20, 20, 20, 60, 50, 40];
+    const done = session.request({ requestId: 1, roi, roiLevel: 0, contextLevel: 1 });
+    await new Promise((r) => setTimeout(r, 10));
+    // The stream is open (the overview on its way); nothing decoded yet.
+    expect(source.opened).toHaveLength(1);
+    expect(volumes(posts)).toHaveLength(0);
+    resolve(new MockVolumeDecoder(JSON.stringify(raw)));
+    await done;
+    const v = volumes(posts);
+    expect(v[0]!.layer).toBe('context');
+    expect(v[0]!.level).toBe(manifest.levels);
+    expect(v[v.length - 1]!.final).toBe(true);
+    expect(posts.some((p) => p.type === 'error')).toBe(false);
+  });
+
+  it('a decoder that fails reports the error on the request waiting for it', async () => {
+    const posts: FromWorker[] = [];
+    const made = Promise.reject(new Error('cannot instantiate the decoder: boom'));
+    made.catch(() => undefined);
+    const session = new Session(manifest, new DeferredDecoder(made), new FakeSource(), (m) => posts.push(m), {
+      ready: made,
+    });
+    await session.request({ requestId: 1, roi: [0, 0, 0, 8, 8, 8], roiLevel: 0, contextLevel: 1 });
+    const err = posts.find((p) => p.type === 'error');
+    expect(err && err.type === 'error' && err.message).toContain('boom');
+  });
+
   it('refines the context and the ROI progressively to the target levels', async () => {
     const { session, posts } = run(new FakeSource());
     const roi: Box = [20, 20, 20, 60, 50, 40];

@@ -56,6 +56,7 @@ pub(crate) fn to_planar(data: &[u8], voxel: VoxelType) -> Vec<Vec<i32>> {
 const U32_FLIP: u32 = 0x8000_0000;
 
 /// The stored value an `i32` component of `voxel` stands for.
+#[cfg(feature = "encode")]
 pub(crate) fn component_value(voxel: VoxelType, v: i32) -> i64 {
     match voxel {
         VoxelType::U32 => i64::from((v as u32) ^ U32_FLIP),

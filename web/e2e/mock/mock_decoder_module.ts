@@ -6,7 +6,7 @@
 import { MockDecoderHandle } from './mock_decoder';
 
 export async function loadVolstream(
-  source: Response | Promise<Response>,
+  source: Response | Promise<Response> | WebAssembly.Module,
 ): Promise<{ decoder(manifest: string): MockDecoderHandle }> {
   // The mock needs no .wasm; wait for the fetch so errors surface the same way.
   await Promise.resolve(source).catch(() => undefined);

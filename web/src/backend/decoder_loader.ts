@@ -36,10 +36,38 @@ function message(e: unknown): string {
   return e instanceof Error ? e.message : String(e);
 }
 
+/**
+ * Compiles the .wasm while it downloads (`compileStreaming`; a server that
+ * does not say `application/wasm` gets the plain compile of the bytes).
+ */
+async function compileWasm(url: string): Promise<WebAssembly.Module> {
+  const get = (): Promise<Response> =>
+    fetch(url).then((r) => {
+      if (!r.ok) throw new Error(`${url}: HTTP ${r.status}`);
+      return r;
+    });
+  if (typeof WebAssembly.compileStreaming === 'function') {
+    try {
+      return await WebAssembly.compileStreaming(get());
+    } catch (e) {
+      if (!(e instanceof TypeError)) throw e;
+    }
+  }
+  return WebAssembly.compile(await (await get()).arrayBuffer());
+}
+
+/**
+ * The decoder module, loaded once per URL: its ES module imported and its
+ * .wasm fetched and compiled at the same time. Called at page load (the
+ * worker's `preload`), so the compile overlaps the manifest and the stream.
+ */
 export function loadDecoderModule(url: string): Promise<ModuleInstance> {
   let p = loaded.get(url);
   if (!p) {
     p = (async () => {
+      const wasm = new URL(WASM_NAME, url).href;
+      const compiled = compileWasm(wasm);
+      compiled.catch(() => undefined); // reported below, after the module's own error
       let m: unknown;
       try {
         m = await import(/* @vite-ignore */ url);
@@ -47,13 +75,16 @@ export function loadDecoderModule(url: string): Promise<ModuleInstance> {
         throw new DecoderError(`cannot load the decoder module ${url}: ${message(e)}`);
       }
       if (!isModule(m)) throw new DecoderError(`${url} does not export loadVolstream`);
-      const wasm = new URL(WASM_NAME, url).href;
+      // A failed compile (no .wasm beside a mock module, a bad file) hands
+      // the module the plain fetch, so that it says what is wrong itself.
+      const source = await compiled.catch(() => null);
       try {
         return await m.loadVolstream(
-          fetch(wasm).then((r) => {
-            if (!r.ok) throw new Error(`${wasm}: HTTP ${r.status}`);
-            return r;
-          }),
+          source ??
+            fetch(wasm).then((r) => {
+              if (!r.ok) throw new Error(`${wasm}: HTTP ${r.status}`);
+              return r;
+            }),
         );
       } catch (e) {
         throw new DecoderError(`cannot instantiate the decoder: ${message(e)}`);
@@ -68,10 +99,15 @@ export function loadDecoderModule(url: string): Promise<ModuleInstance> {
 /** Reinterprets little-endian bytes as the voxel type's array (copying if unaligned). */
 export function asVoxelArray(a: VoxelArray, voxel: VoxelType): VoxelArray {
   if (!(a instanceof Uint8Array) || voxel === 'u8' || voxel === 'rgba8') return a;
-  const size = voxel === 'f32' ? 4 : 2;
+  if (voxel === 'i8') return new Int8Array(a.buffer, a.byteOffset, a.byteLength);
+  const size = voxel === 'f32' || voxel === 'i32' || voxel === 'u32' ? 4 : 2;
   const bytes = a.byteOffset % size === 0 ? a : a.slice();
   const n = bytes.byteLength / size;
   switch (voxel) {
+    case 'i32':
+      return new Int32Array(bytes.buffer, bytes.byteOffset, n);
+    case 'u32':
+      return new Uint32Array(bytes.buffer, bytes.byteOffset, n);
     case 'i16':
       return new Int16Array(bytes.buffer, bytes.byteOffset, n);
     case 'u16':
@@ -119,6 +155,48 @@ export class ModuleDecoder implements VolumeDecoder {
 
   dispose(): void {
     this.handle.free();
+  }
+}
+
+/**
+ * A decoder that is still being made: the session can be set up (and its
+ * stream opened) before the WASM module is ready; calls before then throw.
+ */
+export class DeferredDecoder implements VolumeDecoder {
+  private real: VolumeDecoder | null = null;
+  private disposed = false;
+
+  constructor(made: Promise<VolumeDecoder>) {
+    made.then(
+      (d) => {
+        if (this.disposed) d.dispose();
+        else this.real = d;
+      },
+      () => undefined, // the session's `ready` reports it
+    );
+  }
+
+  private get d(): VolumeDecoder {
+    if (!this.real) throw new DecoderError('the decoder is not ready');
+    return this.real;
+  }
+
+  push(packetIndex: number, bytes: Uint8Array): void {
+    this.d.push(packetIndex, bytes);
+  }
+
+  completeLevel(b: Box): number {
+    return this.real ? this.real.completeLevel(b) : -1;
+  }
+
+  extract(b: Box, level: number): VoxelArray {
+    return this.d.extract(b, level);
+  }
+
+  dispose(): void {
+    this.disposed = true;
+    this.real?.dispose();
+    this.real = null;
   }
 }
 

@@ -38,6 +38,12 @@ export interface SessionOptions {
    * are fetched one by one (`/packets/{n}`) instead (0: always stream).
    */
   readonly maxSinglePackets?: number;
+  /**
+   * Resolves when the decoder can take packets (the WASM module may still be
+   * compiling when the first request comes): the stream is opened at once
+   * and read once this resolves; a rejection fails the request.
+   */
+  readonly ready?: Promise<unknown>;
 }
 
 /** Parallel packet fetches of the one-by-one path. */
@@ -142,10 +148,11 @@ export class Session {
       ix.reduce((s, i) => s + this.manifest.packets[i]!.length, 0);
     const lackingBytes = size(lacking);
     if (lacking.length <= (this.opts.maxSinglePackets ?? 24) && size(order) - lackingBytes > lackingBytes) {
+      await this.opts.ready;
       await this.fetchPackets(flight, lacking, lackingBytes, signal);
       return;
     }
-    const body = await withRetry(
+    const opened = withRetry(
       () => {
         flight.phase = 'streaming';
         return this.source.stream(this.manifest.id, req.roi, req.roiLevel, req.contextLevel, signal);
@@ -161,6 +168,13 @@ export class Session {
         },
       },
     );
+    if (this.opts.ready) {
+      // The stream is on its way (the overview first) while the decoder finishes.
+      opened.catch(() => undefined);
+      await this.opts.ready;
+      if (signal.aborted) return;
+    }
+    const body = await opened;
     let total = 0;
     let packetsTotal = 0;
     let packets = 0;

@@ -5,7 +5,7 @@
  * runs on the main thread.
  */
 import type { FromWorker, ToWorker } from '../base/messages';
-import { createModuleDecoder } from './decoder_loader';
+import { createModuleDecoder, DeferredDecoder, loadDecoderModule } from './decoder_loader';
 import { withRetry } from '../base/retry';
 import { HttpSource, retryableServerError } from './http_source';
 import { Session } from './session';
@@ -31,6 +31,10 @@ function fail(e: unknown, source: 'server' | 'decoder' | 'client', requestId: nu
 self.onmessage = (ev: MessageEvent<ToWorker>): void => {
   const msg = ev.data;
   switch (msg.type) {
+    case 'preload':
+      // Page load: compile the decoder while the page picks a dataset.
+      loadDecoderModule(msg.decoderUrl).catch(() => undefined); // reported on open
+      return;
     case 'open': {
       session?.close();
       session = null;
@@ -39,6 +43,8 @@ self.onmessage = (ev: MessageEvent<ToWorker>): void => {
       openAbort = abort;
       const gen = ++generation;
       const source = new HttpSource(msg.apiBase);
+      // The decoder compiles while the manifest is fetched.
+      loadDecoderModule(msg.decoderUrl).catch(() => undefined);
       opening = (async () => {
         try {
           // 503 + Retry-After while the dataset is queued or being ingested: wait.
@@ -47,12 +53,13 @@ self.onmessage = (ev: MessageEvent<ToWorker>): void => {
             signal: abort.signal,
             onWait: (w) => post({ type: 'waiting', requestId: null, what: 'manifest', ...w }),
           });
-          const decoder = await createModuleDecoder(msg.decoderUrl, manifest);
-          if (gen !== generation) {
-            decoder.dispose();
-            return null;
-          }
-          session = new Session(manifest, decoder, source, post);
+          if (gen !== generation) return null;
+          // The page lays out the view and sends its request, and the stream
+          // opens, while the decoder finishes compiling.
+          // A decoder that fails is reported by the request waiting for it.
+          const made = createModuleDecoder(msg.decoderUrl, manifest);
+          made.catch(() => undefined);
+          session = new Session(manifest, new DeferredDecoder(made), source, post, { ready: made });
           post({ type: 'manifest', manifest });
           return session;
         } catch (e) {

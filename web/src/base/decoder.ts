@@ -7,7 +7,8 @@
 import type { Box, Manifest } from './types';
 
 /** Decoded voxels, x fastest, then y, then z; components interleaved. */
-export type VoxelArray = Uint8Array | Int16Array | Uint16Array | Float32Array;
+export type VoxelArray =
+  Uint8Array | Int8Array | Int16Array | Uint16Array | Int32Array | Uint32Array | Float32Array;
 
 export interface VolumeDecoder {
   /** Adds one packet (its bytes exactly as streamed). Throws on a corrupt packet. */
@@ -38,7 +39,7 @@ export interface ModuleRoi {
  * decoder's crates/wasm/js/decoder.js (its .wasm beside it), or the e2e mock.
  */
 export interface DecoderModule {
-  loadVolstream(source: Response | Promise<Response>): Promise<ModuleInstance>;
+  loadVolstream(source: Response | Promise<Response> | WebAssembly.Module): Promise<ModuleInstance>;
 }
 
 export interface ModuleInstance {

@@ -3,7 +3,7 @@
  * /api/datasets/{id}`). Errors name the property path, like neuroglancer's
  * JSON verifiers, so a bad server answer is reported in the page precisely.
  */
-import type { DatasetSummary, Manifest, PacketInfo, Vec3, VoxelType } from './types';
+import type { DatasetSummary, Manifest, Orientation, PacketInfo, Vec3, VoxelType } from './types';
 import { VOXEL_TYPES } from './types';
 
 export class ManifestError extends Error {
@@ -67,6 +67,43 @@ function spacing(v: Json, path: string): Vec3 | null {
   if (v === null || v === undefined) return null;
   const s = vec3(v, path, 0, false);
   return s.every((x) => x > 0) ? s : null;
+}
+
+function origin(v: Json, path: string): Vec3 | null {
+  if (v === null || v === undefined) return null;
+  return vec3(v, path, 0, false);
+}
+
+/**
+ * `orientation: {"space": "ras"|"lps", "directions": [[x,y,z] x3]}`; absent
+ * or null: unknown. Directions must be finite, non-zero and not coplanar.
+ */
+export function parseOrientation(v: Json, path = 'manifest.orientation'): Orientation | null {
+  if (v === null || v === undefined) return null;
+  const o = obj(v, path);
+  const space = str(o['space'], `${path}.space`).toLowerCase();
+  if (space !== 'ras' && space !== 'lps') {
+    throw new ManifestError(`${path}.space`, `expected "ras" or "lps", got ${JSON.stringify(space)}`);
+  }
+  const d = o['directions'];
+  if (!Array.isArray(d) || d.length !== 3) {
+    throw new ManifestError(`${path}.directions`, 'expected three [x, y, z] vectors');
+  }
+  const dirs = d.map((e: Json, i: number) => vec3(e, `${path}.directions[${i}]`, 0, false)) as [
+    Vec3,
+    Vec3,
+    Vec3,
+  ];
+  const [a, b, c] = dirs;
+  const det =
+    a[0] * (b[1] * c[2] - b[2] * c[1]) -
+    a[1] * (b[0] * c[2] - b[2] * c[0]) +
+    a[2] * (b[0] * c[1] - b[1] * c[0]);
+  const norms = dirs.map((x) => Math.hypot(x[0], x[1], x[2]));
+  if (norms.some((n) => n < 1e-9) || Math.abs(det) < 1e-6 * norms[0]! * norms[1]! * norms[2]!) {
+    throw new ManifestError(`${path}.directions`, 'the axes are degenerate (zero or coplanar)');
+  }
+  return { space, directions: dirs };
 }
 
 export function parseDatasetList(v: Json): DatasetSummary[] {
@@ -155,6 +192,8 @@ export function parseManifest(v: Json, id: string, text?: string): Manifest {
     dims,
     voxel: voxel(o['voxel'], 'manifest.voxel'),
     spacing: spacing(o['spacing'], 'manifest.spacing'),
+    origin: origin(o['origin'], 'manifest.origin'),
+    orientation: parseOrientation(o['orientation']),
     levels,
     brick,
     valueRange,

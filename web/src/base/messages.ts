@@ -10,6 +10,8 @@ export type TextureFormat = 'r8' | 'r16f' | 'rgba8';
 export type Layer = 'context' | 'roi';
 
 export type ToWorker =
+  /** Sent at page load, before any dataset is chosen: start compiling the decoder. */
+  | { readonly type: 'preload'; readonly decoderUrl: string }
   | {
       readonly type: 'open';
       readonly datasetId: string;

@@ -4,9 +4,31 @@
  */
 
 /** Voxel types of the volstream store (crates/volume `VoxelType`). */
-export type VoxelType = 'u8' | 'i16' | 'u16' | 'f32' | 'rgba8' | 'rgbab64';
+export type VoxelType = 'u8' | 'i8' | 'i16' | 'u16' | 'i32' | 'u32' | 'f32' | 'rgba8' | 'rgbab64';
 
-export const VOXEL_TYPES: readonly VoxelType[] = ['u8', 'i16', 'u16', 'f32', 'rgba8', 'rgbab64'];
+export const VOXEL_TYPES: readonly VoxelType[] = [
+  'u8',
+  'i8',
+  'i16',
+  'u16',
+  'i32',
+  'u32',
+  'f32',
+  'rgba8',
+  'rgbab64',
+];
+
+/** Patient coordinate frame of a manifest's `orientation`. */
+export type PatientSpace = 'ras' | 'lps';
+
+/**
+ * `orientation` of a manifest: `directions[a]` is the unit vector, in
+ * `space`, along which voxel axis a (x, y, z) increases.
+ */
+export interface Orientation {
+  readonly space: PatientSpace;
+  readonly directions: readonly [Vec3, Vec3, Vec3];
+}
 
 /** Three numbers along x, y, z. */
 export type Vec3 = readonly [number, number, number];
@@ -58,6 +80,10 @@ export interface Manifest {
   readonly dims: Vec3;
   readonly voxel: VoxelType;
   readonly spacing: Vec3 | null;
+  /** Position of voxel (0, 0, 0) in patient space, where known. */
+  readonly origin: Vec3 | null;
+  /** Directions of the voxel axes in patient space; null when unknown. */
+  readonly orientation: Orientation | null;
   /** Number of cycles L: level 0 is full resolution, level L the coarsest band. */
   readonly levels: number;
   /** Brick edge B in coefficient positions. */
@@ -84,10 +110,13 @@ export function voxelComponents(v: VoxelType): number {
 export function voxelBytes(v: VoxelType): number {
   switch (v) {
     case 'u8':
+    case 'i8':
       return 1;
     case 'i16':
     case 'u16':
       return 2;
+    case 'i32':
+    case 'u32':
     case 'f32':
     case 'rgba8':
       return 4;
@@ -104,9 +133,23 @@ export const RENDER_MODES: readonly RenderMode[] = ['slices', 'raycast', 'mip', 
 export type Transparency = 'scalar' | 'binary';
 export const TRANSPARENCIES: readonly Transparency[] = ['scalar', 'binary'];
 
-/** Bytes per texel of the texture a voxel type becomes (R8, R16F or RGBA8). */
+/** True for the colour types (RGBA8 textures). */
+export function isColour(v: VoxelType): boolean {
+  return v === 'rgba8' || v === 'rgbab64';
+}
+
+/**
+ * Bytes per texel of the texture a voxel type becomes: u8 and i8 (through a
+ * 256-entry table over the value range) as R8; i16, u16, i32, u32 and f32
+ * normalised over the value range as R16F; colour as RGBA8.
+ */
 export function texelBytes(v: VoxelType): number {
-  return v === 'u8' ? 1 : v === 'rgba8' || v === 'rgbab64' ? 4 : 2;
+  return v === 'u8' || v === 'i8' ? 1 : isColour(v) ? 4 : 2;
+}
+
+/** True for integer voxel types (thresholds and windows step by 1). */
+export function isIntegerVoxel(v: VoxelType): boolean {
+  return v !== 'f32';
 }
 
 /** What texel values 0..1 stand for: u8 and colour as bytes, the rest over the value range. */

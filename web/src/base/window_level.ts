@@ -19,7 +19,9 @@ export function detectModality(m: Pick<Manifest, 'modality' | 'voxel' | 'valueRa
   // HU windows only make sense for values in HU (negative air).
   if (hint === 'ct' && m.valueRange[0] < -500) return 'ct';
   if (hint === 'mr' || hint === 'mri') return 'mr';
-  if (m.voxel === 'i16' && m.valueRange[0] <= -900 && m.valueRange[1] >= 200) return 'ct';
+  // CT in HU: signed 16- or 32-bit values reaching down to air.
+  if ((m.voxel === 'i16' || m.voxel === 'i32') && m.valueRange[0] <= -900 && m.valueRange[1] >= 200)
+    return 'ct';
   return 'generic';
 }
 

@@ -27,7 +27,7 @@ import { chooseLevels, type DeviceLimits } from '../base/schedule';
 import type { ControlPoint, PresetId } from '../base/transfer_function';
 import { PRESET_IDS, PRESETS, buildLut, defaultPreset, presetWindow } from '../base/transfer_function';
 import type { Box, DatasetSummary, Manifest, RenderMode, Transparency, Vec3 } from '../base/types';
-import { RENDER_MODES, texelBytes, textureRange } from '../base/types';
+import { RENDER_MODES, isIntegerVoxel, texelBytes, textureRange } from '../base/types';
 import type { CameraState, ViewState } from '../base/url_state';
 import { DEFAULT_STATE, formatUrlState, parseUrlState } from '../base/url_state';
 import type { Modality, WindowLevel } from '../base/window_level';
@@ -42,8 +42,9 @@ import {
   xrayGain,
 } from '../base/window_level';
 import { HttpSource } from '../backend/http_source';
+import { orientationCode, shownCode } from '../base/orientation';
 import { attachInput, type DragKind, type GestureHandler } from './input';
-import { defaultCamera } from './render/orbit';
+import { cameraFor, defaultCamera } from './render/orbit';
 import { Viewer, type RenderParams } from './render/viewer';
 import { TfEditor } from './ui/tf_editor';
 
@@ -113,6 +114,10 @@ export class App {
     this.worker = new Worker(new URL('../backend/worker.ts', import.meta.url), { type: 'module' });
     this.worker.onmessage = (e: MessageEvent<FromWorker>) => this.onWorker(e.data);
     this.worker.onerror = (e) => this.fatal(`worker failed: ${e.message}`);
+    // Compile the decoder now, before any dataset is chosen.
+    this.post({ type: 'preload', decoderUrl: this.decoderUrl() });
+    // A link names its dataset: fetch its manifest at once, not after the list.
+    if (this.state.dataset !== null) this.openEarly = true;
     this.tf = new TfEditor($<HTMLCanvasElement>('tf-editor'));
     this.tf.onChange = (pts) => {
       this.state.tfPoints = pts;
@@ -136,6 +141,8 @@ export class App {
         contextBytes: budget,
         roiBytes: budget,
       };
+      // Compile the mode's shaders while the manifest and the overview load.
+      this.viewer.warmUp(this.state.mode);
       attachInput(this.viewer.canvas, this.gestures());
       new ResizeObserver(() => this.viewer?.resize()).observe($('viewport'));
     } catch (e) {
@@ -143,7 +150,17 @@ export class App {
     }
     this.buildPanel();
     this.syncPanel();
+    if (this.openEarly && this.state.dataset !== null) this.open(this.state.dataset);
     void this.loadDatasets(true);
+  }
+
+  /** The dataset was opened from the URL before the list arrived. */
+  private openEarly = false;
+
+  private decoderUrl(): string {
+    return this.state.decoder
+      ? new URL(this.state.decoder, document.baseURI).href
+      : new URL('decoder/decoder.js', document.baseURI).href;
   }
 
   // ---- datasets ------------------------------------------------------------
@@ -163,7 +180,9 @@ export class App {
         if (!this.datasets.some((d) => d.id === want)) {
           this.notice(`Dataset ${want} is not on this server; showing the list.`, true);
         }
-        this.open(want);
+        if (!this.openEarly) this.open(want);
+        else if (this.manifest === null)
+          $('title').textContent = this.datasets.find((d) => d.id === want)?.name ?? want;
       } else {
         const ready = this.datasets.find((d) => d.status === 'ready');
         if (ready) this.open(ready.id);
@@ -242,9 +261,8 @@ export class App {
     $('spinner').hidden = false;
     $('title').textContent = this.datasets.find((d) => d.id === id)?.name ?? id;
     this.renderDatasetList();
-    const decoderUrl = this.state.decoder
-      ? new URL(this.state.decoder, document.baseURI).href
-      : new URL('decoder/decoder.js', document.baseURI).href;
+    const decoderUrl = this.decoderUrl();
+    performance.mark('volstream:open');
     const apiBase = this.state.api ?? new URL('api', document.baseURI).href;
     this.post({ type: 'open', datasetId: id, apiBase, decoderUrl });
     this.setStatus('loading');
@@ -290,12 +308,27 @@ export class App {
   }
 
   private onManifest(m: Manifest): void {
+    performance.mark('volstream:manifest');
     this.manifest = m;
     this.modality = detectModality(m);
     this.viewer?.setDataset(m);
     const s = this.state;
+    // No camera in the URL: the dataset's own default (anterior when oriented).
+    if (s.camera === null) this.viewer?.orbit.set(cameraFor(m.orientation !== null));
     const summary = this.datasets.find((d) => d.id === m.id);
-    if (s.tf === null) s.tf = defaultPreset(this.modality, modalityHint(summary?.name ?? m.name ?? m.id));
+    const hint = modalityHint(summary?.name ?? m.name ?? m.id);
+    if (s.tf === null) s.tf = defaultPreset(this.modality, hint);
+    // Window presets that fit the data: CT's for CT, MR's for MR, all otherwise.
+    const kind =
+      this.modality === 'ct' || (this.modality === 'generic' && hint === 'ct')
+        ? 'ct'
+        : this.modality === 'mr' || hint === 'mr'
+          ? 'mr'
+          : 'any';
+    document.querySelectorAll<HTMLButtonElement>('#wl-presets button').forEach((b) => {
+      const id = b.dataset['preset'] ?? '';
+      b.hidden = kind === 'ct' ? id === 'mr' : kind === 'mr' ? id.startsWith('ct-') : false;
+    });
     if (s.windowLevel === null)
       s.windowLevel = defaultDisplayWindow(this.modality, m.histogram, m.histogramRange);
     if (s.threshold === null) s.threshold = this.defaultThreshold();
@@ -316,9 +349,12 @@ export class App {
     this.buildThreshold();
     this.syncPanel();
     this.sendRequest();
+    // The defaults just chosen (ROI, window, transfer function) go into the URL.
+    this.scheduleUrl();
   }
 
   private onVolume(m: VolumeMessage): void {
+    if (!this.viewer?.textures?.hasContext) performance.mark('volstream:first-volume');
     this.viewer?.accept(m);
     $('spinner').hidden = true;
     this.syncInfo();
@@ -467,6 +503,7 @@ export class App {
       seed: s.seed,
       roi: s.roi,
       showRoi: true,
+      windowLabel: `W ${Math.round(wl.width)}  L ${Math.round(wl.center)}${this.modality === 'ct' ? ' HU' : ''}`,
       cursor,
       oblique: s.oblique,
     };
@@ -524,6 +561,7 @@ export class App {
     for (const id of PRESET_IDS) {
       const b = document.createElement('button');
       b.textContent = PRESETS[id].label.replace('CT ', '');
+      b.dataset['preset'] = id;
       b.title = `Window/level of the ${PRESETS[id].label} preset`;
       b.onclick = () => {
         if (!this.manifest) return;
@@ -596,7 +634,7 @@ export class App {
     const th = $<HTMLInputElement>('threshold');
     th.min = String(m.valueRange[0]);
     th.max = String(m.valueRange[1]);
-    th.step = m.voxel === 'f32' ? 'any' : '1';
+    th.step = isIntegerVoxel(m.voxel) ? '1' : 'any';
   }
 
   setMode(mode: RenderMode): void {
@@ -631,7 +669,7 @@ export class App {
   }
 
   private resetView(): void {
-    this.viewer?.orbit.set(defaultCamera());
+    this.viewer?.orbit.set(cameraFor(this.manifest?.orientation != null));
     this.state.spin = false;
     if (this.viewer) this.viewer.orbit.spin = false;
     const m = this.manifest;
@@ -734,6 +772,7 @@ export class App {
         ? `Target: ROI ${r.roiLevel}, context ${r.contextLevel}${r.roiLimited ? ' (limited by texture size/memory)' : ''}`
         : '',
       `Levels 0–${m.levels} · brick ${m.brick}³ · max 3-D texture ${this.limits.max3DTextureSize}`,
+      `Orientation: ${m.orientation ? `<b>${shownCode(m.orientation, this.state.flip)}</b> (${m.orientation.space.toUpperCase()} header${this.state.flip ? `, ${orientationCode(m.orientation)} turned over` : ''})` : 'unknown (voxel axes shown as x, y, z)'}${m.spacing ? ` · ${m.spacing.map((v) => +v.toFixed(3)).join(' × ')} mm` : ''}`,
     ];
     $('levels').innerHTML = lines.filter(Boolean).join('<br>');
   }
@@ -997,9 +1036,11 @@ export class App {
       Math.max(0, Math.min(m.dims[i]! - 1, Math.floor(v * m.dims[i]!))),
     );
     // Keep the coordinate the view cannot change.
-    if (view === 'axial') n[2] = c[2];
-    if (view === 'coronal') n[1] = c[1];
-    if (view === 'sagittal') n[0] = c[0];
+    const v = this.viewer;
+    if (v && (view === 'axial' || view === 'coronal' || view === 'sagittal')) {
+      const a = v.mpr[view].normalAxis;
+      n[a] = c[a]!;
+    }
     this.state.cursor = [n[0]!, n[1]!, n[2]!];
     this.changed();
   }
@@ -1008,7 +1049,9 @@ export class App {
     const m = this.manifest;
     if (!m) return;
     const c: number[] = [...this.cursorVec()];
-    const a: number = view === 'axial' ? 2 : view === 'coronal' ? 1 : view === 'sagittal' ? 0 : -1;
+    const v = this.viewer;
+    const a: number =
+      v && (view === 'axial' || view === 'coronal' || view === 'sagittal') ? v.mpr[view].normalAxis : -1;
     if (a < 0) {
       const o = this.state.oblique;
       this.state.oblique = [o[0], Math.max(-89, Math.min(89, o[1] + dir * 2))];
@@ -1023,7 +1066,9 @@ export class App {
     const m = this.manifest;
     const roi = this.state.roi;
     if (!m || !roi) return;
-    const axes = view === 'axial' ? [0, 1] : view === 'coronal' ? [0, 2] : [1, 2];
+    const v = this.viewer;
+    if (!v || !(view === 'axial' || view === 'coronal' || view === 'sagittal')) return;
+    const axes = [v.mpr[view].rightAxis, v.mpr[view].upAxis];
     const nb = [...roi];
     for (const ax of axes) {
       const va = [a.x, a.y, a.z][ax]! * m.dims[ax]!;

@@ -69,6 +69,23 @@ float sampleFine(vec3 p) {
 float windowed(float v) {
   return clamp((v - uWindow.x) / max(uWindow.y - uWindow.x, 1e-6), 0.0, 1.0);
 }
+#ifdef RGBA_VOLUME
+const vec3 LUMA = vec3(0.299, 0.587, 0.114);
+vec3 windowed3(vec3 c) {
+  return clamp((c - uWindow.x) / max(uWindow.y - uWindow.x, 1e-6), 0.0, 1.0);
+}
+// The voxel's own colour (and alpha), with the same fades as sampleScalar.
+vec4 sampleColour(vec3 p) {
+  vec4 c = texture(uCtx, (p - uCtxMin) / uCtxExt);
+  if (uCtxFade < 1.0) c = mix(texture(uCtxPrev, (p - uCtxPrevMin) / uCtxPrevExt), c, uCtxFade);
+  bool inNew = inRoi(p);
+  bool inOld = uRoiFade < 1.0 && uHasRoiPrev && insideBox(p, uRoiPrevIn0, uRoiPrevIn1);
+  if (!(inNew || inOld)) return c;
+  vec4 before = inOld ? texture(uRoiPrev, (p - uRoiPrevMin) / uRoiPrevExt) : c;
+  vec4 now = inNew ? texture(uRoi, (p - uRoiMin) / uRoiExt) : c;
+  return mix(before, now, uRoiFade);
+}
+#endif
 vec3 texelAt(vec3 p) {
   return inRoi(p) ? uRoiTexel : uCtxTexel;
 }
@@ -157,8 +174,18 @@ void main() {
     if (i >= maxSteps || tt > t.y) break;
     vec3 pMC = origin + dir * tt;
     vec3 p = pMC + 0.5;
+#ifdef RGBA_VOLUME
+    // Colour volumes: the voxel's colour, opacity from the transfer
+    // function of its luminance (times its own alpha).
+    vec4 rgba = sampleColour(p);
+    float v = dot(rgba.rgb, LUMA);
+#else
     float v = sampleScalar(p);
+#endif
     vec4 c = texture(uLut, vec2(clamp((v - uTfWindow.x) / max(uTfWindow.y - uTfWindow.x, 1e-6), 0.0, 1.0), 0.5));
+#ifdef RGBA_VOLUME
+    c = vec4(rgba.rgb, c.a * rgba.a);
+#endif
     if (c.a > 0.002) {
       float a = 1.0 - pow(1.0 - min(c.a, 0.999), uStep / uRefStep);
       vec3 col = c.rgb;
@@ -172,15 +199,33 @@ void main() {
   outColor = acc;
 #elif defined(MODE_MIP)
   float m = 0.0;
+#ifdef RGBA_VOLUME
+  vec3 best = vec3(0.0);
+#endif
   for (int i = 0; i < 4096; i++) {
     if (i >= maxSteps || tt > t.y) break;
     vec3 p = origin + dir * tt + 0.5;
+#ifdef RGBA_VOLUME
+    vec4 c = sampleColour(p);
+    float v = dot(c.rgb, LUMA);
+    if (v > m) {
+      m = v;
+      best = c.rgb;
+    }
+#else
     m = max(m, sampleScalar(p));
+#endif
     if (m >= uWindow.y) break;     // saturated: nothing brighter can show
     tt += uStep;
   }
+#ifdef RGBA_VOLUME
+  // The colour of the brightest voxel along the ray.
+  vec3 col = windowed3(best);
+  outColor = vec4(col, max(col.r, max(col.g, col.b)));
+#else
   float g = windowed(m);
   outColor = vec4(vec3(g), g);   // premultiplied: black is see-through
+#endif
 #elif defined(MODE_XRAY)
   // Mean windowed intensity along the ray over a fixed length (the box's
   // largest extent), shown through an exponential film response: thick or
@@ -221,7 +266,11 @@ void main() {
     prev = v;
   }
   if (!hit) discard;
+#ifdef RGBA_VOLUME
+  vec3 col = shade(sampleColour(p).rgb, gradientAt(p), dir);
+#else
   vec3 col = shade(uIsoColor, gradientAt(p), dir);
+#endif
   outColor = vec4(col, 1.0);
 #endif
 }
@@ -244,7 +293,11 @@ void main() {
     // Binary transparency = alpha test: background discarded, the rest opaque.
     if (v < uThreshold) discard;
     // The slice's own grey level (the paper's textures), optionally lit.
+#ifdef RGBA_VOLUME
+    vec3 col = max(windowed3(sampleColour(p).rgb), vec3(0.08));
+#else
     vec3 col = vec3(mix(0.3, 1.0, g));
+#endif
     if (uShade) col = shade(col, gradientAt(p), vPosMCVSOutput - uCameraMC);
     outColor = vec4(col, 1.0);
   } else {
@@ -254,7 +307,13 @@ void main() {
     // slices get the opacity corrected for their spacing.
     float a = min(g * uAlpha, 0.999);
     if (inRoi(p)) a = 1.0 - pow(1.0 - a, 1.0 / uRoiDensity);
+#ifdef RGBA_VOLUME
+    vec4 rgba = sampleColour(p);
+    a *= rgba.a;
+    outColor = vec4(windowed3(rgba.rgb) * a, a);   // premultiplied, the voxel's colour
+#else
     outColor = vec4(vec3(g) * a, a);   // premultiplied
+#endif
   }
 }
 `;
@@ -279,6 +338,10 @@ void main() {
     outColor = vec4(uBackground, 1.0);
     return;
   }
+#ifdef RGBA_VOLUME
+  outColor = vec4(windowed3(sampleColour(p).rgb), 1.0);
+#else
   outColor = vec4(vec3(windowed(sampleScalar(p))), 1.0);
+#endif
 }
 `;

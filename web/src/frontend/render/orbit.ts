@@ -17,6 +17,26 @@ export function defaultCamera(): CameraState {
   return { quaternion: [q.x, q.y, q.z, q.w], distance: 2.8, target: [0, 0, 0] };
 }
 
+/**
+ * The default view of an oriented volume (its world is RAS): anterior, as
+ * 3D Slicer opens: the face toward the viewer, superior up, the patient's
+ * left on the viewer's right.
+ */
+export function anteriorCamera(): CameraState {
+  const m = new THREE.Matrix4().lookAt(
+    new THREE.Vector3(0, 1, 0),
+    new THREE.Vector3(0, 0, 0),
+    new THREE.Vector3(0, 0, 1),
+  );
+  const q = new THREE.Quaternion().setFromRotationMatrix(m);
+  return { quaternion: [q.x, q.y, q.z, q.w], distance: 2.8, target: [0, 0, 0] };
+}
+
+/** The default camera of a dataset: anterior when it is oriented, else the three-quarter view. */
+export function cameraFor(oriented: boolean): CameraState {
+  return oriented ? anteriorCamera() : defaultCamera();
+}
+
 export class Orbit {
   readonly q = new THREE.Quaternion();
   distance = 2;

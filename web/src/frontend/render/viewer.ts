@@ -6,7 +6,17 @@
  */
 import * as THREE from 'three';
 import type { VolumeMessage } from '../../base/messages';
-import type { Box, Manifest, RenderMode, Transparency, Vec3 } from '../../base/types';
+import {
+  applyTranspose,
+  displayRotation,
+  mprLayout,
+  worldAxes,
+  type Columns,
+  type MprLayout,
+  type MprViewName,
+} from '../../base/orientation';
+import type { Box, Manifest, Orientation, RenderMode, Transparency, Vec3 } from '../../base/types';
+import { isColour } from '../../base/types';
 import {
   glsl_boxVertex,
   glsl_lighting,
@@ -39,6 +49,8 @@ export interface RenderParams {
   /** ROI in level-0 voxels (drawn as a box / rectangles). */
   readonly roi: Box | null;
   readonly showRoi: boolean;
+  /** "W 1600  L 300 HU": the display window, drawn in the view's corner. */
+  readonly windowLabel: string;
   /** MPR crosshair in level-0 voxels. */
   readonly cursor: Vec3;
   readonly oblique: readonly [number, number];
@@ -75,6 +87,16 @@ export class Viewer {
   readonly extent = new THREE.Vector3(1, 1, 1);
   private dims: Vec3 = [1, 1, 1];
   private rgba = false;
+  /** Patient orientation of the dataset (null: voxel axes are world axes). */
+  private orientation: Orientation | null = null;
+  /** Physical voxel axes to world (RAS when oriented), flip included. */
+  private rotation: Columns = [
+    [1, 0, 0],
+    [0, 1, 0],
+    [0, 0, 1],
+  ];
+  /** The MPR views' directions for the current orientation and flip. */
+  mpr: Record<MprViewName, MprLayout> = mprLayout(null, false);
   private params: RenderParams | null = null;
   private boxMesh: THREE.Mesh | null = null;
   private rayMaterials = new Map<string, THREE.ShaderMaterial>();
@@ -101,7 +123,10 @@ export class Viewer {
   fixedQuality = false;
   /** True on a software rasteriser (SwiftShader, llvmpipe). */
   readonly software: boolean;
-  private fence: { sync: WebGLSync; t: number } | null = null;
+  private fence: { sync: WebGLSync; t: number; first: boolean } | null = null;
+  private firstImage = false;
+  /** The next fence is the first image's: its completion is marked. */
+  private firstFence = false;
   /** Called after each frame. */
   onFrame: (() => void) | null = null;
   planes: Record<MprView, PlaneMap> | null = null;
@@ -128,6 +153,7 @@ export class Viewer {
     );
     this.software = /swiftshader|llvmpipe|software/i.test(renderer);
     this.quality = this.software ? 0.5 : 1;
+    this.volume.matrixAutoUpdate = false;
     this.scene.add(this.volume);
     const edges = new THREE.EdgesGeometry(new THREE.BoxGeometry(1, 1, 1));
     this.roiLines = new THREE.LineSegments(
@@ -146,44 +172,132 @@ export class Viewer {
     this.volume.add(frame);
   }
 
-  /** Shown turned over (180° about x), see ViewState.flip. */
+  /** Shown turned over (180° about A-P when oriented, about x otherwise), see ViewState.flip. */
   get flipped(): boolean {
     return this.flip;
   }
   set flipped(v: boolean) {
     if (v === this.flip) return;
     this.flip = v;
-    this.volume.quaternion.setFromAxisAngle(new THREE.Vector3(1, 0, 0), v ? Math.PI : 0);
-    this.volume.updateMatrixWorld(true);
+    this.updateTransform();
     this.requestRender();
   }
   private flip = false;
+
+  /** True when the dataset says how its voxel axes lie in the patient. */
+  get oriented(): boolean {
+    return this.orientation !== null;
+  }
+
+  /** volume.matrix = rotation (voxel axes to world, flip) · scale (extent). */
+  private updateTransform(): void {
+    this.rotation = displayRotation(this.orientation, this.flip);
+    const r = this.rotation;
+    const e = this.extent;
+    this.volume.matrix.set(
+      r[0][0] * e.x,
+      r[1][0] * e.y,
+      r[2][0] * e.z,
+      0,
+      r[0][1] * e.x,
+      r[1][1] * e.y,
+      r[2][1] * e.z,
+      0,
+      r[0][2] * e.x,
+      r[1][2] * e.y,
+      r[2][2] * e.z,
+      0,
+      0,
+      0,
+      0,
+      1,
+    );
+    this.volume.updateMatrixWorld(true);
+    this.mpr = mprLayout(this.orientation, this.flip);
+  }
+
+  /** A world direction in the volume's own (physical, unscaled) axes. */
+  private toVolumeAxes(v: THREE.Vector3): THREE.Vector3 {
+    const r = applyTranspose(this.rotation, [v.x, v.y, v.z]);
+    return new THREE.Vector3(r[0], r[1], r[2]);
+  }
+
+  /**
+   * Compiles the shaders of a mode before any dataset is known (page load),
+   * so the first image does not wait for them: the programs stay in three's
+   * cache and the dataset's materials, made the same way, find them there.
+   */
+  warmUp(mode: RenderMode): void {
+    if (this.textures) return;
+    this.textures = new VolumeTextures([1, 1, 1]);
+    const mats =
+      mode === 'slices' ? [this.sliceMat()] : mode === 'mpr' ? [this.planeMat()] : [this.rayMaterial(mode)];
+    const warm = new THREE.Scene();
+    const geometry = new THREE.BoxGeometry(1, 1, 1);
+    for (const mat of mats) {
+      const mesh = new THREE.Mesh(geometry, mat);
+      mesh.frustumCulled = false;
+      warm.add(mesh);
+    }
+    // One real draw into a 1-pixel corner: software GL (SwiftShader) builds
+    // its draw routines at the first draw, not at link time.
+    const t0 = performance.now();
+    this.camera.position.set(0, 0, 3);
+    this.camera.lookAt(0, 0, 0);
+    this.camera.updateMatrixWorld();
+    this.renderer.setScissorTest(true);
+    this.renderer.setScissor(0, 0, 1, 1);
+    this.renderer.setViewport(0, 0, 1, 1);
+    this.renderer.render(warm, this.camera);
+    this.renderer.setScissorTest(false);
+    performance.measure('volstream:warm-up', { start: t0, end: performance.now() });
+    geometry.dispose();
+  }
 
   /** Sets up for a dataset: extent from dims and spacing, fresh textures. */
   setDataset(m: Manifest): void {
     this.textures?.dispose();
     this.dims = m.dims;
-    this.rgba = m.voxel === 'rgba8' || m.voxel === 'rgbab64';
+    const rgba = isColour(m.voxel);
+    const sameShaders = rgba === this.rgba;
+    this.rgba = rgba;
+    this.orientation = m.orientation;
     this.textures = new VolumeTextures(m.dims);
     const sp = m.spacing ?? [1, 1, 1];
     const phys = [m.dims[0] * sp[0], m.dims[1] * sp[1], m.dims[2] * sp[2]];
     const mx = Math.max(...phys);
     this.extent.set(phys[0]! / mx, phys[1]! / mx, phys[2]! / mx);
-    this.volume.scale.copy(this.extent);
-    this.volume.updateMatrixWorld(true);
-    for (const mat of this.rayMaterials.values()) mat.dispose();
-    this.rayMaterials.clear();
-    this.sliceMaterial?.dispose();
-    this.sliceMaterial = null;
-    this.planeMaterial?.dispose();
-    this.planeMaterial = null;
+    this.updateTransform();
+    const mats = [...this.rayMaterials.values(), this.sliceMaterial, this.planeMaterial];
+    if (sameShaders) {
+      // Same programs: point the materials at the new textures' uniforms.
+      for (const mat of mats) {
+        if (!mat) continue;
+        for (const [k, u] of Object.entries(this.textures.uniforms)) mat.uniforms[k] = u;
+      }
+    } else {
+      for (const mat of mats) mat?.dispose();
+      this.rayMaterials.clear();
+      this.sliceMaterial = null;
+      this.planeMaterial = null;
+    }
     this.stackKey = '';
     this.requestRender();
   }
 
   accept(m: VolumeMessage): void {
     if (!this.textures) return;
+    // The first image (the overview) is drawn at once, not at the next
+    // animation frame, and at the current render scale: a lower scale for
+    // it would resize the drawing buffer twice, which costs more on
+    // software GL than the pixels it saves (measured: 250-700 ms).
+    const first = !this.textures.hasContext;
     this.textures.accept(m, performance.now());
+    if (first && this.params) {
+      if (this.pending) cancelAnimationFrame(this.raf);
+      this.frame(performance.now());
+      return;
+    }
     this.requestRender();
   }
 
@@ -206,8 +320,9 @@ export class Viewer {
   requestRender(): void {
     if (this.pending) return;
     this.pending = true;
-    requestAnimationFrame((t) => this.frame(t));
+    this.raf = requestAnimationFrame((t) => this.frame(t));
   }
+  private raf = 0;
 
   private commonDefines(): Record<string, string> {
     return this.rgba ? { RGBA_VOLUME: '1' } : {};
@@ -324,10 +439,15 @@ export class Viewer {
       this.renderer.setScissorTest(false);
       this.renderer.clear();
       this.clearOverlay();
-    } else if (p.mode === 'mpr') {
-      this.renderMpr(p, w, h);
     } else {
-      this.render3D(p, w, h);
+      if (!this.firstImage) performance.mark('volstream:first-frame-start');
+      if (p.mode === 'mpr') this.renderMpr(p, w, h);
+      else this.render3D(p, w, h);
+      if (!this.firstImage) {
+        this.firstImage = true;
+        performance.mark('volstream:first-frame');
+        this.firstFence = true;
+      }
     }
     this.lastFrameMs = performance.now() - t0;
     this.startFence();
@@ -346,7 +466,8 @@ export class Viewer {
     const sync = gl.fenceSync(gl.SYNC_GPU_COMMANDS_COMPLETE, 0);
     if (!sync) return;
     gl.flush();
-    this.fence = { sync, t: performance.now() };
+    this.fence = { sync, t: performance.now(), first: this.firstFence };
+    this.firstFence = false;
     const poll = (): void => {
       if (this.pollFence()) return;
       setTimeout(poll, 4);
@@ -363,6 +484,7 @@ export class Viewer {
     if (st === gl.TIMEOUT_EXPIRED) return false;
     gl.deleteSync(f.sync);
     this.fence = null;
+    if (f.first) performance.mark('volstream:first-frame-done');
     const ms = performance.now() - f.t + this.lastFrameMs;
     this.gpuFrameMs = ms;
     this.fps = 1000 / Math.max(1, ms);
@@ -389,9 +511,7 @@ export class Viewer {
     const camMC = this.volume.worldToLocal(this.camera.position.clone());
     // A headlight a little above and right of the eye, in the volume's own
     // axes (it may be turned over), then to model units.
-    const light = new THREE.Vector3(0.35, 0.45, 1)
-      .applyQuaternion(this.camera.quaternion)
-      .applyQuaternion(this.volume.quaternion.clone().invert());
+    const light = this.toVolumeAxes(new THREE.Vector3(0.35, 0.45, 1).applyQuaternion(this.camera.quaternion));
     const lightMC = new THREE.Vector3(
       light.x / this.extent.x,
       light.y / this.extent.y,
@@ -406,10 +526,7 @@ export class Viewer {
       const mat = this.sliceMat();
       const stacks = this.ensureStacks();
       // The view direction along the volume's own axes (it may be turned over).
-      const localDir = this.camera.position
-        .clone()
-        .sub(this.volume.position)
-        .applyQuaternion(this.volume.quaternion.clone().invert());
+      const localDir = this.toVolumeAxes(this.camera.position.clone().sub(this.volume.position));
       const dir = [localDir.x, localDir.y, localDir.z];
       let axis = 0;
       for (let a = 1; a < 3; a++) if (Math.abs(dir[a]!) > Math.abs(dir[axis]!)) axis = a;
@@ -462,7 +579,7 @@ export class Viewer {
     this.roiLines.visible = p.showRoi && p.roi !== null;
     if (p.roi) this.placeRoiLines(p.roi);
     this.renderer.render(this.scene, this.camera);
-    this.drawOverlay3D(w, h);
+    this.drawOverlay3D(w, h, p.mode === 'raycast' || p.mode === 'iso' ? '' : p.windowLabel);
   }
 
   private ensureStacks(): Stack[] {
@@ -542,36 +659,41 @@ export class Viewer {
     if (ou.lengthSq() < 1e-6) ou.set(1, 0, 0);
     ou.normalize();
     const ov = n.clone().cross(ou).normalize();
+    if (this.oriented) {
+      // Patient world: yaw 0, pitch 0 is a coronal plane seen from the front
+      // (screen right = the patient's left), as the coronal view.
+      for (const a of [ou, ov]) a.set(-a.x, -a.y, a.z);
+    }
+    const vec = (v: Vec3): THREE.Vector3 => new THREE.Vector3(v[0], v[1], v[2]);
+    const ax = (i: number): number => e.getComponent(i);
+    const plane = (
+      view: MprViewName,
+    ): {
+      u: THREE.Vector3;
+      v: THREE.Vector3;
+      size: [number, number];
+      centre: THREE.Vector3;
+    } => {
+      const l = this.mpr[view];
+      const centre = new THREE.Vector3(0.5, 0.5, 0.5);
+      centre.setComponent(l.normalAxis, c.getComponent(l.normalAxis));
+      return { u: vec(l.right), v: vec(l.up), size: [ax(l.rightAxis), ax(l.upAxis)], centre };
+    };
     const defs: Record<
       MprView,
       { u: THREE.Vector3; v: THREE.Vector3; size: [number, number]; centre: THREE.Vector3 }
     > = {
-      axial: {
-        u: new THREE.Vector3(1, 0, 0),
-        v: new THREE.Vector3(0, -1, 0),
-        size: [e.x, e.y],
-        centre: new THREE.Vector3(0.5, 0.5, c.z),
+      axial: plane('axial'),
+      coronal: plane('coronal'),
+      sagittal: plane('sagittal'),
+      // The oblique plane is set in the displayed world: back to the volume's axes.
+      oblique: {
+        u: this.toVolumeAxes(ou),
+        v: this.toVolumeAxes(ov),
+        size: [e.length(), e.length()],
+        centre: c.clone(),
       },
-      coronal: {
-        u: new THREE.Vector3(1, 0, 0),
-        v: new THREE.Vector3(0, 0, 1),
-        size: [e.x, e.z],
-        centre: new THREE.Vector3(0.5, c.y, 0.5),
-      },
-      sagittal: {
-        u: new THREE.Vector3(0, 1, 0),
-        v: new THREE.Vector3(0, 0, 1),
-        size: [e.y, e.z],
-        centre: new THREE.Vector3(c.x, 0.5, 0.5),
-      },
-      oblique: { u: ou, v: ov, size: [e.length(), e.length()], centre: c.clone() },
     };
-    if (this.flip) {
-      // Turned over: screen directions rotate 180° about x with the volume.
-      for (const view of MPR_VIEWS) {
-        for (const a of [defs[view].u, defs[view].v]) a.set(a.x, -a.y, -a.z);
-      }
-    }
     const out = {} as Record<MprView, PlaneMap>;
     for (const view of MPR_VIEWS) {
       const def = defs[view];
@@ -664,29 +786,47 @@ export class Viewer {
     this.overlayContext(this.overlay.clientWidth, this.overlay.clientHeight);
   }
 
-  private drawOverlay3D(w: number, h: number): void {
+  private drawOverlay3D(w: number, h: number, windowLabel: string): void {
     const g = this.overlayContext(w, h);
     if (!g) return;
-    // Orientation axes in the corner.
-    const o = new THREE.Vector2(46, h - 46);
-    const axes: Array<[THREE.Vector3, string, string]> = [
-      [new THREE.Vector3(1, 0, 0), 'X', '#e0524a'],
-      [new THREE.Vector3(0, 1, 0), 'Y', '#4fb86a'],
-      [new THREE.Vector3(0, 0, 1), 'Z', '#5aa0e6'],
-    ];
+    if (windowLabel) {
+      g.font = '600 12px Inter, system-ui, sans-serif';
+      g.fillStyle = '#c9d1dc';
+      g.textAlign = 'right';
+      g.fillText(windowLabel, w - 12, h - 14);
+      g.textAlign = 'start';
+    }
+    // Orientation marker in the corner: the patient's R, A, S (oriented
+    // volumes, as Slicer's), else the voxel axes X, Y, Z. Axes pointing
+    // away are drawn first and dimmer.
+    const o = new THREE.Vector2(52, h - 52);
     const inv = this.camera.quaternion.clone().invert();
-    g.lineWidth = 2;
-    g.font = '600 11px Inter, system-ui, sans-serif';
-    for (const [a, label, color] of axes) {
-      const v = a.clone().applyQuaternion(this.volume.quaternion).applyQuaternion(inv);
-      g.strokeStyle = color;
-      g.fillStyle = color;
+    const axes = worldAxes(this.orientation, this.flip).map((a) => ({
+      ...a,
+      v: new THREE.Vector3(a.dir[0], a.dir[1], a.dir[2]).applyQuaternion(inv),
+    }));
+    axes.sort((p, q) => p.v.z - q.v.z);
+    g.lineWidth = 2.5;
+    g.font = '700 12px Inter, system-ui, sans-serif';
+    g.textAlign = 'center';
+    g.textBaseline = 'middle';
+    g.fillStyle = 'rgba(11, 13, 17, 0.55)';
+    g.beginPath();
+    g.arc(o.x, o.y, 44, 0, Math.PI * 2);
+    g.fill();
+    for (const a of axes) {
+      g.globalAlpha = a.v.z < -0.2 ? 0.55 : 1;
+      g.strokeStyle = a.colour;
+      g.fillStyle = a.colour;
       g.beginPath();
       g.moveTo(o.x, o.y);
-      g.lineTo(o.x + v.x * 28, o.y - v.y * 28);
+      g.lineTo(o.x + a.v.x * 28, o.y - a.v.y * 28);
       g.stroke();
-      g.fillText(label, o.x + v.x * 36 - 4, o.y - v.y * 36 + 4);
+      g.fillText(a.label, o.x + a.v.x * 37, o.y - a.v.y * 37);
     }
+    g.globalAlpha = 1;
+    g.textAlign = 'start';
+    g.textBaseline = 'alphabetic';
   }
 
   private drawOverlayMpr(p: RenderParams, w: number, h: number): void {
@@ -698,55 +838,48 @@ export class Viewer {
       (p.cursor[1] + 0.5) / d[1],
       (p.cursor[2] + 0.5) / d[2],
     );
-    g.font = '600 11px Inter, system-ui, sans-serif';
-    const lineColor: Record<MprView, Array<[THREE.Vector3, string]>> = {
-      axial: [
-        [new THREE.Vector3(1, 0, 0), MPR_COLORS.coronal],
-        [new THREE.Vector3(0, 1, 0), MPR_COLORS.sagittal],
-      ],
-      coronal: [
-        [new THREE.Vector3(1, 0, 0), MPR_COLORS.axial],
-        [new THREE.Vector3(0, 0, 1), MPR_COLORS.sagittal],
-      ],
-      sagittal: [
-        [new THREE.Vector3(0, 1, 0), MPR_COLORS.axial],
-        [new THREE.Vector3(0, 0, 1), MPR_COLORS.coronal],
-      ],
-      oblique: [],
-    };
+    const names: readonly MprViewName[] = ['axial', 'coronal', 'sagittal'];
     for (const view of MPR_VIEWS) {
       const r = this.planes[view].rect;
+      // The top row sits under the page's title bar.
+      const top = r.y + (r.y === 0 ? 44 : 4);
       g.save();
       g.beginPath();
       g.rect(r.x, r.y, r.w, r.h);
       g.clip();
       const [cx, cy] = this.mprProject(view, c);
       g.lineWidth = 1;
-      for (const [dir, color] of lineColor[view]) {
-        const a = this.mprProject(view, c.clone().addScaledVector(dir, -2));
-        const b = this.mprProject(view, c.clone().addScaledVector(dir, 2));
-        g.strokeStyle = color;
-        g.globalAlpha = 0.8;
-        g.beginPath();
-        // Leave a gap around the centre so the point itself stays visible.
-        const len = Math.hypot(b[0] - a[0], b[1] - a[1]) || 1;
-        const ux = (b[0] - a[0]) / len;
-        const uy = (b[1] - a[1]) / len;
-        g.moveTo(a[0], a[1]);
-        g.lineTo(cx - ux * 10, cy - uy * 10);
-        g.moveTo(cx + ux * 10, cy + uy * 10);
-        g.lineTo(b[0], b[1]);
-        g.stroke();
+      if (view !== 'oblique') {
+        // The other two views' planes cross this one along the remaining voxel axis.
+        const n = this.mpr[view].normalAxis;
+        for (const other of names) {
+          if (other === view) continue;
+          const axis = 3 - n - this.mpr[other].normalAxis;
+          if (axis < 0 || axis > 2 || axis === n) continue;
+          const dir = new THREE.Vector3().setComponent(axis, 1);
+          const a = this.mprProject(view, c.clone().addScaledVector(dir, -2));
+          const b = this.mprProject(view, c.clone().addScaledVector(dir, 2));
+          g.strokeStyle = MPR_COLORS[other];
+          g.globalAlpha = 0.8;
+          g.beginPath();
+          // Leave a gap around the centre so the point itself stays visible.
+          const len = Math.hypot(b[0] - a[0], b[1] - a[1]) || 1;
+          const ux = (b[0] - a[0]) / len;
+          const uy = (b[1] - a[1]) / len;
+          g.moveTo(a[0], a[1]);
+          g.lineTo(cx - ux * 10, cy - uy * 10);
+          g.moveTo(cx + ux * 10, cy + uy * 10);
+          g.lineTo(b[0], b[1]);
+          g.stroke();
+        }
       }
       g.globalAlpha = 1;
       if (p.showRoi && p.roi && view !== 'oblique') {
         const rb = p.roi;
         const lo = new THREE.Vector3(rb[0] / d[0], rb[1] / d[1], rb[2] / d[2]);
         const hi = new THREE.Vector3(rb[3] / d[0], rb[4] / d[1], rb[5] / d[2]);
-        const inside =
-          (view === 'axial' && c.z >= lo.z && c.z <= hi.z) ||
-          (view === 'coronal' && c.y >= lo.y && c.y <= hi.y) ||
-          (view === 'sagittal' && c.x >= lo.x && c.x <= hi.x);
+        const n = this.mpr[view].normalAxis;
+        const inside = c.getComponent(n) >= lo.getComponent(n) && c.getComponent(n) <= hi.getComponent(n);
         const [x0, y0] = this.mprProject(view, lo);
         const [x1, y1] = this.mprProject(view, hi);
         g.strokeStyle = '#ffc857';
@@ -761,20 +894,46 @@ export class Viewer {
       g.strokeStyle = MPR_COLORS[view];
       g.lineWidth = 2;
       g.beginPath();
-      g.moveTo(r.x + 1, r.y + 1);
-      g.lineTo(r.x + 60, r.y + 1);
+      g.moveTo(r.x + 1, top - 3);
+      g.lineTo(r.x + 60, top - 3);
       g.stroke();
+      g.font = '600 12px Inter, system-ui, sans-serif';
       g.fillStyle = MPR_COLORS[view];
-      const label =
-        view === 'axial'
-          ? `Axial  z ${p.cursor[2]}`
-          : view === 'coronal'
-            ? `Coronal  y ${p.cursor[1]}`
-            : view === 'sagittal'
-              ? `Sagittal  x ${p.cursor[0]}`
-              : `Oblique  ${Math.round(p.oblique[0])}° / ${Math.round(p.oblique[1])}°`;
-      // The top row sits under the page's title bar.
-      g.fillText(label, r.x + 8, r.y + (r.y === 0 ? 52 : 18));
+      let label: string;
+      if (view === 'oblique') {
+        label = `Oblique  ${Math.round(p.oblique[0])}° / ${Math.round(p.oblique[1])}°`;
+      } else {
+        const n = this.mpr[view].normalAxis;
+        const title = view[0]!.toUpperCase() + view.slice(1);
+        label = `${title}  ${'xyz'[n]} ${p.cursor[n]! + 1}/${d[n]}`;
+      }
+      g.fillText(label, r.x + 8, top + 13);
+      {
+        g.font = '500 11px Inter, system-ui, sans-serif';
+        g.fillStyle = '#aab4c2';
+        g.textAlign = 'right';
+        g.fillText(p.windowLabel, r.x + r.w - 8, r.y + r.h - 10);
+        g.textAlign = 'start';
+      }
+      // Orientation markers at the middle of each edge (patient directions).
+      const mk = view === 'oblique' ? null : this.mpr[view].markers;
+      if (mk) {
+        g.font = '700 13px Inter, system-ui, sans-serif';
+        g.fillStyle = '#e8ecf2';
+        g.shadowColor = 'rgba(0, 0, 0, 0.9)';
+        g.shadowBlur = 3;
+        g.textBaseline = 'middle';
+        g.textAlign = 'left';
+        g.fillText(mk.left, r.x + 8, r.y + r.h / 2);
+        g.textAlign = 'right';
+        g.fillText(mk.right, r.x + r.w - 8, r.y + r.h / 2);
+        g.textAlign = 'center';
+        g.fillText(mk.top, r.x + r.w / 2, top + 13);
+        g.fillText(mk.bottom, r.x + r.w / 2, r.y + r.h - 12);
+        g.textAlign = 'start';
+        g.textBaseline = 'alphabetic';
+        g.shadowBlur = 0;
+      }
       g.restore();
     }
     // Split lines.
