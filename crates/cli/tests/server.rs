@@ -289,9 +289,21 @@ fn fetch_slices_statuses_and_restart() {
     let spec: serde_json::Value = serde_json::from_slice(&body).unwrap();
     assert!(spec["paths"]["/api/datasets/{id}/stream"].is_object());
 
-    // A restart does not re-encode.
+    // A restart does not re-encode, and serves the cached stores from its
+    // very first request (no 503 while the ingest thread catches up).
+    let ready_before: Vec<String> = wait_ready(&server, 3)
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|d| d["status"] == "ready")
+        .map(|d| d["id"].as_str().unwrap().to_owned())
+        .collect();
     drop(server);
     let server = start(&repo, &cache, &[]);
+    for id in &ready_before {
+        let (status, _, _) = http(&format!("{}/api/datasets/{id}", server.url));
+        assert_eq!(status, 200, "{id} right after a restart");
+    }
     let list = wait_ready(&server, 3);
     for d in list.as_array().unwrap() {
         if d["status"] == "ready" {

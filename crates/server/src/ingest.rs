@@ -160,7 +160,26 @@ pub fn run(datasets: Vec<Arc<Dataset>>, options: EncodeOptions) {
     }
 }
 
+/// Serves `d` from its cached store when there is a valid one (reading its
+/// manifest only: milliseconds), so that a restarted server answers at once
+/// instead of with 503 until the ingest thread reaches the dataset. True
+/// when it did.
+pub fn load_cached(d: &Dataset) -> bool {
+    match Store::open(&d.store_dir) {
+        Ok(store) => {
+            tracing::info!(dataset = %d.entry.id, "ready from cache");
+            *d.from_cache.write().unwrap_or_else(|e| e.into_inner()) = true;
+            publish(d, store);
+            true
+        }
+        Err(_) => false,
+    }
+}
+
 fn ingest_one(d: &Dataset, options: &EncodeOptions) {
+    if d.store.read().map(|s| s.is_some()).unwrap_or(false) {
+        return; // served from the cache since start-up
+    }
     let path = &d.entry.path;
     if let Ok(info) = volstream_format::probe_path(path, None) {
         if let Ok(mut f) = d.facts.write() {
@@ -172,10 +191,7 @@ fn ingest_one(d: &Dataset, options: &EncodeOptions) {
             };
         }
     }
-    if let Ok(store) = Store::open(&d.store_dir) {
-        tracing::info!(dataset = %d.entry.id, "ready from cache");
-        *d.from_cache.write().expect("lock") = true;
-        publish(d, store);
+    if load_cached(d) {
         return;
     }
     tracing::info!(dataset = %d.entry.id, file = %d.entry.name, "ingesting");

@@ -164,6 +164,10 @@ impl Server {
             .into_iter()
             .map(|e| Arc::new(ingest::Dataset::new(e, &cache)))
             .collect();
+        // Stores already in the cache are served from the first request on.
+        for d in &datasets {
+            ingest::load_cached(d);
+        }
         let state = AppState {
             datasets: Arc::new(
                 datasets

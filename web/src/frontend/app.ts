@@ -116,13 +116,34 @@ export class App {
     this.worker.onerror = (e) => this.fatal(`worker failed: ${e.message}`);
     // Compile the decoder now, before any dataset is chosen.
     this.post({ type: 'preload', decoderUrl: this.decoderUrl() });
-    // A link names its dataset: fetch its manifest at once, not after the list.
-    if (this.state.dataset !== null) this.openEarly = true;
+    // A link names its dataset: fetch its manifest at once, not after the
+    // list, and before the WebGL set-up below (shader compiles take the CPU
+    // on software GL); the list is requested now too. Their answers arrive
+    // after this constructor has finished.
+    if (this.state.dataset !== null) {
+      this.openEarly = true;
+      this.open(this.state.dataset);
+    }
+    void this.loadDatasets(true);
     this.tf = new TfEditor($<HTMLCanvasElement>('tf-editor'));
     this.tf.onChange = (pts) => {
       this.state.tfPoints = pts;
       this.changed();
     };
+    this.buildPanel();
+    this.syncPanel();
+    // WebGL is set up in a task of its own: creating the context blocks this
+    // thread for hundreds of ms on software GL, and the worker's script and
+    // the requests above only start once this task has yielded.
+    setTimeout(() => this.startViewer(), 0);
+  }
+
+  private viewerStarted = false;
+
+  /** Creates the WebGL viewer (once; also when a worker answer comes first). */
+  private startViewer(): void {
+    if (this.viewerStarted) return;
+    this.viewerStarted = true;
     try {
       this.viewer = new Viewer($<HTMLCanvasElement>('gl'), $<HTMLCanvasElement>('overlay'));
       this.viewer.onFrame = () => this.updateStatus();
@@ -148,10 +169,7 @@ export class App {
     } catch (e) {
       this.fatal(`WebGL2 is not available: ${e instanceof Error ? e.message : String(e)}`);
     }
-    this.buildPanel();
     this.syncPanel();
-    if (this.openEarly && this.state.dataset !== null) this.open(this.state.dataset);
-    void this.loadDatasets(true);
   }
 
   /** The dataset was opened from the URL before the list arrived. */
@@ -276,6 +294,7 @@ export class App {
   // ---- worker --------------------------------------------------------------
 
   private onWorker(m: FromWorker): void {
+    this.startViewer();
     switch (m.type) {
       case 'manifest':
         this.setWaiting(null);
