@@ -88,3 +88,61 @@ export function colourfulness(rgba: Uint8Array | Buffer): {
   }
   return { fraction: n / px, red: red / px, green: green / px, blue: blue / px };
 }
+
+/** NIfTI datatype codes and value ranges of the integer types added in issue 05. */
+const SCALAR_TYPES = [
+  { name: 'i8', code: 256, bytes: 1, lo: -100, hi: 120 },
+  { name: 'u32', code: 768, bytes: 4, lo: 3_000_000_000, hi: 3_000_400_000 },
+  { name: 'i32', code: 8, bytes: 4, lo: -2_000_000_000, hi: -1_999_000_000 },
+] as const;
+
+/** A scalar NIfTI-1 of one ball (value `hi` at its centre, falling to `lo` outside). */
+function scalarNifti(code: number, bytes: number, lo: number, hi: number): Buffer {
+  const [nx, ny, nz] = [48, 40, 36];
+  const h = Buffer.alloc(352);
+  h.writeInt32LE(348, 0);
+  [3, nx, ny, nz, 1, 1, 1, 1].forEach((d, i) => h.writeInt16LE(d, 40 + 2 * i));
+  h.writeInt16LE(code, 70);
+  h.writeInt16LE(bytes * 8, 72);
+  [1, 1, 1, 1, 1, 1, 1, 1].forEach((p, i) => h.writeFloatLE(p, 76 + 4 * i));
+  h.writeFloatLE(352, 108);
+  h.writeFloatLE(1, 112);
+  h.write('n+1\0', 344, 'latin1');
+  const data = Buffer.alloc(nx * ny * nz * bytes);
+  for (let z = 0; z < nz; z++) {
+    for (let y = 0; y < ny; y++) {
+      for (let x = 0; x < nx; x++) {
+        const d = Math.hypot(x - nx / 2, y - ny / 2, z - nz / 2) / 14;
+        const v = Math.round(lo + (hi - lo) * Math.max(0, 1 - d));
+        const o = bytes * (x + nx * (y + ny * z));
+        if (code === 256) data.writeInt8(v, o);
+        else if (code === 768) data.writeUInt32LE(v, o);
+        else data.writeInt32LE(v, o);
+      }
+    }
+  }
+  return Buffer.concat([h, data]);
+}
+
+/** A temporary repository with one ball volume per type (`ball_<type>.nii`). */
+export function writeScalarTypesRepo(): { dir: string; types: readonly string[] } {
+  const dir = mkdtempSync(join(tmpdir(), 'volstream-e2e-types-'));
+  for (const t of SCALAR_TYPES)
+    writeFileSync(join(dir, `ball_${t.name}.nii`), scalarNifti(t.code, t.bytes, t.lo, t.hi));
+  return { dir, types: SCALAR_TYPES.map((t) => t.name) };
+}
+
+/** Fractions of the pixels that are bright (all channels >= 150) and dark (all < 40). */
+export function brightness(rgba: Uint8Array | Buffer): { bright: number; dark: number } {
+  let bright = 0;
+  let dark = 0;
+  const px = rgba.length / 4;
+  for (let i = 0; i < px; i++) {
+    const r = rgba[i * 4]!;
+    const g = rgba[i * 4 + 1]!;
+    const b = rgba[i * 4 + 2]!;
+    if (r >= 150 && g >= 150 && b >= 150) bright++;
+    else if (r < 40 && g < 40 && b < 40) dark++;
+  }
+  return { bright: bright / px, dark: dark / px };
+}

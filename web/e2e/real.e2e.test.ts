@@ -38,7 +38,7 @@ import {
   type RealServer,
 } from './harness';
 import { compareBaseline, decode, foregroundDiff, stats } from './images';
-import { colourfulness, writeColourRepo } from './colour_volume';
+import { brightness, colourfulness, writeColourRepo, writeScalarTypesRepo } from './colour_volume';
 
 const externalUrl = process.env['VOLSTREAM_E2E_URL']?.replace(/\/+$/, '') ?? null;
 const CAMERA = `${CAMERA_SAMPLES}&${SEED}`;
@@ -221,6 +221,38 @@ describe('a colour (rgba8) volume', () => {
     } finally {
       await colourServer.close();
       rmSync(repo, { recursive: true, force: true });
+    }
+  });
+});
+
+describe('i8, u32 and i32 volumes', () => {
+  it('reach exact and show the ball in MIP', async (ctx) => {
+    if (externalUrl) ctx.skip();
+    const { dir, types } = writeScalarTypesRepo();
+    const typesServer = await startVolstream(volstreamBinary(), dir, {});
+    try {
+      expect(typesServer.datasets).toHaveLength(types.length);
+      const typesPages = new Pages(browser, typesServer.url);
+      for (const id of typesServer.datasets) {
+        const manifest = (await (await fetch(`${typesServer.url}/api/datasets/${id}`)).json()) as {
+          voxel: string;
+        };
+        expect(id).toContain(manifest.voxel);
+        const page = await typesPages.open(`dataset=${id}&mode=mip&${SEED}&quality=0.5`);
+        await settle(page);
+        expect(await page.getAttribute('#status', 'data-level')).toBe('0');
+        await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
+        const png = await shotViewport(page);
+        writeFileSync(join(shots, `types-${manifest.voxel}.png`), png);
+        const b = brightness(decode(png).data);
+        expect(b.bright, `${manifest.voxel}: the ball's centre is not bright`).toBeGreaterThan(0.002);
+        expect(b.dark, `${manifest.voxel}: the background is not dark`).toBeGreaterThan(0.2);
+        await page.close();
+      }
+      expect(typesPages.take()).toEqual([]);
+    } finally {
+      await typesServer.close();
+      rmSync(dir, { recursive: true, force: true });
     }
   });
 });
