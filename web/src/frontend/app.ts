@@ -132,10 +132,12 @@ export class App {
     };
     this.buildPanel();
     this.syncPanel();
-    // WebGL is set up in a task of its own: creating the context blocks this
-    // thread for hundreds of ms on software GL, and the worker's script and
-    // the requests above only start once this task has yielded.
-    setTimeout(() => this.startViewer(), 0);
+    // WebGL is set up a little later, in a task of its own (or at the
+    // worker's first answer): creating the context blocks this thread for
+    // hundreds of ms on software GL, and the worker only starts, and its
+    // manifest only reaches the page, while this thread is free (measured:
+    // the manifest at the page 0.7-0.8 s after navigation instead of 1-1.2 s).
+    setTimeout(() => this.startViewer(), 150);
   }
 
   private viewerStarted = false;
