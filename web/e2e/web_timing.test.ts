@@ -227,7 +227,7 @@ function writeSection(r: BenchResult): void {
   lines.push(
     "Where the first image's time goes (the page's `performance.mark`s, ms from navigation, median (min–max)): the page " +
       'starts compiling the WASM decoder and the shaders of its mode at load, before a dataset is chosen (a SwiftShader warm-up ' +
-      'draw into one pixel); a `?dataset=` link requests its manifest at once, without waiting for the dataset list; the worker ' +
+      'draw into one pixel); a `?dataset=` link requests its manifest at once (WebGL is set up 150 ms later, so the worker is not held up), without waiting for the dataset list; the worker ' +
       'posts the manifest before its decoder is ready; the stream opens before the decoder is ready; the overview (the coarse band, a few KB) is drawn as soon as it ' +
       'reaches the page, without waiting for an animation frame. **open** = the manifest requested, **manifest** = it reached the page, **overview** = ' +
       "the first texture reached the page, **submitted** = its frame submitted, **drawn** = that frame's GPU work done " +
