@@ -636,19 +636,13 @@ impl Reconstructor {
         // The centre of the first output voxel, in level-0 voxel units along
         // each axis, then in world units along the axis directions.
         let origin = match (self.origin, self.spacing) {
-            (Some(o), Some(s)) => {
-                let steps: [f64; 3] = std::array::from_fn(|a| {
+            (Some(o), Some(s)) => Some(volstream_volume::Orientation::moved(
+                self.orientation.as_ref(),
+                o,
+                std::array::from_fn(|a| {
                     s[a] * ((region.min[a] as f64) * scale + (scale - 1.0) / 2.0)
-                });
-                let dirs = self
-                    .orientation
-                    .map_or([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], |o| {
-                        o.directions
-                    });
-                Some(std::array::from_fn(|w| {
-                    o[w] + (0..3).map(|a| dirs[a][w] * steps[a]).sum::<f64>()
-                }))
-            }
+                }),
+            )),
             (o, _) => o,
         };
         let mut volume = Volume::new(od, self.voxel, data)?

@@ -314,18 +314,12 @@ impl Volume {
                 out.extend_from_slice(&self.data[start..start + row]);
             }
         }
-        let dirs = self
-            .meta
-            .orientation
-            .map_or(Orientation::identity(Space::Ras).directions, |o| {
-                o.directions
-            });
         let origin = match (self.origin, self.spacing) {
-            (Some(o), Some(s)) => Some(std::array::from_fn(|r| {
-                o[r] + (0..3)
-                    .map(|a| dirs[a][r] * s[a] * roi.min[a] as f64)
-                    .sum::<f64>()
-            })),
+            (Some(o), Some(s)) => Some(Orientation::moved(
+                self.meta.orientation.as_ref(),
+                o,
+                std::array::from_fn(|a| s[a] * roi.min[a] as f64),
+            )),
             (o, _) => o,
         };
         let mut meta = self.meta;

@@ -73,6 +73,14 @@ impl Orientation {
         }
     }
 
+    /// The point `steps[a]` world units along each voxel axis `a` from
+    /// `origin`: `origin + sum_a steps[a] * directions[a]`, with the axes of
+    /// the frame when the orientation is unknown (`None`).
+    pub fn moved(orientation: Option<&Self>, origin: [f64; 3], steps: [f64; 3]) -> [f64; 3] {
+        let dirs = orientation.map_or(Self::identity(Space::Ras).directions, |o| o.directions);
+        std::array::from_fn(|w| origin[w] + (0..3).map(|a| dirs[a][w] * steps[a]).sum::<f64>())
+    }
+
     /// True when the directions are the axes of the frame (within 1e-9).
     pub fn is_axis_aligned(&self) -> bool {
         let id = Self::identity(self.space).directions;
