@@ -121,8 +121,8 @@ pub(crate) fn prepare_for_output(
     output: &Path,
     window: Option<(f64, f64)>,
 ) -> Result<Volume, Failure> {
-    let vol = convert_for_output(vol, input, output, window)?;
     let target = OutputFormat::for_path(output).at(output)?;
+    let vol = convert_for_output(vol, input, output, target, window)?;
     // VOL and raw files have no field for geometry: say what is not kept.
     if matches!(target, OutputFormat::Vol(_) | OutputFormat::Raw) {
         let mut dropped = Vec::new();
@@ -151,9 +151,9 @@ fn convert_for_output(
     vol: Volume,
     input: &Path,
     output: &Path,
+    target: OutputFormat,
     window: Option<(f64, f64)>,
 ) -> Result<Volume, Failure> {
-    let target = OutputFormat::for_path(output).at(output)?;
     let vol = match window {
         Some((lo, hi)) => vol
             .window_to_u8(lo, hi)
