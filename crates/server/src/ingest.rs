@@ -177,8 +177,9 @@ pub fn load_cached(d: &Dataset) -> bool {
 }
 
 fn ingest_one(d: &Dataset, options: &EncodeOptions) {
-    if d.store.read().map(|s| s.is_some()).unwrap_or(false) {
-        return; // served from the cache since start-up
+    // Served from the cache since start-up, or now.
+    if d.store.read().map(|s| s.is_some()).unwrap_or(false) || load_cached(d) {
+        return;
     }
     let path = &d.entry.path;
     if let Ok(info) = volstream_format::probe_path(path, None) {
@@ -190,9 +191,6 @@ fn ingest_one(d: &Dataset, options: &EncodeOptions) {
                 original_bytes: info.dims.byte_len(info.voxel).map(|n| n as u64),
             };
         }
-    }
-    if load_cached(d) {
-        return;
     }
     tracing::info!(dataset = %d.entry.id, file = %d.entry.name, "ingesting");
     d.set_status(Status::Ingesting { progress: 0.0 });
