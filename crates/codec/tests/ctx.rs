@@ -4,12 +4,13 @@
 #[path = "../../store/tests/common/nifti.rs"]
 mod nifti;
 
+mod common;
+
+use common::encode_all;
 use proptest::prelude::*;
-use std::sync::Mutex;
 use volstream_codec::packet::PacketHeader;
 use volstream_codec::{
-    encode, plan_keys, Codec, CodecPolicy, EncodeOptions, EncodedPacket, Geometry, PacketKind,
-    ReconstructError, Reconstructor,
+    plan_keys, Codec, CodecPolicy, EncodeOptions, PacketKind, ReconstructError, Reconstructor,
 };
 use volstream_volume::{Box3, Dims, Volume, VoxelType};
 
@@ -63,23 +64,6 @@ fn make_volume(dims: Dims, voxel: VoxelType, seed: u64, style: u8) -> Volume {
         }
     }
     Volume::new(dims, voxel, data).unwrap()
-}
-
-fn encode_all(vol: &Volume, opts: &EncodeOptions) -> (Geometry, Vec<EncodedPacket>) {
-    let packets = Mutex::new(Vec::new());
-    let summary = encode(
-        vol,
-        opts,
-        &|p| {
-            packets.lock().unwrap().push(p);
-            Ok(())
-        },
-        &|_, _| {},
-    )
-    .unwrap();
-    let mut packets = packets.into_inner().unwrap();
-    packets.sort_by_key(|p| summary.geometry.key_index(&p.key).unwrap());
-    (summary.geometry, packets)
 }
 
 fn voxel_strategy() -> impl Strategy<Value = VoxelType> {

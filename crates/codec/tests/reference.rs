@@ -1,10 +1,12 @@
 //! Property tests against a plain reference implementation of the low band.
 
+mod common;
+
+use common::encode_all;
 use proptest::prelude::*;
-use std::sync::Mutex;
 use volstream_codec::{
-    decode_packet, encode, plan_keys, CodecPolicy, EncodeOptions, EncodedPacket, Geometry,
-    PacketKind, Reconstructor,
+    decode_packet, encode, plan_keys, CodecPolicy, EncodeOptions, Geometry, PacketKind,
+    Reconstructor,
 };
 use volstream_volume::{Box3, Dims, Volume, VoxelType};
 
@@ -132,23 +134,6 @@ fn make_volume(dims: Dims, voxel: VoxelType, seed: u64, smooth: bool) -> Volume 
         }
     }
     Volume::new(dims, voxel, data).unwrap()
-}
-
-fn encode_all(vol: &Volume, opts: &EncodeOptions) -> (Geometry, Vec<EncodedPacket>) {
-    let packets = Mutex::new(Vec::new());
-    let summary = encode(
-        vol,
-        opts,
-        &|p| {
-            packets.lock().unwrap().push(p);
-            Ok(())
-        },
-        &|_, _| {},
-    )
-    .unwrap();
-    let mut packets = packets.into_inner().unwrap();
-    packets.sort_by_key(|p| summary.geometry.key_index(&p.key).unwrap());
-    (summary.geometry, packets)
 }
 
 fn as_i64(vol: &Volume) -> Vec<Vec<i64>> {
