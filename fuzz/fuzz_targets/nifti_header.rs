@@ -13,7 +13,9 @@ fuzz_target!(|data: &[u8]| {
     let _ = std::fs::create_dir_all(&dir);
     let path = dir.join("in.nii");
     std::fs::write(&path, data).unwrap();
-    let Ok((vol, _)) = nifti::read(&path) else { return };
+    let Ok((vol, _)) = nifti::read(&path) else {
+        return;
+    };
     let out = dir.join("out.nii");
     nifti::write(&vol, &out).unwrap();
     let (back, _) = nifti::read(&out).unwrap();

@@ -11,7 +11,9 @@
 
 use libfuzzer_sys::fuzz_target;
 use std::sync::OnceLock;
-use volstream_codec::packet::{decode_payload, decode_payload_low, decode_payload_pure, PacketHeader};
+use volstream_codec::packet::{
+    decode_payload, decode_payload_low, decode_payload_pure, PacketHeader,
+};
 use volstream_codec::{
     encode, CodecPolicy, EncodeOptions, Geometry, PacketError, PacketKind, Reconstructor,
 };
@@ -34,10 +36,15 @@ fn reference() -> &'static (Geometry, Reconstructor) {
             ..EncodeOptions::default()
         };
         let packets = std::sync::Mutex::new(Vec::new());
-        let s = encode(&vol, &opts, &|p| {
-            packets.lock().unwrap().push(p);
-            Ok(())
-        }, &|_, _| {})
+        let s = encode(
+            &vol,
+            &opts,
+            &|p| {
+                packets.lock().unwrap().push(p);
+                Ok(())
+            },
+            &|_, _| {},
+        )
         .unwrap();
         // Everything but the level-1 bricks: a fuzzed level-1 codec-2
         // packet then decodes with its true low band.
@@ -82,7 +89,11 @@ fn check(data: &[u8]) {
         let n = h.extent.iter().map(|&v| v as usize).product::<usize>();
         if n <= 1 << 16 {
             let low: Vec<Vec<i32>> = (0..h.components as usize)
-                .map(|c| (0..n).map(|i| ((i * 7 + c * 13) % 300) as i32 - 100).collect())
+                .map(|c| {
+                    (0..n)
+                        .map(|i| ((i * 7 + c * 13) % 300) as i32 - 100)
+                        .collect()
+                })
                 .collect();
             let _ = decode_payload_low(&h, data, Some(&low));
         }

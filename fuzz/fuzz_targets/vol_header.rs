@@ -6,7 +6,9 @@ use libfuzzer_sys::fuzz_target;
 use volstream_format::{read_path, vol, write_path, VolHeader};
 
 fuzz_target!(|data: &[u8]| {
-    let Ok(header) = vol::parse_header(data, data.len() as u64) else { return };
+    let Ok(header) = vol::parse_header(data, data.len() as u64) else {
+        return;
+    };
     let dir = std::env::temp_dir().join(format!("volstream-fuzz-{}", std::process::id()));
     let _ = std::fs::create_dir_all(&dir);
     let ext = header.flavor().name();

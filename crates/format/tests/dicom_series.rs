@@ -3,6 +3,8 @@
 //! series selection, de-identification and lossless round trips.
 
 mod common;
+#[path = "common/dicom_fuzz_input.rs"]
+mod dicom_fuzz_input;
 
 use common::*;
 use std::path::Path;
@@ -445,26 +447,7 @@ fn fuzz_regressions_fail_cleanly() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions/dicom_series");
     for entry in std::fs::read_dir(dir).unwrap() {
         let data = std::fs::read(entry.unwrap().path()).unwrap();
-        let mut files = Vec::new();
-        let mut rest = &data[..];
-        while files.len() < 4 {
-            let cut = rest
-                .windows(4)
-                .position(|w| w == b"\xff\xd9\xfe\xed")
-                .unwrap_or(rest.len());
-            let mut f = rest[..cut].to_vec();
-            if f.len() < 132 || &f[128..132] != b"DICM" {
-                let mut g = vec![0u8; 128];
-                g.extend_from_slice(b"DICM");
-                g.extend_from_slice(&f);
-                f = g;
-            }
-            files.push((format!("f{}", files.len()), f));
-            if cut + 4 > rest.len() {
-                break;
-            }
-            rest = &rest[cut + 4..];
-        }
+        let files = dicom_fuzz_input::split_files(&data);
         match dicom::read_memory(&files) {
             Ok((v, h)) => assert_eq!(v.dims(), h.stack.dims),
             Err(e) => assert!(!e.to_string().contains('\n'), "{e}"),
