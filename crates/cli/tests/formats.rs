@@ -153,6 +153,43 @@ fn find_any<'a>(hay: &[u8], needles: &'a [String]) -> Option<&'a str> {
     None
 }
 
+/// Starts `volstream serve REPO` on a free loopback port with debug logs
+/// into `log`; the line it prints goes into `printed`. The child and its URL.
+fn serve_logged(
+    repo: &Path,
+    cache: &Path,
+    log: &Path,
+    printed: &mut Vec<u8>,
+) -> (std::process::Child, String) {
+    let mut child = Command::new(bin())
+        .args([
+            "serve",
+            s(repo),
+            "--addr",
+            "127.0.0.1:0",
+            "--cache",
+            s(cache),
+        ])
+        .env("RUST_LOG", "debug")
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    printed.extend_from_slice(line.as_bytes());
+    let url = line
+        .trim()
+        .rsplit(' ')
+        .next()
+        .unwrap()
+        .trim_end_matches('/')
+        .to_owned();
+    (child, url)
+}
+
 fn http(url: &str) -> Vec<u8> {
     let agent: ureq::Agent = ureq::Agent::config_builder()
         .http_status_as_error(false)
@@ -263,32 +300,7 @@ fn no_patient_data_in_any_output_log_or_api_answer() {
         std::fs::copy(&f, copy.join(f.file_name().unwrap())).unwrap();
     }
     let log = dir.path().join("server.log");
-    let mut child = Command::new(bin())
-        .args([
-            "serve",
-            s(&repo),
-            "--addr",
-            "127.0.0.1:0",
-            "--cache",
-            s(&out.join("cache")),
-        ])
-        .env("RUST_LOG", "debug")
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    printed.extend_from_slice(line.as_bytes());
-    let url = line
-        .trim()
-        .rsplit(' ')
-        .next()
-        .unwrap()
-        .trim_end_matches('/')
-        .to_owned();
+    let (mut child, url) = serve_logged(&repo, &out.join("cache"), &log, &mut printed);
     let deadline = Instant::now() + Duration::from_secs(120);
     let list = loop {
         let body = http(&format!("{url}/api/datasets"));
@@ -663,32 +675,7 @@ fn planted_patient_data_never_leaves_volstream() {
     }
 
     let log = dir.path().join("server.log");
-    let mut child = Command::new(bin())
-        .args([
-            "serve",
-            s(&repo),
-            "--addr",
-            "127.0.0.1:0",
-            "--cache",
-            s(&out.join("cache")),
-        ])
-        .env("RUST_LOG", "debug")
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    printed.extend_from_slice(line.as_bytes());
-    let url = line
-        .trim()
-        .rsplit(' ')
-        .next()
-        .unwrap()
-        .trim_end_matches('/')
-        .to_owned();
+    let (mut child, url) = serve_logged(&repo, &out.join("cache"), &log, &mut printed);
     let deadline = Instant::now() + Duration::from_secs(120);
     let list = loop {
         let body = http(&format!("{url}/api/datasets"));
