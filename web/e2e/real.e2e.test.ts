@@ -189,25 +189,44 @@ function watchStreams(page: Page): SeenStream[] {
 
 const count = (text: string, re: RegExp): number => (text.match(new RegExp(re.source, 'g')) ?? []).length;
 
+/** A server of its own on `repo` (removed afterwards), with pages that must log no errors. */
+async function withRepoServer(
+  repo: string,
+  body: (srv: RealServer, pages: Pages) => Promise<void>,
+): Promise<void> {
+  const srv = await startVolstream(volstreamBinary(), repo, {});
+  try {
+    const own = new Pages(browser, srv.url);
+    await body(srv, own);
+    expect(own.take()).toEqual([]);
+  } finally {
+    await srv.close();
+    rmSync(repo, { recursive: true, force: true });
+  }
+}
+
+/** Opens `query`, waits until it is exact at level 0 and LOSSLESS; the page and its viewport PNG. */
+async function openLossless(own: Pages, query: string): Promise<{ page: Page; png: Buffer }> {
+  const page = await own.open(query);
+  await settle(page);
+  expect(await page.getAttribute('#status', 'data-level')).toBe('0');
+  await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
+  return { page, png: await shotViewport(page) };
+}
+
+async function voxelOf(srv: RealServer, id: string): Promise<string> {
+  return ((await (await fetch(`${srv.url}/api/datasets/${id}`)).json()) as { voxel: string }).voxel;
+}
+
 describe('a colour (rgba8) volume', () => {
   it('renders in colour in slices, raycast and MPR, refining to exact', async (ctx) => {
     if (externalUrl) ctx.skip();
-    const repo = writeColourRepo();
-    const colourServer = await startVolstream(volstreamBinary(), repo, {});
-    try {
-      expect(colourServer.datasets).toHaveLength(1);
-      const id = colourServer.datasets[0]!;
-      const manifest = (await (await fetch(`${colourServer.url}/api/datasets/${id}`)).json()) as {
-        voxel: string;
-      };
-      expect(manifest.voxel).toBe('rgba8');
-      const colourPages = new Pages(browser, colourServer.url);
+    await withRepoServer(writeColourRepo(), async (srv, own) => {
+      expect(srv.datasets).toHaveLength(1);
+      const id = srv.datasets[0]!;
+      expect(await voxelOf(srv, id)).toBe('rgba8');
       for (const mode of ['mode=slices&transparency=scalar&opacity=0.4', 'mode=raycast', 'mode=mpr']) {
-        const page = await colourPages.open(`dataset=${id}&${mode}&${SEED}&quality=0.5`);
-        await settle(page);
-        expect(await page.getAttribute('#status', 'data-level')).toBe('0');
-        await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
-        const png = await shotViewport(page);
+        const { page, png } = await openLossless(own, `dataset=${id}&${mode}&${SEED}&quality=0.5`);
         const name = mode.split('&')[0]!.replace('mode=', '');
         writeFileSync(join(shots, `colour-${name}.png`), png);
         const c = colourfulness(decode(png).data);
@@ -217,11 +236,7 @@ describe('a colour (rgba8) volume', () => {
         expect(c.blue, `${name}: no blue`).toBeGreaterThan(0.001);
         await page.close();
       }
-      expect(colourPages.take()).toEqual([]);
-    } finally {
-      await colourServer.close();
-      rmSync(repo, { recursive: true, force: true });
-    }
+    });
   });
 });
 
@@ -229,31 +244,19 @@ describe('i8, u32 and i32 volumes', () => {
   it('reach exact and show the ball in MIP', async (ctx) => {
     if (externalUrl) ctx.skip();
     const { dir, types } = writeScalarTypesRepo();
-    const typesServer = await startVolstream(volstreamBinary(), dir, {});
-    try {
-      expect(typesServer.datasets).toHaveLength(types.length);
-      const typesPages = new Pages(browser, typesServer.url);
-      for (const id of typesServer.datasets) {
-        const manifest = (await (await fetch(`${typesServer.url}/api/datasets/${id}`)).json()) as {
-          voxel: string;
-        };
-        expect(id).toContain(manifest.voxel);
-        const page = await typesPages.open(`dataset=${id}&mode=mip&${SEED}&quality=0.5`);
-        await settle(page);
-        expect(await page.getAttribute('#status', 'data-level')).toBe('0');
-        await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
-        const png = await shotViewport(page);
-        writeFileSync(join(shots, `types-${manifest.voxel}.png`), png);
+    await withRepoServer(dir, async (srv, own) => {
+      expect(srv.datasets).toHaveLength(types.length);
+      for (const id of srv.datasets) {
+        const voxel = await voxelOf(srv, id);
+        expect(id).toContain(voxel);
+        const { page, png } = await openLossless(own, `dataset=${id}&mode=mip&${SEED}&quality=0.5`);
+        writeFileSync(join(shots, `types-${voxel}.png`), png);
         const b = brightness(decode(png).data);
-        expect(b.bright, `${manifest.voxel}: the ball's centre is not bright`).toBeGreaterThan(0.002);
-        expect(b.dark, `${manifest.voxel}: the background is not dark`).toBeGreaterThan(0.2);
+        expect(b.bright, `${voxel}: the ball's centre is not bright`).toBeGreaterThan(0.002);
+        expect(b.dark, `${voxel}: the background is not dark`).toBeGreaterThan(0.2);
         await page.close();
       }
-      expect(typesPages.take()).toEqual([]);
-    } finally {
-      await typesServer.close();
-      rmSync(dir, { recursive: true, force: true });
-    }
+    });
   });
 });
 
