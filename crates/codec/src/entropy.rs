@@ -218,41 +218,69 @@ fn check_frame(payload: &[u8], expected: usize) -> Result<(), String> {
     Ok(())
 }
 
-/// Decompresses exactly `expected` bytes (native zstd when available).
+/// Decompresses a zstd frame that must hold exactly `expected` bytes into
+/// `out` (cleared first, its allocation reused), with the C library when
+/// the crate has it (feature `encode`), else the pure-Rust decoder.
 ///
 /// # Errors
-/// A short message when the payload is not one zstd frame of that size.
-pub fn decompress(payload: &[u8], expected: usize) -> Result<Vec<u8>, String> {
+/// A message when the frame is malformed, declares another size or a window
+/// larger than the data needs.
+pub fn decompress_into(payload: &[u8], expected: usize, out: &mut Vec<u8>) -> Result<(), String> {
     #[cfg(feature = "encode")]
     {
         check_frame(payload, expected)?;
-        let mut out = Vec::with_capacity(expected);
+        out.clear();
+        out.reserve(expected);
         let n = DCTX
-            .with(|d| d.borrow_mut().decompress_to_buffer(payload, &mut out))
+            .with(|d| d.borrow_mut().decompress_to_buffer(payload, out))
             .map_err(|e| e.to_string())?;
         if n != expected || out.len() != expected {
             return Err(format!("zstd frame decompressed to {n} bytes"));
         }
-        Ok(out)
+        Ok(())
     }
     #[cfg(not(feature = "encode"))]
-    decompress_pure(payload, expected)
+    decompress_pure_into(payload, expected, out)
 }
 
-/// Decompresses exactly `expected` bytes with the pure-Rust decoder.
+/// As [`decompress_into`], always with the pure-Rust decoder (the one the
+/// WASM build uses), so native tests can check it.
 ///
 /// # Errors
-/// As [`decompress`].
-pub fn decompress_pure(payload: &[u8], expected: usize) -> Result<Vec<u8>, String> {
+/// As [`decompress_into`].
+pub fn decompress_pure_into(
+    payload: &[u8],
+    expected: usize,
+    out: &mut Vec<u8>,
+) -> Result<(), String> {
     check_frame(payload, expected)?;
-    let mut out = vec![0u8; expected];
+    out.clear();
+    out.resize(expected, 0);
     let mut dec = ruzstd::decoding::FrameDecoder::new();
-    let n = dec
-        .decode_all(payload, &mut out)
-        .map_err(|e| e.to_string())?;
+    let n = dec.decode_all(payload, out).map_err(|e| e.to_string())?;
     if n != expected {
         return Err(format!("zstd frame decompressed to {n} bytes"));
     }
+    Ok(())
+}
+
+/// [`decompress_into`] into a new buffer.
+///
+/// # Errors
+/// As [`decompress_into`].
+pub fn decompress(payload: &[u8], expected: usize) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    decompress_into(payload, expected, &mut out)?;
+    Ok(out)
+}
+
+/// [`decompress_pure_into`] into a new buffer.
+///
+/// # Errors
+/// As [`decompress_into`].
+pub fn decompress_pure(payload: &[u8], expected: usize) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    decompress_pure_into(payload, expected, &mut out)?;
     Ok(out)
 }
 

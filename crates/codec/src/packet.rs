@@ -436,7 +436,7 @@ pub fn decode_packet(bytes: &[u8]) -> Result<DecodedPacket, PacketError> {
 /// `planes * count` bytes; [`PacketError::Length`] when `bytes` is not the
 /// packet the header came from.
 pub fn decode_payload(header: &PacketHeader, bytes: &[u8]) -> Result<DecodedPacket, PacketError> {
-    decode_payload_with(header, bytes, None, crate::entropy::decompress)
+    decode_payload_with(header, bytes, None, crate::entropy::decompress_into)
 }
 
 /// As [`decode_payload`], with the level-`k` low band of the packet's brick
@@ -452,7 +452,7 @@ pub fn decode_payload_low(
     bytes: &[u8],
     low: Option<&[Vec<i32>]>,
 ) -> Result<DecodedPacket, PacketError> {
-    decode_payload_with(header, bytes, low, crate::entropy::decompress)
+    decode_payload_with(header, bytes, low, crate::entropy::decompress_into)
 }
 
 /// As [`decode_payload`] but always with the pure-Rust zstd decoder (the one
@@ -464,14 +464,14 @@ pub fn decode_payload_pure(
     header: &PacketHeader,
     bytes: &[u8],
 ) -> Result<DecodedPacket, PacketError> {
-    decode_payload_with(header, bytes, None, crate::entropy::decompress_pure)
+    decode_payload_with(header, bytes, None, crate::entropy::decompress_pure_into)
 }
 
 fn decode_payload_with(
     header: &PacketHeader,
     bytes: &[u8],
     low: Option<&[Vec<i32>]>,
-    decompress: fn(&[u8], usize) -> Result<Vec<u8>, String>,
+    decompress: fn(&[u8], usize, &mut Vec<u8>) -> Result<(), String>,
 ) -> Result<DecodedPacket, PacketError> {
     let count = header.count as usize;
     let planes = header.param as usize;
@@ -504,8 +504,21 @@ fn decode_payload_with(
         )));
     }
     let payload = &bytes[HEADER_LEN..HEADER_LEN + payload_len];
-    let raw = decompress(payload, expected).map_err(fail)?;
-    let coeffs = crate::entropy::join_planes(&raw, count, planes);
+    // The byte planes go through one buffer per thread, reused packet
+    // after packet, so that only the coefficients are allocated.
+    thread_local! {
+        static PLANES: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    let coeffs = PLANES.with(|buf| {
+        let mut raw = buf.borrow_mut();
+        decompress(payload, expected, &mut raw).map_err(fail)?;
+        let coeffs = crate::entropy::join_planes(&raw, count, planes);
+        // Do not keep a large buffer alive for a small packet's sake.
+        if raw.capacity() > 64 << 20 {
+            *raw = Vec::new();
+        }
+        Ok::<_, PacketError>(coeffs)
+    })?;
     Ok(DecodedPacket {
         header: *header,
         coeffs,

@@ -361,8 +361,12 @@ impl Reconstructor {
     /// fastest over the brick (its ancestors are decoded).
     fn low_band(&self, key: &PacketKey) -> Vec<Vec<i32>> {
         let bx = self.geom.brick_box(key);
+        let mut scratch = Scratch::default();
         (0..self.geom.components)
-            .map(|c| self.reconstruct(c, &bx, key.level))
+            .map(|c| {
+                self.reconstruct(c, &bx, key.level, &mut scratch);
+                std::mem::take(&mut scratch.low)
+            })
             .collect()
     }
 
@@ -607,7 +611,11 @@ impl Reconstructor {
         let bpv = self.voxel.bytes_per_voxel();
         let plane = od.x * od.y * bpv;
         let mut data = vec![0u8; plane * od.z];
+        // One scratch per slab (a rayon task): its buffers are reused by
+        // every tile and level of the slab, so that reconstruction does not
+        // page-fault fresh allocations of a few MiB per tile.
         let slab = |(i, chunk): (usize, &mut [u8])| {
+            let mut scratch = Scratch::default();
             let z0 = region.min[2] + i * TILE;
             let z1 = (z0 + TILE).min(region.max[2]);
             let mut y0 = region.min[1];
@@ -617,7 +625,7 @@ impl Reconstructor {
                 while x0 < region.max[0] {
                     let x1 = (x0 + TILE).min(region.max[0]);
                     let tile = Box3::new([x0, y0, z0], [x1, y1, z1]);
-                    self.write_tile(&tile, level, &region, z0, chunk);
+                    self.write_tile(&tile, level, &region, z0, chunk, &mut scratch);
                     x0 = x1;
                 }
                 y0 = y1;
@@ -654,12 +662,21 @@ impl Reconstructor {
 
     /// Reconstructs one tile (level-`t` coordinates) and writes it into the
     /// output slab that starts at level-`t` plane `slab_z0`.
-    fn write_tile(&self, tile: &Box3, t: u32, region: &Box3, slab_z0: usize, out: &mut [u8]) {
+    fn write_tile(
+        &self,
+        tile: &Box3,
+        t: u32,
+        region: &Box3,
+        slab_z0: usize,
+        out: &mut [u8],
+        scratch: &mut Scratch,
+    ) {
         let od = region.dims();
         let bpv = self.voxel.bytes_per_voxel();
         let q = tile.dims();
         for c in 0..self.geom.components {
-            let vals = self.reconstruct(c, tile, t);
+            self.reconstruct(c, tile, t, scratch);
+            let vals = &scratch.low;
             for z in 0..q.z {
                 for y in 0..q.y {
                     let oz = tile.min[2] + z - slab_z0;
@@ -673,15 +690,17 @@ impl Reconstructor {
         }
     }
 
-    /// The level-`t` low band of component `c` on `tile` (level-`t`
-    /// coordinates). All needed packets are present (checked by the caller).
-    fn reconstruct(&self, c: usize, tile: &Box3, t: u32) -> Vec<i32> {
+    /// Leaves in `scratch.low` the level-`t` low band of component `c` on
+    /// `tile` (level-`t` coordinates). All needed packets are present
+    /// (checked by the caller).
+    fn reconstruct(&self, c: usize, tile: &Box3, t: u32, scratch: &mut Scratch) {
         let l = self.geom.levels;
         let region_at = |k: u32| tile.at_level(k - t);
         let top = region_at(l);
-        let mut low = vec![0i32; volume(top.dims().to_array())];
+        let Scratch { low, bands, out } = scratch;
+        refill(low, volume(top.dims().to_array()));
         for key in self.geom.bricks_intersecting(PacketKind::Coarse, l, &top) {
-            self.copy_subband(&key, c, 0, &top, &mut low);
+            self.copy_subband(&key, c, 0, &top, low);
         }
         for k in ((t + 1)..=l).rev() {
             let r = region_at(k);
@@ -692,19 +711,19 @@ impl Reconstructor {
             let omax: [usize; 3] = std::array::from_fn(|a| (2 * r.max[a]).min(parent[a]));
             let n: [usize; 3] = std::array::from_fn(|a| omax[a] - omin[a]);
             debug_assert_eq!(half_dims(n), h);
-            let mut bands = vec![0i32; 8 * hn];
-            bands[..hn].copy_from_slice(&low);
+            refill(bands, 8 * hn);
+            bands[..hn].copy_from_slice(low);
             for key in self.geom.bricks_intersecting(PacketKind::Detail, k, &r) {
                 for s in 1..8 {
                     self.copy_subband(&key, c, s, &r, &mut bands[s * hn..(s + 1) * hn]);
                 }
             }
-            let mut out = vec![0i32; volume(n)];
-            inverse_cycle(&mut bands, n, &mut out);
+            // Every sample of `out` is written by the inverse cycle.
+            out.resize(volume(n), 0);
+            inverse_cycle(bands, n, out);
             let next = region_at(k - 1);
-            low = crop(&out, n, omin, &next);
+            crop_into(out, n, omin, &next, low);
         }
-        low
     }
 
     /// Copies subband `s` of component `c` of a received packet, where it
@@ -746,18 +765,36 @@ fn volume(n: [usize; 3]) -> usize {
     n[0] * n[1] * n[2]
 }
 
-/// The part `to` of a band laid over `[min, min + n)`.
-fn crop(src: &[i32], n: [usize; 3], min: [usize; 3], to: &Box3) -> Vec<i32> {
+/// Reusable buffers of one tile's reconstruction.
+#[derive(Default)]
+struct Scratch {
+    /// The low band of the current level (in the end, the tile).
+    low: Vec<i32>,
+    /// The eight subbands of one inverse cycle.
+    bands: Vec<i32>,
+    /// The output of one inverse cycle.
+    out: Vec<i32>,
+}
+
+/// Makes `v` hold `n` zeros, reusing its allocation.
+fn refill(v: &mut Vec<i32>, n: usize) {
+    v.clear();
+    v.resize(n, 0);
+}
+
+/// Puts into `dst` the part `to` of a band `src` laid over `[min, min + n)`;
+/// swaps the buffers when that part is all of it.
+fn crop_into(src: &mut Vec<i32>, n: [usize; 3], min: [usize; 3], to: &Box3, dst: &mut Vec<i32>) {
     let d = to.dims().to_array();
     if d == n && to.min == min {
-        return src.to_vec();
+        std::mem::swap(src, dst);
+        return;
     }
-    let mut out = Vec::with_capacity(volume(d));
+    dst.clear();
     for z in to.min[2]..to.max[2] {
         for y in to.min[1]..to.max[1] {
             let s = ((z - min[2]) * n[1] + (y - min[1])) * n[0] + (to.min[0] - min[0]);
-            out.extend_from_slice(&src[s..s + d[0]]);
+            dst.extend_from_slice(&src[s..s + d[0]]);
         }
     }
-    out
 }
