@@ -467,11 +467,14 @@ pub fn decode_payload_pure(
     decode_payload_with(header, bytes, None, crate::entropy::decompress_pure_into)
 }
 
+/// A zstd decoder: frame, expected size, output buffer.
+type Decompress = fn(&[u8], usize, &mut Vec<u8>) -> Result<(), String>;
+
 fn decode_payload_with(
     header: &PacketHeader,
     bytes: &[u8],
     low: Option<&[Vec<i32>]>,
-    decompress: fn(&[u8], usize, &mut Vec<u8>) -> Result<(), String>,
+    decompress: Decompress,
 ) -> Result<DecodedPacket, PacketError> {
     let count = header.count as usize;
     let planes = header.param as usize;
