@@ -87,18 +87,16 @@ impl Cdf {
     }
 
     /// The symbol whose range holds `slot` (`< 2^15`): the largest `s`
-    /// with `e[s] + s <= slot` (binary search; the cumulative frequencies
-    /// increase).
+    /// with `e[s] + s <= slot`, i.e. the number of `s` in `1..16` with
+    /// `e[s] + s <= slot` (the cumulative frequencies increase). Counted
+    /// without branches: a binary search mispredicts on every other symbol.
     #[inline(always)]
     fn find(&self, slot: u32) -> usize {
-        let mut s = 0usize;
-        for step in [8, 4, 2, 1] {
-            let t = s + step;
-            if u32::from(self.e[t]) + t as u32 <= slot {
-                s = t;
-            }
+        let mut n = 0u32;
+        for (i, &e) in self.e.iter().enumerate().skip(1) {
+            n += u32::from(u32::from(e) + i as u32 <= slot);
         }
-        s
+        n as usize
     }
 
     /// Moves the model towards symbol `s`: with `r` from [`shift`] and
@@ -331,16 +329,23 @@ impl<'a> Decoder<'a> {
 
     #[inline(always)]
     fn step(&mut self, start: u32, freq: u32, slot: u32) {
-        let st = &mut self.x[self.i & 1];
-        *st = freq
-            .wrapping_mul(*st >> PROB_BITS)
+        let lane = self.i & 1;
+        let x = freq
+            .wrapping_mul(self.x[lane] >> PROB_BITS)
             .wrapping_add(slot)
             .wrapping_sub(start);
-        if *st < RANS_L {
-            let w = u32::from(self.word());
-            let st = &mut self.x[self.i & 1];
-            *st = *st << 16 | w;
-        }
+        // Renormalise without a branch (whether a word is read is as good
+        // as random): read the next word, keep it only when needed.
+        let need = x < RANS_L;
+        let w = match self.buf.get(self.pos..self.pos + 2) {
+            Some(b) => u32::from(u16::from_le_bytes([b[0], b[1]])),
+            None => {
+                self.overrun |= need;
+                0
+            }
+        };
+        self.x[lane] = if need { x << 16 | w } else { x };
+        self.pos += usize::from(need) << 1;
         self.i += 1;
     }
 
