@@ -1,7 +1,7 @@
 import { cpSync, existsSync, mkdirSync } from 'node:fs';
 import { basename, dirname, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
-import { defineConfig, type Plugin } from 'vite';
+import { build, defineConfig, type Plugin } from 'vite';
 
 const here = dirname(fileURLToPath(import.meta.url));
 /** The WASM decoder: its ES module (crates/wasm/js) and the .wasm cargo builds. */
@@ -30,9 +30,62 @@ function copyDecoder(): Plugin {
   };
 }
 
+/** The preview's start-up script (src/frontend/preview_boot.ts) as one classic script. */
+async function previewScript(): Promise<string> {
+  const out = await build({
+    configFile: false,
+    logLevel: 'warn',
+    root: here,
+    build: {
+      write: false,
+      target: 'es2022',
+      minify: true,
+      lib: {
+        entry: resolve(here, 'src/frontend/preview_boot.ts'),
+        formats: ['iife'],
+        name: 'volstreamPreviewBoot',
+        fileName: () => 'preview_boot.js',
+      },
+    },
+  });
+  for (const o of Array.isArray(out) ? out : [out]) {
+    if (!('output' in o)) continue;
+    for (const c of o.output) {
+      if (c.type !== 'chunk') continue;
+      if (/<\/script/i.test(c.code)) throw new Error('volstream: the preview script contains </script');
+      return c.code;
+    }
+  }
+  throw new Error('volstream: building src/frontend/preview_boot.ts gave no script');
+}
+
+/**
+ * Puts the preview's start-up script inline in index.html's head, right
+ * after `<meta charset>` (which must stay in the first 1024 bytes) and before
+ * the stylesheet (an inline script after a loading stylesheet waits for it):
+ * it runs before the page's bundle is fetched (see src/frontend/preview.ts).
+ */
+function inlinePreview(): Plugin {
+  let built: Promise<string> | null = null;
+  let dev = false;
+  return {
+    name: 'volstream-inline-preview',
+    configResolved(config) {
+      dev = config.command === 'serve';
+    },
+    async transformIndexHtml(html) {
+      // Rebuilt per request in `npm run dev`, once per build otherwise.
+      const code = await (dev ? previewScript() : (built ??= previewScript()));
+      const charset = /<meta charset="utf-8" \/>\n/i;
+      if (!charset.test(html)) throw new Error('volstream: index.html has no <meta charset="utf-8" />');
+      return html.replace(charset, (m) => `${m}    <script>${code}</script>\n`);
+    },
+  };
+}
+
 export default defineConfig({
   base: './',
-  plugins: [copyDecoder()],
+  plugins: [inlinePreview(), copyDecoder()],
   worker: { format: 'es' },
   build: {
     target: 'es2022',

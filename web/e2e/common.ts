@@ -40,17 +40,21 @@ export class Pages {
     readonly base: string,
   ) {}
 
-  async open(query: string): Promise<Page> {
+  /** Opens `/?query`; `init` runs in the page before its own scripts. */
+  async open(query: string, init?: () => void): Promise<Page> {
     const page = await this.browser.context.newPage();
+    if (init) await page.addInitScript(init);
     page.on('pageerror', (e) => this.errors.push(`pageerror: ${e.message}`));
     page.on('console', (m) => {
-      if (m.type() === 'error' && !this.expected(m.text())) this.errors.push(`console: ${m.text()}`);
+      // A failed resource names its URL only in the message's location.
+      const text = `${m.text()} @ ${m.location().url}`;
+      if (m.type() === 'error' && !this.expected(text)) this.errors.push(`console: ${text}`);
     });
     await page.goto(`${this.base}/?${query}`);
     return page;
   }
 
-  /** Console errors a test provoked on purpose (a 503 it waited out, say). */
+  /** Console errors a test provoked on purpose (a 503 it waited out, say), as `text @ url`. */
   private readonly allowed: RegExp[] = [];
   allow(re: RegExp): void {
     this.allowed.push(re);
@@ -69,10 +73,15 @@ export async function waitState(page: Page, state: string, timeout = 60_000): Pr
   await page.waitForSelector(`#status[data-state="${state}"]`, { timeout, state: 'attached' });
 }
 
-/** Waits for `exact`, the end of fades and a quiet render loop. */
+/** No server preview on screen (gone after the first frame, or none for this URL). */
+export const PREVIEW_GONE =
+  '#status:not([data-preview="loading"]):not([data-preview="shown"]):not([data-preview="fading"])';
+
+/** Waits for `exact`, the end of fades (the preview's too) and a quiet render loop. */
 export async function settle(page: Page): Promise<void> {
   await waitState(page, 'exact');
   await page.waitForSelector('#status[data-fading="0"]', { timeout: 20_000, state: 'attached' });
+  await page.waitForSelector(PREVIEW_GONE, { timeout: 20_000, state: 'attached' });
   let last = '';
   for (let i = 0; i < 40; i++) {
     await page.waitForTimeout(250);

@@ -218,6 +218,12 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
       res.end(Buffer.from(bytes.buffer, bytes.byteOffset, bytes.byteLength));
       return;
     }
+    // The mock has no renderer: its answer to the server's preview is 404,
+    // so the page goes without one (the real suite covers the preview).
+    if (/^\/api\/datasets\/[^/]+\/preview\.png$/.test(path)) {
+      send(res, 404, JSON.stringify({ error: 'the mock API has no preview' }));
+      return;
+    }
     const mm = /^\/api\/datasets\/([^/]+)(\/stream)?$/.exec(path);
     if (mm) {
       const id = mm[1]!;

@@ -91,3 +91,62 @@ export function compareBaseline(
   }
   return { fraction: diffFraction(decode(readFileSync(path)), decode(png), threshold), created: false };
 }
+
+/**
+ * How alike a server preview (RGBA, transparent outside the volume) and a
+ * viewport screenshot are, with the preview placed as the page places it
+ * (the viewport's height, horizontally centred): Pearson's correlation of
+ * the luminance of `cell`-pixel squares. `mirror` flips the preview first
+ * (left-right or upside down), for a baseline of a wrong orientation.
+ */
+export function previewCorrelation(
+  preview: PNG,
+  shot: PNG,
+  mirror: 'none' | 'x' | 'y' = 'none',
+  cell = 16,
+): number {
+  const k = preview.height / shot.height;
+  const x0 = (shot.width - preview.width / k) / 2;
+  const lumA = (x: number, y: number): number => {
+    let px = Math.floor((x - x0) * k);
+    let py = Math.floor(y * k);
+    if (px < 0 || px >= preview.width || py < 0 || py >= preview.height) return 0;
+    if (mirror === 'x') px = preview.width - 1 - px;
+    if (mirror === 'y') py = preview.height - 1 - py;
+    const i = (py * preview.width + px) * 4;
+    const d = preview.data;
+    return ((d[i]! + d[i + 1]! + d[i + 2]!) / 3) * (d[i + 3]! / 255);
+  };
+  const lumB = (x: number, y: number): number => {
+    const i = (y * shot.width + x) * 4;
+    return (shot.data[i]! + shot.data[i + 1]! + shot.data[i + 2]!) / 3;
+  };
+  const a: number[] = [];
+  const b: number[] = [];
+  for (let cy = 0; cy + cell <= shot.height; cy += cell) {
+    for (let cx = 0; cx + cell <= shot.width; cx += cell) {
+      let sa = 0;
+      let sb = 0;
+      for (let y = cy; y < cy + cell; y += 2) {
+        for (let x = cx; x < cx + cell; x += 2) {
+          sa += lumA(x, y);
+          sb += lumB(x, y);
+        }
+      }
+      a.push(sa);
+      b.push(sb);
+    }
+  }
+  const mean = (v: number[]): number => v.reduce((s, x) => s + x, 0) / v.length;
+  const ma = mean(a);
+  const mb = mean(b);
+  let sab = 0;
+  let saa = 0;
+  let sbb = 0;
+  for (let i = 0; i < a.length; i++) {
+    sab += (a[i]! - ma) * (b[i]! - mb);
+    saa += (a[i]! - ma) ** 2;
+    sbb += (b[i]! - mb) ** 2;
+  }
+  return saa > 0 && sbb > 0 ? sab / Math.sqrt(saa * sbb) : 0;
+}

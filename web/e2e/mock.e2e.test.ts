@@ -38,6 +38,8 @@ beforeAll(async () => {
   server = await startMockServer(decoder);
   browser = await launchChromium();
   pages = new Pages(browser, server.url);
+  // The mock answers preview.png with 404 (see harness.ts).
+  pages.allow(/Failed to load resource: the server responded with a status of 404.* @ .*\/preview\.png/);
 });
 
 afterAll(async () => {

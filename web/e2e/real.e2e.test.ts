@@ -37,7 +37,7 @@ import {
   type LaunchedBrowser,
   type RealServer,
 } from './harness';
-import { compareBaseline, decode, foregroundDiff, stats } from './images';
+import { compareBaseline, decode, foregroundDiff, previewCorrelation, stats } from './images';
 import { brightness, colourfulness, writeColourRepo, writeScalarTypesRepo } from './colour_volume';
 
 const externalUrl = process.env['VOLSTREAM_E2E_URL']?.replace(/\/+$/, '') ?? null;
@@ -285,6 +285,92 @@ describe('viewer against volstream serve', () => {
     expect(pages.take()).toEqual([]);
   });
 
+  it('shows the server preview before the first 3-D frame, then fades it out over that frame', async () => {
+    // Runs in the page before its scripts: every data-preview value of
+    // #status with its time, and how the preview sits when first shown.
+    const log = (): void => {
+      const w = window as unknown as {
+        __preview: Array<[string, number]>;
+        __previewBox: { pointerEvents: string; height: number; canvasHeight: number } | null;
+      };
+      w.__preview = [];
+      w.__previewBox = null;
+      const look = (): void => {
+        const v = document.getElementById('status')?.dataset['preview'];
+        if (!v || w.__preview[w.__preview.length - 1]?.[0] === v) return;
+        w.__preview.push([v, performance.now()]);
+        const img = document.getElementById('preview');
+        const gl = document.getElementById('gl');
+        if (v === 'shown' && img && gl)
+          w.__previewBox = {
+            pointerEvents: getComputedStyle(img).pointerEvents,
+            height: img.getBoundingClientRect().height,
+            canvasHeight: gl.getBoundingClientRect().height,
+          };
+      };
+      document.addEventListener('DOMContentLoaded', () => {
+        new MutationObserver(look).observe(document.getElementById('status')!, { attributes: true });
+        look();
+      });
+    };
+    // The default view (no camera=): MIP, whose final image the preview should resemble.
+    const page = await pages.open(`dataset=${chest}&mode=mip&${SEED}&${LIMITS}`, log);
+    await settle(page);
+    const marks = await page.evaluate(() =>
+      Object.fromEntries(
+        performance
+          .getEntriesByType('mark')
+          .filter((m) => m.name.startsWith('volstream:'))
+          .map((m) => [m.name.slice(10), m.startTime]),
+      ),
+    );
+    const seen = await page.evaluate(
+      () => (window as unknown as { __preview: Array<[string, number]> }).__preview,
+    );
+    const box = await page.evaluate(
+      () =>
+        (
+          window as unknown as {
+            __previewBox: { pointerEvents: string; height: number; canvasHeight: number } | null;
+          }
+        ).__previewBox,
+    );
+    writeFileSync(join(OUT, 'preview.json'), JSON.stringify({ marks, seen, box }, null, 2));
+    const states = seen.map(([v]) => v);
+    const at = (v: string): number => seen.find(([s]) => s === v)?.[1] ?? NaN;
+    // Shown, before the first 3-D frame was drawn ...
+    expect(states, JSON.stringify(seen)).toContain('shown');
+    expect(marks['preview-shown']).toBeLessThan(marks['first-frame-done']!);
+    expect(at('shown')).toBeLessThan(marks['first-frame-done']!);
+    // ... over the canvas, at its height, letting the pointer through ...
+    expect(box?.pointerEvents).toBe('none');
+    expect(Math.abs(box!.height - box!.canvasHeight)).toBeLessThan(1);
+    // ... faded out once that frame was drawn, and gone.
+    expect(states.slice(states.indexOf('shown'))).toEqual(['shown', 'fading', 'hidden']);
+    expect(at('fading')).toBeGreaterThanOrEqual(marks['first-frame-done']!);
+    expect(await page.locator('#preview').count()).toBe(0);
+    expect(await page.getAttribute('#status', 'data-preview')).toBe('hidden');
+    // It pictured the view the page then drew: the same place and way up.
+    const shot = decode(await shotViewport(page));
+    const preview = decode(
+      Buffer.from(await (await fetch(`${base}/api/datasets/${chest}/preview.png`)).arrayBuffer()),
+    );
+    const r = previewCorrelation(preview, shot);
+    const upsideDown = previewCorrelation(preview, shot, 'y');
+    const mirrored = previewCorrelation(preview, shot, 'x');
+    writeFileSync(join(OUT, 'preview-match.json'), JSON.stringify({ r, upsideDown, mirrored }, null, 2));
+    expect(r, `upside down ${upsideDown}, mirrored ${mirrored}`).toBeGreaterThan(0.85);
+    expect(r - upsideDown).toBeGreaterThan(0.1);
+    expect(r - mirrored).toBeGreaterThan(0.1);
+    await page.close();
+    // MPR: no preview at all.
+    const mpr = await pages.open(`dataset=${chest}&mode=mpr&${LIMITS}`);
+    await waitState(mpr, 'exact');
+    expect(await mpr.getAttribute('#status', 'data-preview')).toBe('off');
+    await mpr.close();
+    expect(pages.take()).toEqual([]);
+  });
+
   it('renders every mode of the chest CT, matching the baselines', async () => {
     await everyMode('chest', chest);
   });
@@ -300,7 +386,8 @@ describe('viewer against volstream serve', () => {
     await expect.poll(() => page.locator('.notice').count(), { timeout: 20_000 }).toBe(2);
     expect(await page.textContent('#notices')).toContain('mode=hologram');
     await waitState(page, 'exact');
-    expect(new URL(page.url()).searchParams.get('mode')).toBe('raycast');
+    // The URL is rewritten 200 ms after the defaults are chosen, not at `exact`.
+    await expect.poll(() => new URL(page.url()).searchParams.get('mode'), { timeout: 5_000 }).toBe('raycast');
     const roi0 = new URL(page.url()).searchParams.get('roi')!.split(',').map(Number);
     // 6 switches to MPR from the keyboard.
     await page.locator('#gl').focus();

@@ -3,7 +3,8 @@
  * VOLSTREAM_BIN): `volstream serve data/samples --max-rate R` for 1, 10 and
  * 30 Mbit/s (R = bits / 8 bytes per second), a fresh headless Chromium per
  * run (cold cache), and the page's own clock: time from navigation to the
- * first frame drawn (#status leaves `loading`) and to a lossless ROI
+ * server's preview painted (Element Timing of `<img id="preview">`), to the
+ * first 3-D frame drawn (`volstream:first-frame-done`) and to a lossless ROI
  * (`data-state="exact"`, the fidelity badge "LOSSLESS"), with the packet
  * bytes received; then frame times of every mode while spinning (WebGL2 on
  * SwiftShader here). Writes docs/web_timing.json and rewrites only the
@@ -71,16 +72,49 @@ function recorder(): void {
     new MutationObserver(look).observe(el, { attributes: true });
     look();
   };
+  // The first contentful paint of the page (any page: also the floor measurement).
+  try {
+    new PerformanceObserver((list) => {
+      for (const e of list.getEntries())
+        if (e.name === 'first-contentful-paint' && t['fcp'] === undefined) t['fcp'] = e.startTime;
+    }).observe({ type: 'paint', buffered: true });
+  } catch {
+    /* no Paint Timing */
+  }
+  // When the server's preview was painted (Element Timing, Chromium).
+  try {
+    new PerformanceObserver((list) => {
+      for (const e of list.getEntries() as Array<
+        PerformanceEntry & { identifier?: string; renderTime?: number }
+      >) {
+        if (e.identifier === 'volstream-preview' && t['previewPaint'] === undefined)
+          t['previewPaint'] = e.renderTime || e.startTime;
+      }
+    }).observe({ type: 'element', buffered: true });
+  } catch {
+    /* no Element Timing: the preview-shown mark is used */
+  }
   if (document.readyState === 'loading') document.addEventListener('DOMContentLoaded', start);
   else start();
 }
 
 interface LoadRun {
+  /**
+   * The server's preview on screen: painted (Element Timing), else the
+   * `volstream:preview-shown` mark; absent when no preview was shown.
+   */
+  readonly previewMs?: number;
+  /** Bytes of the preview PNG (the response body). */
+  readonly previewBytes?: number;
+  /** The page's first contentful paint. */
+  readonly fcpMs?: number;
+  /** The first 3-D frame drawn (`volstream:first-frame-done`). */
   readonly firstImageMs: number;
   readonly losslessMs: number;
   readonly bytes: number;
   /**
-   * The page's own marks (performance.mark, ms from navigation): `open` (the
+   * The page's own marks (performance.mark, ms from navigation):
+   * `preview-shown` (the server's preview put on the page), `open` (the
    * manifest requested), `manifest`, `first-volume` (the overview texture
    * arrived), `first-frame` (its frame submitted), `first-frame-done` (its
    * GPU work finished: the image is there).
@@ -88,10 +122,26 @@ interface LoadRun {
   readonly marks?: Record<string, number>;
 }
 
-/** Opens `/?dataset=...` (or the plain `/` that `make run` prints, dataset null). */
-async function oneLoad(serverUrl: string, dataset: string | null): Promise<LoadRun> {
+/**
+ * Opens `/?dataset=...` (or the plain `/` that `make run` prints, dataset
+ * null) in a fresh browser; `warm`: in a browser that has painted another
+ * page first (a user's running browser: its GPU process up), its HTTP cache
+ * still without anything of the page.
+ */
+async function oneLoad(serverUrl: string, dataset: string | null, warm = false): Promise<LoadRun> {
   const b = await launchChromium();
   try {
+    if (warm) {
+      const other = await b.context.newPage();
+      await other.addInitScript(recorder);
+      await other.goto(`${serverUrl}/api/openapi.json`);
+      await other.waitForFunction(
+        () => (window as unknown as { __timing: Record<string, number> }).__timing['fcp'] !== undefined,
+        null,
+        { timeout: 20_000 },
+      );
+      await other.close();
+    }
     const page = await b.context.newPage();
     await page.addInitScript(recorder);
     await page.goto(dataset ? `${serverUrl}/?dataset=${dataset}&${CAMERA_SAMPLES}&${SEED}` : `${serverUrl}/`);
@@ -114,12 +164,45 @@ async function oneLoad(serverUrl: string, dataset: string | null): Promise<LoadR
       }
       return o;
     });
+    const paint = t['previewPaint'] ?? marks['preview-shown'];
+    // The preview PNG's size as fetched (resource timing).
+    const previewBytes = await page.evaluate(
+      () =>
+        (
+          performance.getEntriesByType('resource').find((e) => e.name.includes('/preview.png')) as
+            PerformanceResourceTiming | undefined
+        )?.encodedBodySize ?? 0,
+    );
     return {
+      ...(paint !== undefined && marks['preview-shown'] !== undefined
+        ? { previewMs: Math.round(paint), previewBytes }
+        : {}),
+      ...(t['fcp'] !== undefined ? { fcpMs: Math.round(t['fcp']) } : {}),
       firstImageMs: marks['first-frame-done'] ?? Math.round(t['firstImage']!),
       losslessMs: Math.round(t['exact']!),
       bytes,
       marks,
     };
+  } finally {
+    await b.close();
+  }
+}
+
+/** The first contentful paint of a trivial page (the API's JSON) in a fresh browser: the floor of any first image. */
+async function floorFcp(serverUrl: string): Promise<number> {
+  const b = await launchChromium();
+  try {
+    const page = await b.context.newPage();
+    await page.addInitScript(recorder);
+    await page.goto(`${serverUrl}/api/openapi.json`);
+    await page.waitForFunction(
+      () => (window as unknown as { __timing: Record<string, number> }).__timing['fcp'] !== undefined,
+      null,
+      { timeout: 20_000 },
+    );
+    return Math.round(
+      await page.evaluate(() => (window as unknown as { __timing: Record<string, number> }).__timing['fcp']!),
+    );
   } finally {
     await b.close();
   }
@@ -168,6 +251,10 @@ interface BenchResult {
   readonly loads: ReadonlyArray<{ mbit: number; sample: string; dataset: string; runs: LoadRun[] }>;
   /** The plain URL `make run` prints (`/`: the page picks the first dataset), unthrottled. */
   readonly plain?: { dataset: string; runs: LoadRun[] };
+  /** The same in a browser that has painted another page first (a user's running browser). */
+  readonly plain_warm?: { dataset: string; runs: LoadRun[] };
+  /** First contentful paint of `/api/openapi.json` in a fresh browser, per run. */
+  readonly floor_fcp?: readonly number[];
   /** os.loadavg()[0] before and after: this box is shared. */
   readonly load_average?: readonly [number, number];
   readonly frames: ReadonlyArray<{ sample: string; mode: string; scale: number; msPerFrame: number }>;
@@ -184,14 +271,38 @@ function writeSection(r: BenchResult): void {
       `canvas ${r.canvas} CSS px in a 1160×720 window. Written by \`web/e2e/web_timing.test.ts\`; raw numbers in \`docs/web_timing.json\`.`,
   );
   lines.push('');
+  const spread = (v: readonly number[]): string =>
+    v.length ? `${fmt(median(v))} (${fmt(Math.min(...v))}–${fmt(Math.max(...v))})` : '–';
+  const previews = (runs: readonly LoadRun[]): number[] =>
+    runs.map((x) => x.previewMs).filter((x): x is number => typeof x === 'number');
+  const allRuns = [...r.loads.flatMap((l) => l.runs), ...(r.plain?.runs ?? [])];
+  const allPreviews = previews(allRuns);
+  const previewKb = allRuns
+    .map((x) => x.previewBytes)
+    .filter((x): x is number => typeof x === 'number' && x > 0);
   lines.push(
-    'Opening the sample with its default view (ray cast, ROI the centre half, texture budget from the device): ' +
+    'Opening the sample in its default mode (ray cast, ROI the centre half, texture budget from the device): ' +
       '`volstream serve data/samples --max-rate R` with R = rate / 8 bytes per second; a fresh browser per run (cold cache: page, ' +
-      'WASM decoder and manifest fetched too). Times on the page clock from navigation: **first image** = the first frame ' +
-      'with data is drawn (its GPU fence completed: `volstream:first-frame-done`; earlier versions of this table took the ' +
-      'moment `#status` left `loading`, before any frame), **lossless ROI** = `data-state="exact"` with the badge at LOSSLESS. Bytes = packet bytes ' +
+      'WASM decoder and manifest fetched too). The `?dataset=` links name the camera of the e2e suite (an anterior three-quarter ' +
+      'view); the plain `/` opens the default anterior view. Times on the page clock from navigation: ' +
+      '**preview** = the server-rendered preview painted (Element Timing of the `<img>`): ' +
+      '`GET /api/datasets/{id}/preview.png`, a maximum-intensity projection of the coarse band (the overview the stream sends ' +
+      "first) seen from the page's camera, put over the canvas by an inline script of `index.html` before the page's bundle has " +
+      "loaded; this is now the first image of the page. **First 3-D frame** = the viewer's first frame with data drawn (its GPU " +
+      'fence completed: `volstream:first-frame-done`; the "first image" column of earlier versions of this table); the preview ' +
+      'fades out over it in 350 ms. **Lossless ROI** = `data-state="exact"` with the badge at LOSSLESS. Bytes = packet bytes ' +
       `received (\`data-bytes\`): the stream sends the ROI to level 0 and the whole volume to level 1, not the whole store. ` +
       `Median (min–max) of ${r.runs_per_cell} runs.`,
+  );
+  lines.push('');
+  lines.push(
+    '`--max-rate` paces the stream only: the page, its bundle, the manifest and the preview ' +
+      `(${previewKb.length ? `${fmt(Math.min(...previewKb) / 1000)}–${fmt(Math.max(...previewKb) / 1000)} KB` : 'a PNG'}) ` +
+      'come unthrottled from the loopback server, so the preview column is start-up, not network: over a real 1 Mbit/s link ' +
+      'the PNG alone would take a further ' +
+      `${previewKb.length ? ((median(previewKb) * 8) / 1e6).toFixed(1) : '–'} s. ` +
+      "The server makes each dataset's default preview when the dataset becomes ready (the plain `/`); a `camera=` view is " +
+      'rendered on request (about 20 ms here).',
   );
   lines.push('');
   const slowest = Math.min(...r.loads.map((l) => l.mbit));
@@ -217,47 +328,71 @@ function writeSection(r: BenchResult): void {
     lines.push('');
   }
   const breakdown = (label: string, runs: readonly LoadRun[]): string => {
-    const col = (k: string): string => {
-      const v = runs.map((x) => x.marks?.[k]).filter((x): x is number => typeof x === 'number');
-      return v.length ? `${fmt(median(v))} (${fmt(Math.min(...v))}–${fmt(Math.max(...v))})` : '–';
-    };
-    return `| ${label} | ${col('open')} | ${col('manifest')} | ${col('first-volume')} | ${col('first-frame')} | ${col('first-frame-done')} |`;
+    const col = (k: string): string =>
+      spread(runs.map((x) => x.marks?.[k]).filter((x): x is number => typeof x === 'number'));
+    return `| ${label} | ${spread(previews(runs))} | ${col('open')} | ${col('manifest')} | ${col('first-volume')} | ${col('first-frame')} | ${col('first-frame-done')} |`;
   };
   const fastest = Math.max(...r.loads.map((l) => l.mbit));
   lines.push(
-    "Where the first image's time goes (the page's `performance.mark`s, ms from navigation, median (min–max)): the page " +
-      'starts compiling the WASM decoder and the shaders of its mode at load, before a dataset is chosen (a SwiftShader warm-up ' +
-      'draw into one pixel); a `?dataset=` link requests its manifest at once (WebGL is set up 150 ms later, so the worker is not held up), without waiting for the dataset list; the worker ' +
-      'posts the manifest before its decoder is ready; the stream opens before the decoder is ready; the overview (the coarse band, a few KB) is drawn as soon as it ' +
-      'reaches the page, without waiting for an animation frame. **open** = the manifest requested, **manifest** = it reached the page, **overview** = ' +
-      "the first texture reached the page, **submitted** = its frame submitted, **drawn** = that frame's GPU work done " +
-      '(a fence), i.e. the image is on screen.',
+    "Where the time goes (the page's `performance.mark`s, ms from navigation, median (min–max)): the inline script " +
+      'requests the preview at once (for `/` after `GET /api/datasets`, to learn the first ready dataset, the one the page ' +
+      "opens). Creating the WebGL context holds the page's thread for hundreds of ms on software GL, and the context and " +
+      "the first draw keep the GPU process (SwiftShader) from presenting any frame meanwhile, the preview's included: so the " +
+      'page sets up WebGL 150 ms after it starts (the worker is not held up) and, while the preview is on its way, only once ' +
+      "it is painted (its Element Timing entry), holding the worker's first answer (the manifest) at most 400 ms for it " +
+      '(measured here: the preview painted about 0.3 s sooner, the first 3-D frame about 0.1 s later). The page starts compiling the WASM decoder and the shaders of its mode at load, ' +
+      'before a dataset is chosen (a SwiftShader warm-up draw into one pixel); a `?dataset=` link requests its manifest at ' +
+      'once, without waiting for the dataset list; the worker posts the manifest before its decoder is ready; the stream opens ' +
+      'before the decoder is ready; the overview (the coarse band, a few KB) is drawn as soon as it reaches the page, without ' +
+      'waiting for an animation frame. **preview** = the preview painted, **open** = the manifest requested, **manifest** = it ' +
+      'reached the page, **overview** = the first texture reached the page, **submitted** = its frame submitted, **drawn** = ' +
+      "that frame's GPU work done (a fence), i.e. the first 3-D frame is on screen.",
   );
   lines.push('');
-  lines.push('| URL | open | manifest | overview | submitted | drawn |');
-  lines.push('| --- | --- | --- | --- | --- | --- |');
+  lines.push('| URL | preview | open | manifest | overview | submitted | drawn |');
+  lines.push('| --- | --- | --- | --- | --- | --- | --- |');
   if (r.plain)
     lines.push(breakdown(`\`/\` (what \`make run\` prints; opens ${r.plain.dataset})`, r.plain.runs));
+  if (r.plain_warm)
+    lines.push(breakdown('`/` in a running browser (another page painted first)', r.plain_warm.runs));
   for (const l of r.loads.filter((x) => x.mbit === fastest)) {
     lines.push(breakdown(`\`/?dataset=${l.dataset}\` at ${l.mbit} Mbit/s`, l.runs));
   }
   lines.push('');
+  const firsts = allRuns.map((x) => x.firstImageMs);
+  const fcps = allRuns.map((x) => x.fcpMs).filter((x): x is number => typeof x === 'number');
+  const withFcp = allRuns.filter((x) => typeof x.fcpMs === 'number' && typeof x.previewMs === 'number');
+  const inFirstPaint = withFcp.filter((x) => x.previewMs! <= x.fcpMs!).length;
   lines.push(
-    'On this box the first image is bound by SwiftShader, not by the network: from the overview reaching the page to its ' +
-      'frame drawn is most of a second of software rasterising (the ray caster at render scale 0.5), and where the lossless ' +
-      'column is below the first-image column the whole request had arrived (and `#status` said `exact`) before that first ' +
-      'frame was done. On a GPU that step is a few milliseconds.',
+    `The preview is on screen ${spread(allPreviews)} ms after navigation over all ${allPreviews.length} runs ` +
+      `(of ${allRuns.length}), the first 3-D frame ${spread(firsts)} ms. ` +
+      (r.floor_fcp?.length
+        ? `A fresh headless Chromium here is slow to paint anything: the first contentful paint of a plain JSON page ` +
+          `(\`/api/openapi.json\`) comes ${spread(r.floor_fcp)} ms after navigation; the page's own is ${spread(fcps)} ms, ` +
+          `and the preview was in it in ${inFirstPaint} of ${withFcp.length} runs. `
+        : '') +
+      (r.plain_warm?.runs.length
+        ? `In a browser that is already running (it has painted another page, so its GPU process is up; the HTTP cache ` +
+          `still holds nothing of volstream) the preview of \`/\` is on screen ${spread(previews(r.plain_warm.runs))} ms ` +
+          `after navigation. `
+        : '') +
+      'That 3-D frame is bound by SwiftShader, not by the network: from the overview reaching the page to its frame drawn is ' +
+      'most of a second of software rasterising (the ray caster at render scale 0.5), and where the lossless column is below ' +
+      'the first-3-D-frame column the whole request had arrived (and `#status` said `exact`) before that frame was done. On a ' +
+      'GPU that step is a few milliseconds.',
   );
   lines.push('');
-  lines.push('| rate | sample | stored bytes | first image ms | lossless ROI ms | packet bytes received |');
-  lines.push('| --- | --- | --- | --- | --- | --- |');
+  lines.push(
+    '| rate | sample | stored bytes | preview ms | first 3-D frame ms | lossless ROI ms | packet bytes received |',
+  );
+  lines.push('| --- | --- | --- | --- | --- | --- | --- |');
   for (const l of r.loads) {
     const f = l.runs.map((x) => x.firstImageMs);
     const e = l.runs.map((x) => x.losslessMs);
     const m = r.samples[l.dataset];
     lines.push(
       `| ${l.mbit} Mbit/s | ${l.dataset} (${m ? `${m.dims.join('×')} ${m.voxel}` : ''}) | ${m ? group(m.compressed_bytes) : ''} | ` +
-        `${fmt(median(f))} (${fmt(Math.min(...f))}–${fmt(Math.max(...f))}) | ${fmt(median(e))} (${fmt(Math.min(...e))}–${fmt(Math.max(...e))}) | ` +
+        `${spread(previews(l.runs))} | ${spread(f)} | ${spread(e)} | ` +
         `${group(median(l.runs.map((x) => x.bytes)))} |`,
     );
   }
@@ -316,10 +451,17 @@ it('measures the web client through volstream serve --max-rate', { timeout: 3_60
       meta[d.id] = d;
 
     const loadStart = loadavg()[0]!;
+    // What a fresh browser here needs to paint anything at all.
+    const floor: number[] = [];
+    for (let r = 0; r < RUNS; r++) floor.push(await floorFcp(fast.url));
+    console.log('floor FCP', JSON.stringify(floor));
     // The URL `make run` prints: the page picks the first ready dataset (the chest).
     const plainRuns: LoadRun[] = [];
     for (let r = 0; r < RUNS; r++) plainRuns.push(await oneLoad(fast.url, null));
     console.log('plain /', JSON.stringify(plainRuns));
+    const warmRuns: LoadRun[] = [];
+    for (let r = 0; r < RUNS; r++) warmRuns.push(await oneLoad(fast.url, null, true));
+    console.log('plain / in a warm browser', JSON.stringify(warmRuns));
     const loads: Array<{ mbit: number; sample: string; dataset: string; runs: LoadRun[] }> = [];
     for (const mbit of RATES) {
       const rate = Math.round((mbit * 1_000_000) / 8);
@@ -388,6 +530,8 @@ it('measures the web client through volstream serve --max-rate', { timeout: 3_60
       samples: Object.fromEntries(samples.map(([, id]) => [id, meta[id]!])),
       loads,
       plain: { dataset: samples[0]![1], runs: plainRuns },
+      plain_warm: { dataset: samples[0]![1], runs: warmRuns },
+      floor_fcp: floor,
       load_average: [loadStart, loadavg()[0]!] as const,
       frames,
     };

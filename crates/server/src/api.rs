@@ -2,6 +2,7 @@
 
 use crate::error::ApiError;
 use crate::ingest::{Dataset, Status};
+use crate::preview;
 use crate::protocol::{self, StreamHeader};
 use crate::AppState;
 use axum::body::Body;
@@ -465,6 +466,79 @@ pub async fn slice(
         png,
     )
         .into_response())
+}
+
+/// `GET /api/datasets/{id}/preview.png[?camera=..][&window=LO,HI]`: a
+/// maximum-intensity projection of the coarse band seen through the web
+/// client's first 3-D view (see `preview.rs`), for the page to show before
+/// its own first frame is drawn.
+pub async fn preview(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(p): Params,
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    let (d, store) = ready(&state, &id)?;
+    let camera = match p.get("camera") {
+        None => None,
+        Some(c) => Some(
+            c.parse::<preview::Camera>()
+                .map_err(|e| ApiError::bad_request(format!("camera: {e}")))?,
+        ),
+    };
+    let window = match p.get("window") {
+        None => None,
+        Some(w) => {
+            Some(parse_window(w).map_err(|e| ApiError::bad_request(format!("window: {e}")))?)
+        }
+    };
+    // The picture depends on the store, the parameters and the renderer.
+    let key = format!("{}{camera:?}{window:?}", preview::VERSION);
+    let tag = etag(
+        &store,
+        &format!("preview-{:08x}", crc32c::crc32c(key.as_bytes())),
+    );
+    let headers_of = |resp: &mut Response| {
+        let h = resp.headers_mut();
+        h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
+        if let Ok(v) = HeaderValue::from_str(&tag) {
+            h.insert(header::ETAG, v);
+        }
+    };
+    if not_modified(&headers, &tag) {
+        let mut resp = StatusCode::NOT_MODIFIED.into_response();
+        headers_of(&mut resp);
+        return Ok(resp);
+    }
+    // The default picture is made once per dataset, by the ingest thread as
+    // soon as the dataset is ready (ingest::cache_preview).
+    let default = camera.is_none() && window.is_none();
+    let cached = if default { d.cached_preview() } else { None };
+    let png = match cached {
+        Some(png) => png,
+        None => {
+            let d = d.clone();
+            blocking(move || {
+                let png = Bytes::from(preview::render_png(&store, camera, window).map_err(
+                    |e| match e {
+                        preview::PreviewError::TooLarge { .. } => ApiError::new(
+                            StatusCode::PAYLOAD_TOO_LARGE,
+                            format!("preview of dataset {id:?}: {e}"),
+                        ),
+                        other => ApiError::internal(format!("preview of {id:?}: {other}")),
+                    },
+                )?);
+                if default {
+                    d.set_cached_preview(png.clone());
+                }
+                Ok(png)
+            })
+            .await?
+        }
+    };
+    let mut resp = ([(header::CONTENT_TYPE, "image/png")], png).into_response();
+    headers_of(&mut resp);
+    Ok(resp)
 }
 
 fn parse_window(s: &str) -> Result<(f64, f64), String> {

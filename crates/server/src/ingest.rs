@@ -4,9 +4,10 @@
 //! the server already serves the others.
 
 use crate::repo::Entry;
+use bytes::Bytes;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, RwLock};
+use std::sync::{Arc, Mutex, RwLock};
 use std::time::UNIX_EPOCH;
 use volstream_store::{EncodeOptions, Store};
 use volstream_volume::{Dims, VoxelType};
@@ -59,6 +60,8 @@ pub struct Dataset {
     pub from_cache: RwLock<bool>,
     /// Folder of the store in the cache.
     pub store_dir: PathBuf,
+    /// The preview PNG with default parameters, once made.
+    preview: Mutex<Option<Bytes>>,
 }
 
 impl Dataset {
@@ -72,6 +75,19 @@ impl Dataset {
             store: RwLock::new(None),
             from_cache: RwLock::new(false),
             store_dir,
+            preview: Mutex::new(None),
+        }
+    }
+
+    /// The default preview, when made.
+    pub fn cached_preview(&self) -> Option<Bytes> {
+        self.preview.lock().ok()?.clone()
+    }
+
+    /// Keeps the default preview.
+    pub fn set_cached_preview(&self, png: Bytes) {
+        if let Ok(mut g) = self.preview.lock() {
+            *g = Some(png);
         }
     }
 
@@ -147,8 +163,10 @@ pub fn run(datasets: Vec<Arc<Dataset>>, options: EncodeOptions) {
     for d in &datasets {
         // A bug in a reader or the codec must not stop the other datasets
         // from being ingested: it fails this one, with a status saying so.
-        let outcome =
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| ingest_one(d, &options)));
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            ingest_one(d, &options);
+            cache_preview(d);
+        }));
         if outcome.is_err() {
             let error = format!(
                 "{}: internal error while ingesting (a bug in volstream; please report it)",
@@ -157,6 +175,22 @@ pub fn run(datasets: Vec<Arc<Dataset>>, options: EncodeOptions) {
             tracing::error!(dataset = %d.entry.id, %error, "ingest panicked");
             d.set_status(Status::Failed { error });
         }
+    }
+}
+
+/// Makes the default preview of a ready dataset now (tens of ms), so that
+/// the page's first request for it is answered at once.
+fn cache_preview(d: &Dataset) {
+    let Some(store) = d.ready_store() else {
+        return;
+    };
+    if d.cached_preview().is_some() {
+        return;
+    }
+    match crate::preview::render_png(&store, None, None) {
+        Ok(png) => d.set_cached_preview(Bytes::from(png)),
+        // The request will say why (a 413 for a too large coarse band).
+        Err(e) => tracing::debug!(dataset = %d.entry.id, error = %e, "no preview"),
     }
 }
 

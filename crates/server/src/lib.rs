@@ -5,7 +5,8 @@
 //! served at once), and answers the HTTP API of `docs/api.md`: the dataset
 //! list, manifests, packets (by index and by byte range, cacheable
 //! forever), the progressive ROI stream of `docs/protocol.md`, and
-//! server-side slices and sub-volumes.
+//! server-side slices, sub-volumes and the preview picture of the web
+//! client's first view.
 //!
 //! Safety rules: binds 127.0.0.1 by default; ids are looked up in a table
 //! built at startup, never joined to a path, so no request reaches a file
@@ -16,6 +17,7 @@
 mod api;
 mod error;
 mod ingest;
+mod preview;
 pub mod protocol;
 mod repo;
 
@@ -244,6 +246,7 @@ pub fn app(state: AppState, web: Option<PathBuf>) -> Router {
         .route("/api/datasets/{id}/packets/{n}", get(api::packet))
         .route("/api/datasets/{id}/packets.bin", get(api::packet_file))
         .route("/api/datasets/{id}/slice", get(api::slice))
+        .route("/api/datasets/{id}/preview.png", get(api::preview))
         .route("/api/datasets/{id}/subvolume", get(api::subvolume))
         .route("/api/openapi.json", get(api::openapi))
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(

@@ -123,7 +123,8 @@ function parseCamera(s: string): CameraState | null {
   };
 }
 
-function formatCamera(c: CameraState): string {
+/** The `camera=` value: qx,qy,qz,qw,distance,tx,ty,tz, to 4 decimals (also the preview's). */
+export function formatCamera(c: CameraState): string {
   const r = (v: number): number => Math.round(v * 10000) / 10000;
   return [...c.quaternion, c.distance, ...c.target].map(r).join(',');
 }

@@ -46,6 +46,7 @@ import { orientationCode, shownCode } from '../base/orientation';
 import { attachInput, type DragKind, type GestureHandler } from './input';
 import { cameraFor, defaultCamera } from './render/orbit';
 import { Viewer, type RenderParams } from './render/viewer';
+import { previewFits, type PreviewHandle } from './preview';
 import { TfEditor } from './ui/tf_editor';
 
 type Mutable<T> = { -readonly [K in keyof T]: T[K] };
@@ -104,10 +105,17 @@ export class App {
   /** Requests whose stream was cancelled mid-way (a new ROI, say). */
   private abortedStreams = 0;
   private lastAborted: AbortedMessage | null = null;
+  /** The server's preview put up by index.html's inline script, if any (preview.ts). */
+  private readonly preview: PreviewHandle | null = window.volstreamPreview ?? null;
 
   constructor() {
     const parsed = parseUrlState(location.search);
     this.state = { ...parsed.state };
+    if (this.preview)
+      this.preview.onChange = () => {
+        this.updateStatus();
+        if (!this.waitsForPreview()) for (const f of this.afterPreviewQueue.splice(0)) setTimeout(f, 0);
+      };
     parsed.notices.forEach((n) => this.notice(n, false, 20_000));
     const apiBase = this.state.api ?? new URL('api', document.baseURI).href;
     this.source = new HttpSource(apiBase);
@@ -136,8 +144,40 @@ export class App {
     // worker's first answer): creating the context blocks this thread for
     // hundreds of ms on software GL, and the worker only starts, and its
     // manifest only reaches the page, while this thread is free (measured:
-    // the manifest at the page 0.7-0.8 s after navigation instead of 1-1.2 s).
-    setTimeout(() => this.startViewer(), 150);
+    // the manifest at the page 0.7-0.8 s after navigation instead of 1-1.2 s);
+    // and not before the server's preview is painted (afterPreview).
+    setTimeout(() => this.afterPreview(() => this.startViewer(), 500), 150);
+  }
+
+  /** Work waiting for the preview to be painted (afterPreview). */
+  private readonly afterPreviewQueue: Array<() => void> = [];
+
+  /** The preview is on its way to the screen (loading, or put up but not yet painted). */
+  private waitsForPreview(): boolean {
+    const p = this.preview;
+    return p !== null && (p.state === 'loading' || (p.state === 'shown' && !p.painted));
+  }
+
+  /**
+   * Runs `f` once the server's preview is painted (or gone, or when there is
+   * none), at the latest after `capMs`. For the WebGL set-up: creating the
+   * context blocks this thread, and on software GL the context and the
+   * first draw (SwiftShader compiles its routines) keep the GPU process
+   * from presenting any frame, the preview's included, for hundreds of ms.
+   */
+  private afterPreview(f: () => void, capMs: number): void {
+    if (!this.waitsForPreview()) {
+      f();
+      return;
+    }
+    let done = false;
+    const run = (): void => {
+      if (done) return;
+      done = true;
+      f();
+    };
+    this.afterPreviewQueue.push(run);
+    setTimeout(run, capMs);
   }
 
   private viewerStarted = false;
@@ -146,6 +186,7 @@ export class App {
   private startViewer(): void {
     if (this.viewerStarted) return;
     this.viewerStarted = true;
+    performance.mark('volstream:viewer-start');
     try {
       this.viewer = new Viewer($<HTMLCanvasElement>('gl'), $<HTMLCanvasElement>('overlay'));
       this.viewer.onFrame = () => this.updateStatus();
@@ -164,8 +205,9 @@ export class App {
         contextBytes: budget,
         roiBytes: budget,
       };
-      // Compile the mode's shaders while the manifest and the overview load.
-      this.viewer.warmUp(this.state.mode);
+      // Compile the mode's shaders while the manifest and the overview load
+      // (once the preview is on screen: see afterPreview).
+      this.afterPreview(() => this.viewer?.warmUp(this.state.mode), 400);
       attachInput(this.viewer.canvas, this.gestures());
       new ResizeObserver(() => this.viewer?.resize()).observe($('viewport'));
     } catch (e) {
@@ -285,6 +327,7 @@ export class App {
     performance.mark('volstream:open');
     const apiBase = this.state.api ?? new URL('api', document.baseURI).href;
     this.post({ type: 'open', datasetId: id, apiBase, decoderUrl });
+    this.syncPreview();
     this.setStatus('loading');
     this.scheduleUrl();
   }
@@ -295,7 +338,30 @@ export class App {
 
   // ---- worker --------------------------------------------------------------
 
+  /** Worker answers held until the preview is painted (see onWorker). */
+  private held: FromWorker[] | null = null;
+
   private onWorker(m: FromWorker): void {
+    // The first answer (the manifest) needs the viewer, whose WebGL set-up
+    // would hold up the preview's paint: while the preview is on its way,
+    // hold the answers, at most 400 ms (measured on SwiftShader here: the
+    // preview painted ~0.3 s sooner, the first 3-D frame ~0.1 s later).
+    if (!this.viewerStarted) {
+      if (this.held) {
+        this.held.push(m);
+        return;
+      }
+      if (this.waitsForPreview()) {
+        this.held = [m];
+        this.afterPreview(() => {
+          const held = this.held ?? [];
+          this.held = null;
+          this.startViewer();
+          held.forEach((x) => this.onWorker(x));
+        }, 400);
+        return;
+      }
+    }
     this.startViewer();
     switch (m.type) {
       case 'manifest':
@@ -478,6 +544,7 @@ export class App {
   /** Called after any state change: re-render, refresh the panel, URL later. */
   changed(opts: { roi?: boolean } = {}): void {
     this.syncPanel();
+    this.syncPreview();
     if (opts.roi) {
       clearTimeout(this.roiTimer);
       this.roiTimer = window.setTimeout(() => this.sendRequest(), 300);
@@ -690,6 +757,7 @@ export class App {
   }
 
   private resetView(): void {
+    this.viewMoved();
     this.viewer?.orbit.set(cameraFor(this.manifest?.orientation != null));
     this.state.spin = false;
     if (this.viewer) this.viewer.orbit.spin = false;
@@ -813,8 +881,32 @@ export class App {
     el.dataset['state'] = state;
   }
 
+  /**
+   * Hides the preview once the first frame is drawn (it fades out over it),
+   * or as soon as it no longer shows what the view will: another dataset,
+   * a mode or a turn it does not draw, an error.
+   */
+  private syncPreview(): void {
+    const p = this.preview;
+    if (!p || p.state === 'fading' || p.state === 'hidden') return;
+    const s = this.state;
+    if (
+      this.viewer?.firstImageDrawn ||
+      this.failed ||
+      !previewFits(s) ||
+      (s.dataset !== null && p.dataset !== null && s.dataset !== p.dataset)
+    )
+      p.hide();
+  }
+
+  /** The camera moved before the first frame: the preview shows another view. */
+  private viewMoved(): void {
+    this.preview?.hide();
+  }
+
   /** Keeps #status current: state, level, bytes, fps. */
   updateStatus(): void {
+    this.syncPreview();
     const el = $('status');
     const tx = this.viewer?.textures;
     let state: 'loading' | 'refining' | 'exact' | 'error';
@@ -842,6 +934,7 @@ export class App {
     el.dataset['fps'] = String(fps);
     el.dataset['fading'] = tx?.fading ? '1' : '0';
     el.dataset['frames'] = String(this.viewer?.frames ?? 0);
+    el.dataset['preview'] = this.preview?.state ?? 'off';
     el.dataset['waiting'] = this.waiting ? `${this.waiting.what} ${this.waiting.status}` : '';
     el.dataset['retries'] = String(this.retries);
     el.dataset['aborted'] = String(this.abortedStreams);
@@ -928,9 +1021,11 @@ export class App {
         switch (kind) {
           case 'rotate':
             v.orbit.rotate(dx, dy, canvasH());
+            this.viewMoved();
             break;
           case 'pan':
             v.orbit.pan(dx, dy, canvasH(), v.camera.fov);
+            this.viewMoved();
             break;
           case 'window': {
             const m = this.manifest;
@@ -977,6 +1072,7 @@ export class App {
         }
         v.interacting();
         v.orbit.zoom(Math.exp(delta * 0.0012));
+        this.viewMoved();
         v.requestRender();
         this.scheduleUrl();
       },
@@ -984,6 +1080,7 @@ export class App {
         v.interacting();
         v.orbit.zoom(scale);
         v.orbit.pan(dx, dy, canvasH(), v.camera.fov);
+        this.viewMoved();
         v.requestRender();
         this.scheduleUrl();
       },
@@ -1038,6 +1135,7 @@ export class App {
       default:
         return false;
     }
+    this.viewMoved();
     v.requestRender();
     this.scheduleUrl();
     return true;

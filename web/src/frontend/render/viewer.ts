@@ -127,6 +127,8 @@ export class Viewer {
   private firstImage = false;
   /** The next fence is the first image's: its completion is marked. */
   private firstFence = false;
+  /** The first frame with data has been drawn (its GPU work is done). */
+  firstImageDrawn = false;
   /** Called after each frame. */
   onFrame: (() => void) | null = null;
   planes: Record<MprView, PlaneMap> | null = null;
@@ -228,8 +230,10 @@ export class Viewer {
    * cache and the dataset's materials, made the same way, find them there.
    */
   warmUp(mode: RenderMode): void {
-    if (this.textures) return;
-    this.textures = new VolumeTextures([1, 1, 1]);
+    // Data on screen: its frame has compiled them. Before the dataset is
+    // known, placeholder textures; after, the dataset's (the same programs).
+    if (this.textures?.hasContext) return;
+    this.textures ??= new VolumeTextures([1, 1, 1]);
     const mats =
       mode === 'slices' ? [this.sliceMat()] : mode === 'mpr' ? [this.planeMat()] : [this.rayMaterial(mode)];
     const warm = new THREE.Scene();
@@ -484,7 +488,10 @@ export class Viewer {
     if (st === gl.TIMEOUT_EXPIRED) return false;
     gl.deleteSync(f.sync);
     this.fence = null;
-    if (f.first) performance.mark('volstream:first-frame-done');
+    if (f.first) {
+      performance.mark('volstream:first-frame-done');
+      this.firstImageDrawn = true;
+    }
     const ms = performance.now() - f.t + this.lastFrameMs;
     this.gpuFrameMs = ms;
     this.fps = 1000 / Math.max(1, ms);
