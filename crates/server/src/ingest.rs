@@ -65,9 +65,9 @@ pub struct Dataset {
 }
 
 impl Dataset {
-    /// A queued dataset.
-    pub fn new(entry: Entry, cache: &Path) -> Self {
-        let store_dir = cache.join(cache_key(&entry));
+    /// A queued dataset, to be encoded with `options`.
+    pub fn new(entry: Entry, cache: &Path, options: &EncodeOptions) -> Self {
+        let store_dir = cache.join(cache_key(&entry, options));
         Self {
             entry,
             status: RwLock::new(Status::Queued),
@@ -109,8 +109,15 @@ impl Dataset {
 /// folder (a DICOM series, `FOLDER#N` or `FOLDER#ID` included, or numbered
 /// images) is read from every file directly inside it; a detached NRRD
 /// header from itself and its data file; anything else from itself.
-pub fn cache_key(entry: &Entry) -> String {
+/// Encode options other than the defaults (levels, brick, codec ...) are
+/// part of the key too: a server started with other options never serves
+/// a store made with the old ones (the defaults add nothing, so existing
+/// caches stay valid).
+pub fn cache_key(entry: &Entry, options: &EncodeOptions) -> String {
     let mut key = format!("{}\0", entry.name);
+    if *options != EncodeOptions::default() {
+        key += &format!("{options:?}\0");
+    }
     for f in dataset_files(&entry.path) {
         let meta = std::fs::metadata(&f).ok();
         let size = meta.as_ref().map_or(0, std::fs::Metadata::len);
@@ -312,20 +319,24 @@ mod tests {
             }
             let path = PathBuf::from(format!("{}{sel}", series.display()));
             let e = entry("ct", path);
-            let k0 = cache_key(&e);
-            assert_eq!(k0, cache_key(&e), "stable");
+            let k0 = cache_key(&e, &EncodeOptions::default());
+            assert_eq!(k0, cache_key(&e, &EncodeOptions::default()), "stable");
             // Same size, new mtime.
             touch(&series.join("b.dcm"), 2_000_000);
-            let k1 = cache_key(&e);
+            let k1 = cache_key(&e, &EncodeOptions::default());
             assert_ne!(k0, k1, "{sel}: a touched file changes the key");
             // Same mtime, new size.
             std::fs::write(series.join("b.dcm"), b"012345").unwrap();
             touch(&series.join("b.dcm"), 2_000_000);
-            let k2 = cache_key(&e);
+            let k2 = cache_key(&e, &EncodeOptions::default());
             assert_ne!(k1, k2, "{sel}: a resized file changes the key");
             // A new file.
             std::fs::write(series.join("c.dcm"), b"").unwrap();
-            assert_ne!(k2, cache_key(&e), "{sel}: an added file changes the key");
+            assert_ne!(
+                k2,
+                cache_key(&e, &EncodeOptions::default()),
+                "{sel}: an added file changes the key"
+            );
             std::fs::remove_file(series.join("c.dcm")).unwrap();
         }
     }
@@ -342,9 +353,49 @@ mod tests {
         std::fs::write(dir.path().join("v.raw"), [1u8, 2]).unwrap();
         touch(&dir.path().join("v.raw"), 1_000_000);
         let e = entry("v", h);
-        let k0 = cache_key(&e);
+        let k0 = cache_key(&e, &EncodeOptions::default());
         touch(&dir.path().join("v.raw"), 1_000_001);
-        assert_ne!(k0, cache_key(&e));
+        assert_ne!(k0, cache_key(&e, &EncodeOptions::default()));
+    }
+
+    #[test]
+    fn other_encode_options_get_another_store() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("v.nii");
+        std::fs::write(&f, b"x").unwrap();
+        let e = entry("v", f);
+        let default = cache_key(&e, &EncodeOptions::default());
+        let bricks = EncodeOptions {
+            brick: 16,
+            ..EncodeOptions::default()
+        };
+        let levels = EncodeOptions {
+            levels: Some(2),
+            ..EncodeOptions::default()
+        };
+        assert_ne!(default, cache_key(&e, &bricks));
+        assert_ne!(default, cache_key(&e, &levels));
+        assert_ne!(cache_key(&e, &bricks), cache_key(&e, &levels));
+        assert_eq!(cache_key(&e, &bricks), cache_key(&e, &bricks.clone()));
+        // Same name, same file, default options: the key of earlier versions.
+        let legacy = format!(
+            "v-{:08x}",
+            crc32c::crc32c(
+                format!(
+                    "v\0v.nii\0{}\0{}\0",
+                    1,
+                    std::fs::metadata(&e.path)
+                        .unwrap()
+                        .modified()
+                        .unwrap()
+                        .duration_since(UNIX_EPOCH)
+                        .unwrap()
+                        .as_nanos()
+                )
+                .as_bytes()
+            )
+        );
+        assert_eq!(default, legacy);
     }
 
     /// A folder dataset, ingested, then one of its files changed: the next
@@ -364,7 +415,11 @@ mod tests {
         write(2, 20);
         let cache = dir.path().join("cache");
         let ingest = || {
-            let d = Dataset::new(entry("stack", images.clone()), &cache);
+            let d = Dataset::new(
+                entry("stack", images.clone()),
+                &cache,
+                &EncodeOptions::default(),
+            );
             ingest_one(&d, &EncodeOptions::default());
             assert_eq!(*d.status.read().unwrap(), Status::Ready);
             let from_cache = *d.from_cache.read().unwrap();

@@ -164,7 +164,7 @@ impl Server {
         })?;
         let datasets: Vec<Arc<ingest::Dataset>> = entries
             .into_iter()
-            .map(|e| Arc::new(ingest::Dataset::new(e, &cache)))
+            .map(|e| Arc::new(ingest::Dataset::new(e, &cache, &config.encode)))
             .collect();
         // Stores already in the cache are served from the first request on.
         for d in &datasets {
