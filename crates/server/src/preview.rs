@@ -763,6 +763,59 @@ mod tests {
         assert!(e.to_string().contains("above the preview limit"), "{e}");
     }
 
+    /// An 8×6×5 coarse band of a 32×24×20 volume, in an unrotated box.
+    fn small_scene() -> (Field, Scene) {
+        let field = Field {
+            dims: [8, 6, 5],
+            scalar: (0..240).map(|i| (i % 17) as f32 * 10.0).collect(),
+            rgb: None,
+        };
+        let scene = Scene {
+            dims: [32, 24, 20],
+            cell: 4.0,
+            extent: [1.0, 0.75, 0.625],
+            axes: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        };
+        (field, scene)
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config::with_cases(32))]
+
+        /// Whatever a client sends as `camera=`, parsing answers Ok or Err.
+        #[test]
+        fn any_camera_text_parses_or_is_refused(s in ".{0,80}") {
+            let _ = s.parse::<Camera>();
+        }
+
+        /// Every camera the parser accepts, near or absurdly far (targets up
+        /// to 1e300), renders a picture of the preview's shape: the ray
+        /// march is bounded by the box, never by the camera's numbers.
+        #[test]
+        fn every_accepted_camera_renders_a_bounded_picture(
+            q in proptest::array::uniform4(-2.0f64..2.0),
+            d in proptest::prop_oneof![0.0f64..3.0, 0.0f64..150.0],
+            t in proptest::array::uniform3(proptest::prop_oneof![-1.0f64..1.0, -1e300f64..1e300]),
+        ) {
+            let text = format!("{},{},{},{},{d},{},{},{}", q[0], q[1], q[2], q[3], t[0], t[1], t[2]);
+            if let Ok(camera) = text.parse::<Camera>() {
+                let (field, scene) = small_scene();
+                let image = render(&field, &scene, &camera, (0.0, 160.0));
+                proptest::prop_assert_eq!(image.height, HEIGHT);
+                proptest::prop_assert!((2..=MAX_WIDTH).contains(&image.width));
+                proptest::prop_assert_eq!(image.data.len(), image.width * image.height * 4);
+            }
+        }
+    }
+
+    #[test]
+    fn the_default_camera_sees_the_volume() {
+        let (field, scene) = small_scene();
+        let image = render(&field, &scene, &Camera::three_quarter(), (0.0, 160.0));
+        let opaque = image.data.chunks_exact(4).filter(|p| p[3] > 0).count();
+        assert!(opaque > image.width * image.height / 10, "{opaque} pixels");
+    }
+
     #[test]
     fn rays_enter_and_leave_the_box() {
         assert_eq!(hit_box([0.0, 0.0, 3.0], [0.0, 0.0, -1.0]), Some((2.5, 3.5)));
