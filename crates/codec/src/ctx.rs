@@ -417,6 +417,44 @@ const PRED_T: [[[f32; 8]; NF]; PRED_CLASSES] = {
     t
 };
 
+/// The largest magnitude of the 26 low-band features of a cell (see
+/// [`low_features`]), without the features: all the context an all-zero
+/// cell needs, and most cells of sparse volumes are all zero.
+#[inline(always)]
+fn low_range(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32) -> u32 {
+    let [ex, ey, ez] = e;
+    let [x, y, z] = p;
+    let mut rng = 0u32;
+    if x > 0 && y > 0 && z > 0 && x + 1 < ex && y + 1 < ey && z + 1 < ez {
+        let base = ((z - 1) * ey + y - 1) * ex + x - 1;
+        for dz in 0..3 {
+            for dy in 0..3 {
+                // The centre (lc itself) adds 0.
+                for &v in &low[base + (dz * ey + dy) * ex..][..3] {
+                    rng = rng.max(v.wrapping_sub(lc).unsigned_abs());
+                }
+            }
+        }
+    } else {
+        for dz in 0..3usize {
+            for dy in 0..3usize {
+                for dx in 0..3usize {
+                    let (qx, qy, qz) = (
+                        (x + dx).wrapping_sub(1),
+                        (y + dy).wrapping_sub(1),
+                        (z + dz).wrapping_sub(1),
+                    );
+                    if qx < ex && qy < ey && qz < ez {
+                        let v = low[(qz * ey + qy) * ex + qx];
+                        rng = rng.max(v.wrapping_sub(lc).unsigned_abs());
+                    }
+                }
+            }
+        }
+    }
+    rng
+}
+
 /// The 26 low-band features of a cell, relative to its low value `lc`
 /// (neighbours outside the brick count as `lc`), and their largest
 /// magnitude.
@@ -644,7 +682,7 @@ pub(crate) fn detail<I: Io>(
                     let full = nx_ == 2 && ny_ == 2 && nz_ == 2;
                     let pidx = (z * ey + y) * ex + x;
                     let lc = lowc[pidx];
-                    let rng = low_features(lowc, lay.e, [x, y, z], lc, &mut f);
+                    let rng = low_range(lowc, lay.e, [x, y, z], lc);
                     let lctx = if lc == 0 {
                         usize::from(rng != 0)
                     } else {
@@ -682,6 +720,8 @@ pub(crate) fn detail<I: Io>(
                         c[1..].fill(0);
                     } else {
                         state.nz = true;
+                        let rng_f = low_features(lowc, lay.e, [x, y, z], lc, &mut f);
+                        debug_assert_eq!(rng, rng_f);
                         face_features(lowc, lay.e, [x, y, z], lc, full, &fine, &mut f);
                         io.note_cell(&f, &c, &exists, rng);
                         let preds = predict(&f, usize::from(rng > PRED_EDGE));
