@@ -18,7 +18,7 @@ import { execFileSync } from 'node:child_process';
 import { mkdtempSync, readFileSync, rmSync, writeFileSync } from 'node:fs';
 import { cpus, loadavg, tmpdir } from 'node:os';
 import { join, resolve } from 'node:path';
-import type { Page } from 'playwright-core';
+import type { BrowserContext, Page } from 'playwright-core';
 import { expect, it } from 'vitest';
 import { CAMERA_SAMPLES, SEED, requireDist } from './common';
 import {
@@ -131,17 +131,7 @@ interface LoadRun {
 async function oneLoad(serverUrl: string, dataset: string | null, warm = false): Promise<LoadRun> {
   const b = await launchChromium();
   try {
-    if (warm) {
-      const other = await b.context.newPage();
-      await other.addInitScript(recorder);
-      await other.goto(`${serverUrl}/api/openapi.json`);
-      await other.waitForFunction(
-        () => (window as unknown as { __timing: Record<string, number> }).__timing['fcp'] !== undefined,
-        null,
-        { timeout: 20_000 },
-      );
-      await other.close();
-    }
+    if (warm) await paintPlainPage(b.context, serverUrl);
     const page = await b.context.newPage();
     await page.addInitScript(recorder);
     await page.goto(dataset ? `${serverUrl}/?dataset=${dataset}&${CAMERA_SAMPLES}&${SEED}` : `${serverUrl}/`);
@@ -188,11 +178,10 @@ async function oneLoad(serverUrl: string, dataset: string | null, warm = false):
   }
 }
 
-/** The first contentful paint of a trivial page (the API's JSON) in a fresh browser: the floor of any first image. */
-async function floorFcp(serverUrl: string): Promise<number> {
-  const b = await launchChromium();
+/** Opens a trivial page (the API's JSON) in `context`, waits for its first contentful paint, closes it; the paint's time. */
+async function paintPlainPage(context: BrowserContext, serverUrl: string): Promise<number> {
+  const page = await context.newPage();
   try {
-    const page = await b.context.newPage();
     await page.addInitScript(recorder);
     await page.goto(`${serverUrl}/api/openapi.json`);
     await page.waitForFunction(
@@ -203,6 +192,16 @@ async function floorFcp(serverUrl: string): Promise<number> {
     return Math.round(
       await page.evaluate(() => (window as unknown as { __timing: Record<string, number> }).__timing['fcp']!),
     );
+  } finally {
+    await page.close();
+  }
+}
+
+/** The first contentful paint of a trivial page in a fresh browser: the floor of any first image. */
+async function floorFcp(serverUrl: string): Promise<number> {
+  const b = await launchChromium();
+  try {
+    return await paintPlainPage(b.context, serverUrl);
   } finally {
     await b.close();
   }
