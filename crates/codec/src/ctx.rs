@@ -417,21 +417,22 @@ const PRED_T: [[[f32; 8]; NF]; PRED_CLASSES] = {
     t
 };
 
-/// The largest magnitude of the 26 low-band features of a cell (see
-/// [`low_features`]), without the features: all the context an all-zero
-/// cell needs, and most cells of sparse volumes are all zero.
+/// Visits the 26 low-band neighbours of cell `p` in feature order (z, then
+/// y, then x; the cell itself left out), each as its difference to the
+/// cell's low value `lc` (neighbours outside the brick: 0).
 #[inline(always)]
-fn low_range(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32) -> u32 {
+fn low_neighbours(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32, mut visit: impl FnMut(i32)) {
     let [ex, ey, ez] = e;
     let [x, y, z] = p;
-    let mut rng = 0u32;
     if x > 0 && y > 0 && z > 0 && x + 1 < ex && y + 1 < ey && z + 1 < ez {
         let base = ((z - 1) * ey + y - 1) * ex + x - 1;
         for dz in 0..3 {
             for dy in 0..3 {
-                // The centre (lc itself) adds 0.
-                for &v in &low[base + (dz * ey + dy) * ex..][..3] {
-                    rng = rng.max(v.wrapping_sub(lc).unsigned_abs());
+                let row = &low[base + (dz * ey + dy) * ex..][..3];
+                for (dx, &v) in row.iter().enumerate() {
+                    if dz != 1 || dy != 1 || dx != 1 {
+                        visit(v.wrapping_sub(lc));
+                    }
                 }
             }
         }
@@ -439,19 +440,32 @@ fn low_range(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32) -> u32 {
         for dz in 0..3usize {
             for dy in 0..3usize {
                 for dx in 0..3usize {
+                    if dz == 1 && dy == 1 && dx == 1 {
+                        continue;
+                    }
                     let (qx, qy, qz) = (
                         (x + dx).wrapping_sub(1),
                         (y + dy).wrapping_sub(1),
                         (z + dz).wrapping_sub(1),
                     );
-                    if qx < ex && qy < ey && qz < ez {
-                        let v = low[(qz * ey + qy) * ex + qx];
-                        rng = rng.max(v.wrapping_sub(lc).unsigned_abs());
-                    }
+                    visit(if qx < ex && qy < ey && qz < ez {
+                        low[(qz * ey + qy) * ex + qx].wrapping_sub(lc)
+                    } else {
+                        0
+                    });
                 }
             }
         }
     }
+}
+
+/// The largest magnitude of the 26 low-band features of a cell (see
+/// [`low_features`]), without the features: all the context an all-zero
+/// cell needs, and most cells of sparse volumes are all zero.
+#[inline(always)]
+fn low_range(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32) -> u32 {
+    let mut rng = 0u32;
+    low_neighbours(low, e, p, lc, |d| rng = rng.max(d.unsigned_abs()));
     rng
 }
 
@@ -460,51 +474,13 @@ fn low_range(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32) -> u32 {
 /// magnitude.
 #[inline(always)]
 fn low_features(low: &[i32], e: [usize; 3], p: [usize; 3], lc: i32, f: &mut [f32; NF]) -> u32 {
-    let [ex, ey, ez] = e;
-    let [x, y, z] = p;
     let mut k = 0;
     let mut rng = 0u32;
-    let interior = x > 0 && y > 0 && z > 0 && x + 1 < ex && y + 1 < ey && z + 1 < ez;
-    if interior {
-        let base = ((z - 1) * ey + y - 1) * ex + x - 1;
-        for dz in 0..3 {
-            for dy in 0..3 {
-                let row = &low[base + (dz * ey + dy) * ex..][..3];
-                for (dx, &v) in row.iter().enumerate() {
-                    if dz == 1 && dy == 1 && dx == 1 {
-                        continue;
-                    }
-                    let d = v.wrapping_sub(lc);
-                    rng = rng.max(d.unsigned_abs());
-                    f[k] = d as f32;
-                    k += 1;
-                }
-            }
-        }
-    } else {
-        for dz in 0..3usize {
-            for dy in 0..3usize {
-                for dx in 0..3usize {
-                    if dz == 1 && dy == 1 && dx == 1 {
-                        continue;
-                    }
-                    let (qx, qy, qz) = (
-                        (x + dx).wrapping_sub(1),
-                        (y + dy).wrapping_sub(1),
-                        (z + dz).wrapping_sub(1),
-                    );
-                    let d = if qx < ex && qy < ey && qz < ez {
-                        low[(qz * ey + qy) * ex + qx].wrapping_sub(lc)
-                    } else {
-                        0
-                    };
-                    rng = rng.max(d.unsigned_abs());
-                    f[k] = d as f32;
-                    k += 1;
-                }
-            }
-        }
-    }
+    low_neighbours(low, e, p, lc, |d| {
+        rng = rng.max(d.unsigned_abs());
+        f[k] = d as f32;
+        k += 1;
+    });
     rng
 }
 
