@@ -4,9 +4,11 @@
 //! tifffile (`tests/crosscheck/crosscheck.py`) when its virtual environment
 //! exists.
 
-use std::io::{BufRead, BufReader, Read};
+mod common;
+
+use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 fn bin() -> &'static str {
@@ -161,32 +163,11 @@ fn serve_logged(
     log: &Path,
     printed: &mut Vec<u8>,
 ) -> (std::process::Child, String) {
-    let mut child = Command::new(bin())
-        .args([
-            "serve",
-            s(repo),
-            "--addr",
-            "127.0.0.1:0",
-            "--cache",
-            s(cache),
-        ])
-        .env("RUST_LOG", "debug")
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(log).unwrap())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    let (child, line, url) = common::spawn_serve(repo, cache, |cmd| {
+        cmd.env("RUST_LOG", "debug")
+            .stderr(std::fs::File::create(log).unwrap());
+    });
     printed.extend_from_slice(line.as_bytes());
-    let url = line
-        .trim()
-        .rsplit(' ')
-        .next()
-        .unwrap()
-        .trim_end_matches('/')
-        .to_owned();
     (child, url)
 }
 

@@ -1,6 +1,8 @@
 //! End-to-end tests of `volstream serve` and `volstream fetch`: the real
 //! binary, a real server on 127.0.0.1 with an ephemeral port.
 
+mod common;
+
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
@@ -46,31 +48,9 @@ impl Drop for Server {
 }
 
 fn start(repo: &Path, cache: &Path, extra: &[&str]) -> Server {
-    let mut child = Command::new(bin())
-        .args([
-            "serve",
-            s(repo),
-            "--addr",
-            "127.0.0.1:0",
-            "--cache",
-            s(cache),
-        ])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let url = line
-        .trim()
-        .rsplit(' ')
-        .next()
-        .unwrap()
-        .trim_end_matches('/')
-        .to_owned();
+    let (child, line, url) = common::spawn_serve(repo, cache, |cmd| {
+        cmd.args(extra).stderr(Stdio::null());
+    });
     assert!(url.starts_with("http://127.0.0.1:"), "{line}");
     Server { child, url }
 }
