@@ -15,7 +15,8 @@ use volstream_codec::packet::{
     decode_payload, decode_payload_low, decode_payload_pure, PacketHeader,
 };
 use volstream_codec::{
-    encode, CodecPolicy, EncodeOptions, Geometry, PacketError, PacketKind, Reconstructor,
+    encode_in_memory, CodecPolicy, CtxModel, DetailContext, EncodeOptions, Geometry, PacketError,
+    PacketKind, Reconstructor,
 };
 use volstream_volume::{Box3, Dims, Volume, VoxelType};
 
@@ -35,21 +36,11 @@ fn reference() -> &'static (Geometry, Reconstructor) {
             codec: CodecPolicy::Context,
             ..EncodeOptions::default()
         };
-        let packets = std::sync::Mutex::new(Vec::new());
-        let s = encode(
-            &vol,
-            &opts,
-            &|p| {
-                packets.lock().unwrap().push(p);
-                Ok(())
-            },
-            &|_, _| {},
-        )
-        .unwrap();
+        let (s, packets) = encode_in_memory(&vol, &opts).unwrap();
         // Everything but the level-1 bricks: a fuzzed level-1 codec-2
-        // packet then decodes with its true low band.
-        let mut rec = Reconstructor::from_geometry(s.geometry, VoxelType::U16);
-        for p in packets.into_inner().unwrap() {
+        // packet then decodes with its true low band and weights.
+        let mut rec = s.reconstructor();
+        for p in packets {
             if !(p.key.kind == PacketKind::Detail && p.key.level == 1) {
                 rec.push_packet(&p.bytes).unwrap();
             }
@@ -95,7 +86,12 @@ fn check(data: &[u8]) {
                         .collect()
                 })
                 .collect();
-            let _ = decode_payload_low(&h, data, Some(&low));
+            let model = CtxModel::default();
+            let ctx = DetailContext {
+                low: &low,
+                model: &model,
+            };
+            let _ = decode_payload_low(&h, data, Some(ctx));
         }
     }
     // The reference volume's reconstructor takes or refuses it, then extracts.

@@ -101,6 +101,10 @@ pub enum Command {
         /// `zstd` (codec 1: byte planes + zstd, fastest decoding).
         #[arg(long, value_enum, default_value_t = CodecChoice::Smallest)]
         codec: CodecChoice,
+        /// Use codec 2's built-in prediction weights instead of fitting
+        /// them to the volume (a faster encode, a larger store).
+        #[arg(long)]
+        fixed_model: bool,
         #[command(flatten)]
         raw: RawArgs,
     },

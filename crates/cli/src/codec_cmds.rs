@@ -32,6 +32,7 @@ pub fn encode(
     levels: Option<u32>,
     brick: u32,
     codec: volstream_store::CodecPolicy,
+    fit_model: bool,
     raw: &RawArgs,
 ) -> Result<(), Failure> {
     let spec = raw_spec(raw)?;
@@ -40,6 +41,7 @@ pub fn encode(
         levels,
         brick,
         codec,
+        fit_model,
         ..EncodeOptions::default()
     };
     let bar = Progress::bar(format!("encoding {}", input.display()));

@@ -24,8 +24,17 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             levels,
             brick,
             codec,
+            fixed_model,
             raw,
-        } => crate::codec_cmds::encode(&input, &output, levels, brick, codec.into(), &raw),
+        } => crate::codec_cmds::encode(
+            &input,
+            &output,
+            levels,
+            brick,
+            codec.into(),
+            !fixed_model,
+            &raw,
+        ),
         Command::Decode {
             store,
             output,

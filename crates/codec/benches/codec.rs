@@ -14,10 +14,9 @@ mod nifti;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use std::hint::black_box;
-use std::sync::Mutex;
 use std::time::Duration;
 use volstream_codec::transform::{forward_cycle, forward_cycle_from, half_dims, inverse_cycle};
-use volstream_codec::{decode_packet, encode, EncodeOptions, Reconstructor};
+use volstream_codec::{decode_packet, encode_in_memory, CodecPolicy, EncodeOptions, Reconstructor};
 use volstream_volume::{Dims, Volume, VoxelType};
 
 fn synthetic() -> Volume {
@@ -84,23 +83,16 @@ fn vol_of(n: [usize; 3]) -> usize {
     n[0] * n[1] * n[2]
 }
 
+/// Codec-1 packets (each decodes on its own, which the per-packet
+/// benchmarks need), canonical order.
 fn packets_of(vol: &Volume, zstd_level: i32) -> Vec<Vec<u8>> {
-    let out = Mutex::new(Vec::new());
     let opts = EncodeOptions {
         zstd_level,
+        codec: CodecPolicy::Zstd,
         ..EncodeOptions::default()
     };
-    encode(
-        vol,
-        &opts,
-        &|p| {
-            out.lock().unwrap().push(p.bytes);
-            Ok(())
-        },
-        &|_, _| {},
-    )
-    .unwrap();
-    out.into_inner().unwrap()
+    let (_, packets) = encode_in_memory(vol, &opts).unwrap();
+    packets.into_iter().map(|p| p.bytes).collect()
 }
 
 fn benches(c: &mut Criterion) {

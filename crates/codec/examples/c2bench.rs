@@ -5,9 +5,8 @@
 #[path = "../../store/tests/common/nifti.rs"]
 mod nifti;
 
-use std::sync::Mutex;
 use std::time::Instant;
-use volstream_codec::{encode, CodecPolicy, EncodeOptions, Geometry, Reconstructor};
+use volstream_codec::{encode_in_memory, CodecPolicy, EncodeOptions};
 
 fn main() {
     let args: Vec<std::path::PathBuf> = std::env::args_os().skip(1).map(Into::into).collect();
@@ -29,37 +28,23 @@ fn main() {
         let vol = nifti::read_nifti(&f).unwrap();
         let opts = EncodeOptions {
             codec: policy,
+            // FIT=0: the built-in prediction weights (no fit pass).
+            fit_model: std::env::var("FIT").as_deref() != Ok("0"),
             ..EncodeOptions::default()
         };
-        let packets = Mutex::new(Vec::new());
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
             .build()
             .unwrap();
         let t = Instant::now();
-        let summary = pool
-            .install(|| {
-                encode(
-                    &vol,
-                    &opts,
-                    &|p| {
-                        packets.lock().unwrap().push(p);
-                        Ok(())
-                    },
-                    &|_, _| {},
-                )
-            })
-            .unwrap();
+        let (summary, packets) = pool.install(|| encode_in_memory(&vol, &opts)).unwrap();
         let enc = t.elapsed().as_secs_f64();
-        let mut packets = packets.into_inner().unwrap();
-        let g: Geometry = summary.geometry;
-        packets.sort_by_key(|p| g.key_index(&p.key));
         let bytes: usize = packets.iter().map(|p| p.bytes.len()).sum();
         let n = vol.data().len();
         let mut best = f64::MAX;
         for _ in 0..reps {
             let t = Instant::now();
-            let mut rec = Reconstructor::from_geometry(g, vol.voxel());
+            let mut rec = summary.reconstructor();
             for p in &packets {
                 rec.push_packet(&p.bytes).unwrap();
             }

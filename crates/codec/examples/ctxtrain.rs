@@ -310,50 +310,14 @@ fn main() {
     println!("wrote {out}; MAG_W {mag_w:?}");
 }
 
-#[allow(clippy::needless_range_loop)]
-fn solve_n(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
-    let n = b.len();
-    for i in 0..n {
-        let piv = a[i][i];
-        for j in i + 1..n {
-            let m = a[j][i] / piv;
-            for k in i..n {
-                a[j][k] -= m * a[i][k];
-            }
-            b[j] -= m * b[i];
-        }
-    }
-    let mut w = vec![0.0; n];
-    for i in (0..n).rev() {
-        let mut acc = b[i];
-        for k in i + 1..n {
-            acc -= a[i][k] * w[k];
-        }
-        w[i] = acc / a[i][i];
-    }
-    w
+/// `a x = b` for the normal equations (row vectors), by the codec's solver.
+fn solve_n(a: Vec<Vec<f64>>, b: Vec<f64>) -> Vec<f64> {
+    volstream_codec::fit::solve(a.concat(), b).expect("regularised normal equations")
 }
 
-#[allow(clippy::needless_range_loop)]
-fn solve(mut a: [[f64; NM]; NM], mut b: [f64; NM]) -> [f64; NM] {
-    let n = NM;
-    for i in 0..n {
-        let piv = a[i][i];
-        for j in i + 1..n {
-            let m = a[j][i] / piv;
-            for k in i..n {
-                a[j][k] -= m * a[i][k];
-            }
-            b[j] -= m * b[i];
-        }
-    }
-    let mut w = [0.0; NM];
-    for i in (0..n).rev() {
-        let mut acc = b[i];
-        for k in i + 1..n {
-            acc -= a[i][k] * w[k];
-        }
-        w[i] = acc / a[i][i];
-    }
-    w
+/// The same for the magnitude weights.
+fn solve(a: [[f64; NM]; NM], b: [f64; NM]) -> [f64; NM] {
+    let x =
+        volstream_codec::fit::solve(a.concat(), b.to_vec()).expect("regularised normal equations");
+    std::array::from_fn(|i| x[i])
 }

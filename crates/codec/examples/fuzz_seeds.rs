@@ -4,8 +4,7 @@
 //!
 //! `cargo run -p volstream-codec --example fuzz_seeds -- fuzz/corpus/packet_decode`
 
-use std::sync::Mutex;
-use volstream_codec::{encode, CodecPolicy, EncodeOptions};
+use volstream_codec::{encode_in_memory, CodecPolicy, EncodeOptions};
 use volstream_volume::{Dims, Volume, VoxelType};
 
 fn main() {
@@ -25,18 +24,13 @@ fn main() {
             codec,
             ..EncodeOptions::default()
         };
-        let packets = Mutex::new(Vec::new());
-        encode(
-            &vol,
-            &opts,
-            &|p| {
-                packets.lock().unwrap().push(p);
-                Ok(())
-            },
-            &|_, _| {},
-        )
-        .unwrap();
-        for p in packets.into_inner().unwrap() {
+        // The fuzz target's reconstructor uses the built-in weights.
+        let opts = EncodeOptions {
+            fit_model: false,
+            ..opts
+        };
+        let (_, packets) = encode_in_memory(&vol, &opts).unwrap();
+        for p in packets {
             let k = p.key;
             let name = format!(
                 "seed-{tag}-{:?}-l{}-{}-{}-{}",

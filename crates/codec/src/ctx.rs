@@ -397,25 +397,87 @@ fn inverse_cell(c: &[i32; 8], n: [usize; 3]) -> [i32; 8] {
     t
 }
 
-/// [`PRED_W`] as `f32` (exact: multiples of 1/256), lane `s - 1` for
-/// subband `s`, lane 7 unused.
-const PRED_T: [[[f32; 8]; NF]; PRED_CLASSES] = {
-    let mut t = [[[0f32; 8]; NF]; PRED_CLASSES];
-    let mut c = 0;
-    while c < PRED_CLASSES {
-        let mut i = 0;
-        while i < NF {
-            let mut s = 0;
-            while s < 7 {
-                t[c][i][s] = PRED_W[c][s][i] as f32 / 256.0;
-                s += 1;
+/// The prediction weights a store's codec-2 packets use (docs/codec.md
+/// section 5.3, step 4): the built-in [`PRED_W`], or weights the encoder
+/// fitted to the volume and wrote into the manifest (`codec_model`).
+#[derive(Clone, PartialEq)]
+pub struct CtxModel {
+    /// The weights, units of 1/256.
+    weights: [[[i16; NF]; 7]; PRED_CLASSES],
+    /// The same as `f32` (exact), lane `s - 1` for subband `s`, lane 7
+    /// unused: the form the predictor multiplies with.
+    lanes: [[[f32; 8]; NF]; PRED_CLASSES],
+}
+
+/// How many weights a [`CtxModel`] holds.
+pub const MODEL_WEIGHTS: usize = PRED_CLASSES * 7 * NF;
+
+impl CtxModel {
+    /// A model from prediction weights (units of 1/256).
+    pub fn from_weights(weights: [[[i16; NF]; 7]; PRED_CLASSES]) -> CtxModel {
+        let mut lanes = [[[0f32; 8]; NF]; PRED_CLASSES];
+        for (c, class) in weights.iter().enumerate() {
+            for (s, sub) in class.iter().enumerate() {
+                for (i, &w) in sub.iter().enumerate() {
+                    lanes[c][i][s] = f32::from(w) / 256.0;
+                }
             }
-            i += 1;
         }
-        c += 1;
+        CtxModel { weights, lanes }
     }
-    t
-};
+
+    /// A model from its weights flattened class by class, subband by
+    /// subband (the manifest's `codec_model.pred`); `None` unless there
+    /// are exactly [`MODEL_WEIGHTS`].
+    pub fn from_flat(flat: &[i16]) -> Option<CtxModel> {
+        if flat.len() != MODEL_WEIGHTS {
+            return None;
+        }
+        let mut w = [[[0i16; NF]; 7]; PRED_CLASSES];
+        for (dst, src) in w.iter_mut().flatten().zip(flat.chunks_exact(NF)) {
+            dst.copy_from_slice(src);
+        }
+        Some(CtxModel::from_weights(w))
+    }
+
+    /// The weights flattened (see [`CtxModel::from_flat`]).
+    pub fn to_flat(&self) -> Vec<i16> {
+        self.weights.iter().flatten().flatten().copied().collect()
+    }
+
+    /// The weights.
+    pub fn weights(&self) -> &[[[i16; NF]; 7]; PRED_CLASSES] {
+        &self.weights
+    }
+
+    /// The seven predictions (lane `s - 1`) of a cell of predictor class
+    /// `class` with features `f`.
+    pub(crate) fn predict(&self, class: usize, f: &[f32; NF]) -> [i32; 8] {
+        predict(&self.lanes[class], f)
+    }
+
+    /// Whether these are the built-in weights.
+    pub fn is_builtin(&self) -> bool {
+        self.weights == PRED_W
+    }
+}
+
+impl Default for CtxModel {
+    /// The built-in weights [`PRED_W`].
+    fn default() -> Self {
+        CtxModel::from_weights(PRED_W)
+    }
+}
+
+impl std::fmt::Debug for CtxModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let sum: i64 = self.to_flat().iter().map(|&w| i64::from(w)).sum();
+        f.debug_struct("CtxModel")
+            .field("builtin", &self.is_builtin())
+            .field("weight_sum", &sum)
+            .finish()
+    }
+}
 
 /// Visits the 26 low-band neighbours of cell `p` in feature order (z, then
 /// y, then x; the cell itself left out), each as its difference to the
@@ -555,9 +617,9 @@ fn face_features(
 /// `sum_i PRED_W[s-1][i] / 256 * f[i]` in `f32`, in feature order, rounded
 /// half away from zero (saturating).
 #[inline(always)]
-fn predict(f: &[f32; NF], class: usize) -> [i32; 8] {
+fn predict(lanes: &[[f32; 8]; NF], f: &[f32; NF]) -> [i32; 8] {
     let mut acc = [0f32; 8];
-    for (w, &fi) in PRED_T[class].iter().zip(f.iter()) {
+    for (w, &fi) in lanes.iter().zip(f.iter()) {
         for l in 0..8 {
             acc[l] += w[l] * fi;
         }
@@ -619,6 +681,7 @@ impl Fine {
 pub(crate) fn detail<I: Io>(
     io: &mut I,
     m: &mut Models,
+    model: &CtxModel,
     lay: &DetailLayout,
     low: &[&[i32]],
     coeffs: &mut [i32],
@@ -700,7 +763,7 @@ pub(crate) fn detail<I: Io>(
                         debug_assert_eq!(rng, rng_f);
                         face_features(lowc, lay.e, [x, y, z], lc, full, &fine, &mut f);
                         io.note_cell(&f, &c, &exists, rng);
-                        let preds = predict(&f, usize::from(rng > PRED_EDGE));
+                        let preds = predict(&model.lanes[usize::from(rng > PRED_EDGE)], &f);
                         // Polarity: is the cell brighter or darker than its
                         // six axis neighbours in the low band?
                         let axis_sum = f[4] + f[10] + f[12] + f[13] + f[15] + f[21];
@@ -851,12 +914,18 @@ pub(crate) fn coarse<I: Io>(
 
 /// Encodes a detail packet's coefficients (payload order) given the low
 /// band of its brick per component.
-pub fn encode_detail(e: [usize; 3], odd: u8, low: &[&[i32]], coeffs: &[i32]) -> Vec<u8> {
+pub fn encode_detail(
+    e: [usize; 3],
+    odd: u8,
+    low: &[&[i32]],
+    coeffs: &[i32],
+    model: &CtxModel,
+) -> Vec<u8> {
     let lay = DetailLayout::new(e, odd);
     let mut enc = Encoder::new();
     let mut m = Models::new();
     let mut c = coeffs.to_vec();
-    detail(&mut enc, &mut m, &lay, low, &mut c);
+    detail(&mut enc, &mut m, model, &lay, low, &mut c);
     debug_assert_eq!(c, coeffs);
     enc.finish()
 }
@@ -872,11 +941,12 @@ pub fn decode_detail(
     low: &[&[i32]],
     payload: &[u8],
     out: &mut [i32],
+    model: &CtxModel,
 ) -> Result<(), String> {
     let lay = DetailLayout::new(e, odd);
     let mut dec = Decoder::new(payload).map_err(String::from)?;
     let mut m = Models::new();
-    detail(&mut dec, &mut m, &lay, low, out);
+    detail(&mut dec, &mut m, model, &lay, low, out);
     dec.finish().map_err(String::from)
 }
 
@@ -976,7 +1046,7 @@ pub mod train {
         };
         let mut m = Models::new();
         let mut c = coeffs.to_vec();
-        detail(&mut io, &mut m, &lay, low, &mut c);
+        detail(&mut io, &mut m, &CtxModel::default(), &lay, low, &mut c);
         io.enc.finish().len()
     }
 
@@ -1095,9 +1165,9 @@ mod tests {
         ] {
             let (low, coeffs) = brick(e, odd, 99);
             let lows: Vec<&[i32]> = low.iter().map(|v| v.as_slice()).collect();
-            let bytes = encode_detail(e, odd, &lows, &coeffs);
+            let bytes = encode_detail(e, odd, &lows, &coeffs, &CtxModel::default());
             let mut out = vec![0; coeffs.len()];
-            decode_detail(e, odd, &lows, &bytes, &mut out).unwrap();
+            decode_detail(e, odd, &lows, &bytes, &mut out, &CtxModel::default()).unwrap();
             assert_eq!(out, coeffs, "{e:?} {odd}");
             // Another low band decodes to something else or fails, never panics.
             let other: Vec<Vec<i32>> = low
@@ -1106,7 +1176,7 @@ mod tests {
                 .collect();
             let others: Vec<&[i32]> = other.iter().map(|v| v.as_slice()).collect();
             let mut out2 = vec![0; coeffs.len()];
-            let _ = decode_detail(e, odd, &others, &bytes, &mut out2);
+            let _ = decode_detail(e, odd, &others, &bytes, &mut out2, &CtxModel::default());
         }
     }
 

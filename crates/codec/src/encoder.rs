@@ -30,6 +30,8 @@
 //! `max_block_edge = 128`, `c = 1`, 16-bit voxels) that is about
 //! `W · 30 MiB + (L - 2) · 3 MiB`.
 
+use crate::ctx::CtxModel;
+use crate::fit::ModelFit;
 use crate::geometry::{subband_extent, Geometry, PacketKey, PacketKind};
 use crate::manifest::{Histogram, HistogramSource};
 use crate::packet::{encode_packet_with, CodecPolicy};
@@ -56,6 +58,10 @@ pub struct EncodeOptions {
     /// Which codec the packets use (default: per packet the smaller of
     /// codec 1 and codec 2).
     pub codec: CodecPolicy,
+    /// Fit codec 2's prediction weights to the volume in a first pass over
+    /// a sample of its detail bricks (default), instead of using the
+    /// built-in weights ([`crate::fit`]).
+    pub fit_model: bool,
 }
 
 impl Default for EncodeOptions {
@@ -66,6 +72,7 @@ impl Default for EncodeOptions {
             zstd_level: DEFAULT_ZSTD_LEVEL,
             max_block_edge: 128,
             codec: CodecPolicy::default(),
+            fit_model: true,
         }
     }
 }
@@ -105,6 +112,10 @@ pub struct EncodeSummary {
     pub leaf_levels: u32,
     /// Edge of a leaf block in voxels (`S = B·2^m`).
     pub block_edge: usize,
+    /// The prediction weights of the codec-2 packets (the built-in ones
+    /// unless [`EncodeOptions::fit_model`] found better); the manifest
+    /// must carry them ([`crate::CodecModel::from_model`]).
+    pub model: CtxModel,
 }
 
 /// Errors of a sink.
@@ -189,7 +200,15 @@ pub fn memory_bound(
     let leaf = s * s * s * (voxel.bytes_per_voxel() as u64 + 8 * c) + brick_bufs + zstd + ctx;
     let nodes = u64::from(geom.levels - m) * 12 * (2 * b).pow(3) * c;
     let coarse = (crate::geometry::COARSE_SINGLE_MAX as u64) * 4 * c;
-    w * leaf + nodes + coarse
+    // The fit pass (before the encode) keeps at most FIT_CELLS cells (plus
+    // the brick in hand): a low value and seven coefficients each, and
+    // eight accumulators of its solve.
+    let fit = if opts.fit_model && opts.codec != CodecPolicy::Zstd {
+        (FIT_CELLS as u64 + b * b * b) * 32 * c + 8 * (64 << 10)
+    } else {
+        0
+    };
+    w * leaf + nodes + coarse + fit
 }
 
 type Sink<'a> = &'a (dyn Fn(EncodedPacket) -> Result<(), SinkError> + Sync);
@@ -201,6 +220,58 @@ struct Piece {
     planes: Vec<Vec<i32>>,
 }
 
+/// Detail cells the fit pass samples, at most (whole bricks of at most
+/// this many cells).
+pub const FIT_CELLS: usize = 1 << 18;
+
+/// A detail brick kept for the fit: key, extent, odd mask, low band per
+/// component, coefficients.
+type FitSample = (PacketKey, [usize; 3], u8, Vec<Vec<i32>>, Vec<i32>);
+
+/// The bricks the fit pass keeps: of the candidates (key hash at most the
+/// threshold), those of the smallest hashes whose cells add up to at most
+/// [`FIT_CELLS`], whatever order they come in. When the sample would
+/// grow past the cap the largest hash goes, and no brick of a hash at
+/// or above one that went is taken afterwards.
+#[derive(Default)]
+struct FitSamples {
+    kept: Vec<(u64, FitSample)>,
+    cells: usize,
+    ceiling: Option<u64>,
+}
+
+impl FitSamples {
+    fn offer(&mut self, hash: u64, sample: FitSample) {
+        if self.ceiling.is_some_and(|c| hash >= c) {
+            return;
+        }
+        self.cells += volume(sample.1);
+        self.kept.push((hash, sample));
+        while self.cells > FIT_CELLS {
+            let (i, _) = self
+                .kept
+                .iter()
+                .enumerate()
+                .max_by_key(|(_, (h, _))| *h)
+                .expect("non-empty when over the cap");
+            let (h, gone) = self.kept.swap_remove(i);
+            self.cells -= volume(gone.1);
+            self.ceiling = Some(self.ceiling.map_or(h, |c| c.min(h)));
+        }
+    }
+}
+
+/// What a pass over the pyramid does with the detail bricks.
+enum Pass<'a> {
+    /// Code every packet and hand it to the sink.
+    Encode(Sink<'a>),
+    /// Offer the candidate bricks (hash at most `threshold`) to the fit.
+    Fit {
+        threshold: u64,
+        samples: Mutex<FitSamples>,
+    },
+}
+
 struct Ctx<'a> {
     source: &'a dyn VoxelSource,
     voxel: VoxelType,
@@ -208,7 +279,8 @@ struct Ctx<'a> {
     m: u32,
     zstd_level: i32,
     policy: CodecPolicy,
-    sink: Sink<'a>,
+    model: CtxModel,
+    pass: Pass<'a>,
     progress: Progress<'a>,
     done: AtomicU64,
     total: u64,
@@ -239,49 +311,13 @@ pub fn encode(
         .into());
     }
     let m = leaf_levels(&geom, opts.max_block_edge.min(1024));
-    let c = geom.components;
-    let coarse_dims = geom.coarse_dims();
-    let ctx = Ctx {
-        source,
-        voxel,
-        geom,
-        m,
-        zstd_level: opts.zstd_level,
-        policy: opts.codec,
-        sink,
-        progress,
-        done: AtomicU64::new(0),
-        total: geom.dims.voxel_count().unwrap_or(0) as u64,
-        stats: Mutex::new(Stats::new(voxel)),
-        coarse: (!geom.coarse_split())
-            .then(|| Mutex::new(vec![vec![0i32; volume(coarse_dims)]; c])),
-    };
-    let l = geom.levels;
-    // Nodes of level L cover B³ level-L positions: the grid of level-L
-    // detail bricks, which is also the coarse grid when it is split.
-    let grid = geom.grid(PacketKind::Detail, l);
-    let tops: Vec<[usize; 3]> = raster(grid);
-    if l == m {
-        for_each_maybe_parallel(&tops, |b| {
-            let p = ctx.leaf(*b)?;
-            ctx.top(*b, p)
-        })?;
+    let model = if opts.fit_model && opts.codec != CodecPolicy::Zstd {
+        fit_model(source, &geom, m, opts)?
     } else {
-        for b in &tops {
-            let p = ctx.node(l, *b)?;
-            ctx.top(*b, p)?;
-        }
-    }
-    if let Some(coarse) = &ctx.coarse {
-        let planes = std::mem::take(&mut *coarse.lock().unwrap_or_else(|e| e.into_inner()));
-        let key = PacketKey {
-            kind: PacketKind::Coarse,
-            level: l,
-            brick: [0; 3],
-        };
-        let flat: Vec<i32> = planes.concat();
-        ctx.emit(key, &flat, None)?;
-    }
+        CtxModel::default()
+    };
+    let ctx = Ctx::new(source, geom, m, opts, model, Pass::Encode(sink), progress);
+    ctx.run()?;
     let stats = ctx.stats.into_inner().unwrap_or_else(|e| e.into_inner());
     let source_kind = if voxel.components() > 1 {
         HistogramSource::Luma
@@ -310,7 +346,130 @@ pub fn encode(
         packets: geom.packet_count(),
         leaf_levels: m,
         block_edge: geom.b() << m,
+        model: ctx.model,
     })
+}
+
+/// Encodes a source in memory: the summary and every packet, in the
+/// canonical order (for tests, benchmarks and small volumes; a store
+/// writes packets as they come instead).
+///
+/// # Errors
+/// As [`encode`].
+pub fn encode_in_memory(
+    source: &dyn VoxelSource,
+    opts: &EncodeOptions,
+) -> Result<(EncodeSummary, Vec<EncodedPacket>), EncodeError> {
+    let packets = Mutex::new(Vec::new());
+    let summary = encode(
+        source,
+        opts,
+        &|p| {
+            packets.lock().unwrap_or_else(|e| e.into_inner()).push(p);
+            Ok(())
+        },
+        &|_, _| {},
+    )?;
+    let mut packets = packets.into_inner().unwrap_or_else(|e| e.into_inner());
+    let g = summary.geometry;
+    packets.sort_by_key(|p| g.key_index(&p.key));
+    Ok((summary, packets))
+}
+
+impl EncodeSummary {
+    /// An empty reconstructor for the encoded volume: its geometry, voxel
+    /// type, placement and prediction weights.
+    pub fn reconstructor(&self) -> crate::Reconstructor {
+        crate::Reconstructor::from_geometry(self.geometry, self.voxel)
+            .with_model(self.model.clone())
+            .with_spacing(self.spacing)
+            .with_origin(self.origin)
+            .with_orientation(self.orientation)
+    }
+}
+
+/// The fit pass: walks the pyramid like the encode, keeps the detail
+/// bricks a hash of their key picks (about [`FIT_CELLS`] cells, bricks of
+/// at most that many), and fits the prediction weights to them
+/// ([`ModelFit`]). Deterministic: the samples are sorted by key and
+/// summed in fixed chunks in order, whatever the threads.
+fn fit_model(
+    source: &dyn VoxelSource,
+    geom: &Geometry,
+    m: u32,
+    opts: &EncodeOptions,
+) -> Result<CtxModel, EncodeError> {
+    let cells: usize = (1..=geom.levels)
+        .map(|k| volume(geom.band_dims(k)))
+        .sum::<usize>()
+        .max(1);
+    // Twice as many candidates as the sample holds: the cap, not chance,
+    // sets its size.
+    let rate = (2.0 * FIT_CELLS as f64 / cells as f64).min(1.0);
+    let threshold = (rate * u64::MAX as f64) as u64;
+    let quiet = |_: u64, _: u64| {};
+    let ctx = Ctx::new(
+        source,
+        *geom,
+        m,
+        opts,
+        CtxModel::default(),
+        Pass::Fit {
+            threshold,
+            samples: Mutex::new(FitSamples::default()),
+        },
+        &quiet,
+    );
+    ctx.run()?;
+    let Pass::Fit { samples, .. } = ctx.pass else {
+        unreachable!("a fit pass")
+    };
+    let mut samples: Vec<FitSample> = samples
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .kept
+        .into_iter()
+        .map(|(_, s)| s)
+        .collect();
+    if samples.is_empty() {
+        return Ok(CtxModel::default());
+    }
+    samples.sort_by_key(|s| (s.0.level, s.0.brick[2], s.0.brick[1], s.0.brick[0]));
+    const CHUNKS: usize = 8;
+    let per = samples.len().div_ceil(CHUNKS);
+    let chunks: Vec<&[FitSample]> = samples.chunks(per).collect();
+    let fit_chunk = |chunk: &&[FitSample]| {
+        let mut fit = ModelFit::default();
+        for (_, e, odd, low, coeffs) in chunk.iter() {
+            let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
+            fit.add_detail(*e, *odd, &lows, coeffs);
+        }
+        fit
+    };
+    #[cfg(feature = "parallel")]
+    let fits: Vec<ModelFit> = {
+        use rayon::prelude::*;
+        chunks.par_iter().map(fit_chunk).collect()
+    };
+    #[cfg(not(feature = "parallel"))]
+    let fits: Vec<ModelFit> = chunks.iter().map(fit_chunk).collect();
+    let mut total = ModelFit::default();
+    for f in &fits {
+        total.merge(f);
+    }
+    Ok(total.solve())
+}
+
+/// A hash of a packet key, uniform over `u64` (SplitMix64 finaliser).
+fn key_hash(key: &PacketKey) -> u64 {
+    let mut x = u64::from(key.level)
+        ^ u64::from(key.brick[0]) << 8
+        ^ u64::from(key.brick[1]) << 29
+        ^ u64::from(key.brick[2]) << 50;
+    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^ (x >> 31)
 }
 
 fn for_each_maybe_parallel<T: Sync>(
@@ -342,13 +501,79 @@ fn volume(n: [usize; 3]) -> usize {
     n[0] * n[1] * n[2]
 }
 
-impl Ctx<'_> {
+impl<'a> Ctx<'a> {
+    fn new(
+        source: &'a dyn VoxelSource,
+        geom: Geometry,
+        m: u32,
+        opts: &EncodeOptions,
+        model: CtxModel,
+        pass: Pass<'a>,
+        progress: Progress<'a>,
+    ) -> Ctx<'a> {
+        let voxel = source.voxel();
+        Ctx {
+            source,
+            voxel,
+            geom,
+            m,
+            zstd_level: opts.zstd_level,
+            policy: opts.codec,
+            model,
+            pass,
+            progress,
+            done: AtomicU64::new(0),
+            total: geom.dims.voxel_count().unwrap_or(0) as u64,
+            stats: Mutex::new(Stats::new(voxel)),
+            coarse: (!geom.coarse_split()).then(|| {
+                Mutex::new(vec![
+                    vec![0i32; volume(geom.coarse_dims())];
+                    geom.components
+                ])
+            }),
+        }
+    }
+
+    /// One pass over the pyramid: every leaf and node, then the coarse band.
+    fn run(&self) -> Result<(), EncodeError> {
+        let l = self.geom.levels;
+        // Nodes of level L cover B³ level-L positions: the grid of level-L
+        // detail bricks, which is also the coarse grid when it is split.
+        let grid = self.geom.grid(PacketKind::Detail, l);
+        let tops: Vec<[usize; 3]> = raster(grid);
+        if l == self.m {
+            for_each_maybe_parallel(&tops, |b| {
+                let p = self.leaf(*b)?;
+                self.top(*b, p)
+            })?;
+        } else {
+            for b in &tops {
+                let p = self.node(l, *b)?;
+                self.top(*b, p)?;
+            }
+        }
+        if let Some(coarse) = &self.coarse {
+            let planes = std::mem::take(&mut *coarse.lock().unwrap_or_else(|e| e.into_inner()));
+            let key = PacketKey {
+                kind: PacketKind::Coarse,
+                level: l,
+                brick: [0; 3],
+            };
+            let flat: Vec<i32> = planes.concat();
+            self.emit(key, &flat, None)?;
+        }
+        Ok(())
+    }
+
     fn emit(
         &self,
         key: PacketKey,
         coeffs: &[i32],
         low: Option<&[&[i32]]>,
     ) -> Result<(), EncodeError> {
+        let Pass::Encode(sink) = &self.pass else {
+            return Ok(());
+        };
         let e = self
             .geom
             .brick_box(&key)
@@ -363,11 +588,11 @@ impl Ctx<'_> {
             e,
             coeffs,
             low,
+            &self.model,
             self.policy,
             self.zstd_level,
         );
-        (self.sink)(EncodedPacket { key, bytes })
-            .map_err(|source| EncodeError::Sink { key, source })
+        sink(EncodedPacket { key, bytes }).map_err(|source| EncodeError::Sink { key, source })
     }
 
     /// Emits the detail brick `key` from cycle outputs laid over `h`
@@ -381,6 +606,13 @@ impl Ctx<'_> {
     ) -> Result<(), EncodeError> {
         let e = self.geom.brick_box(&key).dims().to_array();
         let odd = self.geom.odd_mask(&key);
+        if let Pass::Fit { threshold, samples } = &self.pass {
+            let hash = key_hash(&key);
+            let ceiling = samples.lock().unwrap_or_else(|e| e.into_inner()).ceiling;
+            if hash > *threshold || volume(e) > FIT_CELLS || ceiling.is_some_and(|c| hash >= c) {
+                return Ok(());
+            }
+        }
         let hn = volume(h);
         let mut coeffs = Vec::with_capacity(self.geom.coefficient_count(&key));
         let mut lows: Vec<Vec<i32>> = Vec::new();
@@ -407,6 +639,15 @@ impl Ctx<'_> {
                     }
                 }
             }
+        }
+        if let Pass::Fit { samples, .. } = &self.pass {
+            if !lows.is_empty() {
+                samples
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .offer(key_hash(&key), (key, e, odd, lows, coeffs));
+            }
+            return Ok(());
         }
         let low: Vec<&[i32]> = lows.iter().map(Vec::as_slice).collect();
         self.emit(key, &coeffs, (!low.is_empty()).then_some(&low[..]))

@@ -33,6 +33,8 @@ pub mod ctx;
 #[cfg(feature = "encode")]
 pub mod encoder;
 pub mod entropy;
+#[cfg(feature = "encode")]
+pub mod fit;
 pub mod geometry;
 pub mod manifest;
 pub mod packet;
@@ -42,16 +44,17 @@ pub mod reconstruct;
 pub mod transform;
 pub mod voxels;
 
+pub use ctx::CtxModel;
 #[cfg(feature = "encode")]
 pub use encoder::{
-    encode, leaf_levels, memory_bound, EncodeError, EncodeOptions, EncodeSummary, EncodedPacket,
-    SinkError, DEFAULT_ZSTD_LEVEL,
+    encode, encode_in_memory, leaf_levels, memory_bound, EncodeError, EncodeOptions, EncodeSummary,
+    EncodedPacket, SinkError, DEFAULT_ZSTD_LEVEL,
 };
 pub use geometry::{default_levels, supports, Geometry, PacketKey, PacketKind, DEFAULT_BRICK};
-pub use manifest::{Histogram, HistogramSource, Manifest, ManifestError, PacketEntry};
+pub use manifest::{CodecModel, Histogram, HistogramSource, Manifest, ManifestError, PacketEntry};
 pub use packet::{
     decode_packet, decode_payload, decode_payload_low, Codec, CodecPolicy, Coeffs, DecodedPacket,
-    PacketError, PacketHeader,
+    DetailContext, PacketError, PacketHeader,
 };
 #[cfg(feature = "encode")]
 pub use packet::{encode_packet, encode_packet_with};

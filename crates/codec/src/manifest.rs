@@ -4,6 +4,7 @@
 //! [`Manifest::validate`] checks that a manifest (perhaps from a damaged
 //! or foreign file) is self-consistent before anything trusts it.
 
+use crate::ctx::{CtxModel, MODEL_WEIGHTS};
 use crate::geometry::{Geometry, PacketKey, PacketKind};
 use crate::packet::{Codec, HEADER_LEN, TRAILER_LEN};
 use volstream_volume::{Dims, VoxelType};
@@ -114,6 +115,27 @@ impl PacketEntry {
     }
 }
 
+/// Codec 2's per-volume model: the prediction weights, units of 1/256,
+/// flattened class by class, subband by subband, feature by feature
+/// ([`crate::ctx::CtxModel::from_flat`], [`crate::ctx::MODEL_WEIGHTS`]
+/// numbers).
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CodecModel {
+    /// The weights.
+    pub pred: Vec<i16>,
+}
+
+impl CodecModel {
+    /// The manifest form of a model (`None` for the built-in weights,
+    /// which need no field).
+    pub fn from_model(model: &CtxModel) -> Option<CodecModel> {
+        (!model.is_builtin()).then(|| CodecModel {
+            pred: model.to_flat(),
+        })
+    }
+}
+
 /// The manifest of a coded volume (see `docs/codec.md` for every field).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -145,6 +167,11 @@ pub struct Manifest {
     pub codec: u8,
     /// Name of that codec.
     pub codec_name: String,
+    /// Codec 2's prediction weights fitted to this volume (docs/codec.md
+    /// section 5.3); absent when the packets use the built-in ones (and
+    /// in stores written before the fit existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub codec_model: Option<CodecModel>,
     /// Smallest and largest component value (all components together).
     pub value_range: [f64; 2],
     /// Histogram of values (scalar) or luma (colour).
@@ -245,6 +272,20 @@ impl Manifest {
                 format!("{:?} for codec {}", self.codec_name, self.codec),
             );
         }
+        if let Some(m) = &self.codec_model {
+            if codec != Codec::Context {
+                return field(
+                    "codec_model",
+                    format!("present, but codec {} does not use it", self.codec),
+                );
+            }
+            if m.pred.len() != MODEL_WEIGHTS {
+                return field(
+                    "codec_model",
+                    format!("{} weights, expected {MODEL_WEIGHTS}", m.pred.len()),
+                );
+            }
+        }
         let expected_bytes = self.dims.byte_len(self.voxel).map(|b| b as u64);
         if expected_bytes != Some(self.original_bytes) {
             return field(
@@ -331,6 +372,16 @@ impl Manifest {
         Ok(g)
     }
 
+    /// The prediction weights of the store's codec-2 packets: the
+    /// `codec_model` field, or the built-in weights where there is none
+    /// (or it is malformed: [`Manifest::validate`] refuses that).
+    pub fn ctx_model(&self) -> CtxModel {
+        self.codec_model
+            .as_ref()
+            .and_then(|m| CtxModel::from_flat(&m.pred))
+            .unwrap_or_default()
+    }
+
     /// Index of the packet `key` (the canonical position; the manifest is
     /// assumed validated).
     pub fn index_of(&self, key: &PacketKey) -> Option<usize> {
@@ -379,6 +430,7 @@ mod tests {
             coarse_split: true,
             codec: 1,
             codec_name: "zstd-planes".into(),
+            codec_model: None,
             value_range: [0.0, 0.0],
             histogram: Histogram {
                 source: HistogramSource::Value,

@@ -25,6 +25,7 @@
 //! [`PacketError`], never a panic, and never an allocation larger than the
 //! zstd format allows for the payload at hand.
 
+use crate::ctx::CtxModel;
 use crate::geometry::{
     subband_extent, subband_total, PacketKey, PacketKind, MAX_BRICK, MAX_LEVELS,
 };
@@ -439,18 +440,29 @@ pub fn decode_payload(header: &PacketHeader, bytes: &[u8]) -> Result<DecodedPack
     decode_payload_with(header, bytes, None, crate::entropy::decompress_into)
 }
 
-/// As [`decode_payload`], with the level-`k` low band of the packet's brick
-/// per component (x-fastest over the brick's extent), which codec-2 detail
-/// packets need ([`PacketHeader::needs_low_band`]).
+/// What a codec-2 detail packet ([`PacketHeader::needs_low_band`]) is
+/// decoded with besides its bytes.
+#[derive(Clone, Copy, Debug)]
+pub struct DetailContext<'a> {
+    /// The level-`k` low band of the packet's brick per component
+    /// (x-fastest over the brick's extent).
+    pub low: &'a [Vec<i32>],
+    /// The store's prediction weights (the manifest's `codec_model`, or
+    /// the built-in ones).
+    pub model: &'a CtxModel,
+}
+
+/// As [`decode_payload`], with the low band and prediction weights that
+/// codec-2 detail packets need.
 ///
 /// # Errors
 /// As [`decode_payload`]; [`PacketError::NeedsLowBand`] when the packet
-/// needs a low band and `low` is `None`, [`PacketError::Field`] when `low`
-/// does not match the packet's components and extent.
+/// needs a low band and `low` is `None`, [`PacketError::Field`] when the
+/// low band does not match the packet's components and extent.
 pub fn decode_payload_low(
     header: &PacketHeader,
     bytes: &[u8],
-    low: Option<&[Vec<i32>]>,
+    low: Option<DetailContext<'_>>,
 ) -> Result<DecodedPacket, PacketError> {
     decode_payload_with(header, bytes, low, crate::entropy::decompress_into)
 }
@@ -473,7 +485,7 @@ type Decompress = fn(&[u8], usize, &mut Vec<u8>) -> Result<(), String>;
 fn decode_payload_with(
     header: &PacketHeader,
     bytes: &[u8],
-    low: Option<&[Vec<i32>]>,
+    low: Option<DetailContext<'_>>,
     decompress: Decompress,
 ) -> Result<DecodedPacket, PacketError> {
     let count = header.count as usize;
@@ -531,7 +543,7 @@ fn decode_payload_with(
 fn decode_context(
     header: &PacketHeader,
     payload: &[u8],
-    low: Option<&[Vec<i32>]>,
+    low: Option<DetailContext<'_>>,
 ) -> Result<DecodedPacket, PacketError> {
     let key = header.key;
     let count = header.count as usize;
@@ -556,7 +568,7 @@ fn decode_context(
             crate::ctx::decode_coarse(e, comps, payload, &mut out).map_err(fail)?
         }
         PacketKind::Detail => {
-            let low = low.ok_or(PacketError::NeedsLowBand {
+            let DetailContext { low, model } = low.ok_or(PacketError::NeedsLowBand {
                 level: key.level,
                 brick: key.brick,
             })?;
@@ -569,7 +581,7 @@ fn decode_context(
                 });
             }
             let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
-            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out)
+            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out, model)
                 .map_err(fail)?;
         }
     }
@@ -581,7 +593,8 @@ fn decode_context(
 
 /// Builds a packet with the codec `policy` chooses. `low` is the level-`k`
 /// low band of the brick per component (needed for codec 2 on detail
-/// packets; without it detail packets use codec 1).
+/// packets; without it detail packets use codec 1); `model` the store's
+/// prediction weights.
 ///
 /// # Panics
 /// When `coeffs.len()` or `low` do not match the geometry: the encoder's own
@@ -595,6 +608,7 @@ pub fn encode_packet_with(
     extent: [u32; 3],
     coeffs: &[i32],
     low: Option<&[&[i32]]>,
+    model: &CtxModel,
     policy: CodecPolicy,
     zstd_level: i32,
 ) -> Vec<u8> {
@@ -618,7 +632,7 @@ pub fn encode_packet_with(
                 components as usize,
                 "encode_packet: low band components"
             );
-            crate::ctx::encode_detail(e, odd_mask, low, coeffs)
+            crate::ctx::encode_detail(e, odd_mask, low, coeffs, model)
         }
     };
     let positions = e[0] * e[1] * e[2] * components as usize;
@@ -810,6 +824,7 @@ mod tests {
             [3, 2, 2],
             &coeffs,
             Some(&lows),
+            &CtxModel::default(),
             CodecPolicy::Context,
             3,
         );
@@ -823,14 +838,21 @@ mod tests {
             let h = PacketHeader::parse(&p).unwrap();
             assert_eq!(h.codec, Codec::Context);
             assert_eq!(h.needs_low_band(), kind == PacketKind::Detail);
-            let d = decode_payload_low(&h, &p, Some(&low)).unwrap();
+            let model = CtxModel::default();
+            let ctx = |low| Some(DetailContext { low, model: &model });
+            let d = decode_payload_low(&h, &p, ctx(&low)).unwrap();
             assert_eq!(d.coeffs.to_vec(), coeffs);
             if kind == PacketKind::Detail {
                 assert!(matches!(
                     decode_packet(&p),
                     Err(PacketError::NeedsLowBand { level: 2, .. })
                 ));
-                assert!(decode_payload_low(&h, &p, Some(&[vec![0; 11]])).is_err());
+                let short = [vec![0; 11]];
+                let with_short = Some(DetailContext {
+                    low: &short,
+                    model: &model,
+                });
+                assert!(decode_payload_low(&h, &p, with_short).is_err());
             } else {
                 assert_eq!(decode_packet(&p).unwrap().coeffs.to_vec(), coeffs);
             }
@@ -838,7 +860,7 @@ mod tests {
                 let mut q = p.clone();
                 q[i] ^= 0x10;
                 if let Ok(h) = PacketHeader::parse(&q) {
-                    let _ = decode_payload_low(&h, &q, Some(&low));
+                    let _ = decode_payload_low(&h, &q, ctx(&low));
                 }
             }
         }

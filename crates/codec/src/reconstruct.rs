@@ -1,8 +1,11 @@
 //! Progressive reconstruction from packets received in any order.
 
+use crate::ctx::CtxModel;
 use crate::geometry::{subband_extent, subband_total, Geometry, PacketKey, PacketKind};
 use crate::manifest::{Manifest, ManifestError};
-use crate::packet::{decode_payload_low, Coeffs, DecodedPacket, PacketError, PacketHeader};
+use crate::packet::{
+    decode_payload_low, Coeffs, DecodedPacket, DetailContext, PacketError, PacketHeader,
+};
 use crate::transform::{half_dims, inverse_cycle};
 use crate::voxels::write_row;
 use crate::CodecError;
@@ -110,6 +113,8 @@ pub struct Reconstructor {
     spacing: Option<[f64; 3]>,
     origin: Option<[f64; 3]>,
     orientation: Option<volstream_volume::Orientation>,
+    /// The prediction weights of the codec-2 packets.
+    model: CtxModel,
     coarse: Vec<Slot>,
     details: Vec<Vec<Slot>>,
     /// Decoded packets per slot: `0..L` detail levels `1..=L`, `L` coarse.
@@ -132,7 +137,8 @@ impl Reconstructor {
         Ok(Self::from_geometry(g, manifest.voxel)
             .with_spacing(manifest.spacing)
             .with_origin(manifest.origin)
-            .with_orientation(manifest.orientation))
+            .with_orientation(manifest.orientation)
+            .with_model(manifest.ctx_model()))
     }
 
     /// A reconstructor from a bare geometry.
@@ -147,6 +153,7 @@ impl Reconstructor {
             spacing: None,
             origin: None,
             orientation: None,
+            model: CtxModel::default(),
             coarse,
             details,
             received: vec![0; geom.levels as usize + 1],
@@ -154,6 +161,14 @@ impl Reconstructor {
             pending_at: vec![0; geom.levels as usize],
             heap: 0,
         }
+    }
+
+    /// Sets the prediction weights of the codec-2 packets (the manifest's
+    /// `codec_model`; [`Reconstructor::new`] takes them from there).
+    #[must_use]
+    pub fn with_model(mut self, model: CtxModel) -> Self {
+        self.model = model;
+        self
     }
 
     /// Sets the level-0 spacing given to extracted volumes.
@@ -332,7 +347,14 @@ impl Reconstructor {
             return Err(ReconstructError::NotReady { key: h.key, needs });
         }
         let low = self.low_band(&h.key);
-        Ok(decode_payload_low(h, bytes, Some(&low))?)
+        Ok(decode_payload_low(
+            h,
+            bytes,
+            Some(DetailContext {
+                low: &low,
+                model: &self.model,
+            }),
+        )?)
     }
 
     /// The first packet, coarse to fine, of those whose coefficients give

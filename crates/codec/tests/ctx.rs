@@ -9,9 +9,7 @@ mod common;
 use common::encode_all;
 use proptest::prelude::*;
 use volstream_codec::packet::PacketHeader;
-use volstream_codec::{
-    plan_keys, Codec, CodecPolicy, EncodeOptions, PacketKind, ReconstructError, Reconstructor,
-};
+use volstream_codec::{plan_keys, Codec, CodecPolicy, EncodeOptions, PacketKind, ReconstructError};
 use volstream_volume::{Box3, Dims, Volume, VoxelType};
 
 fn make_volume(dims: Dims, voxel: VoxelType, seed: u64, style: u8) -> Volume {
@@ -104,6 +102,7 @@ proptest! {
         level_pick in any::<u32>(), target_pick in any::<u32>(),
         roi_pick in any::<[usize; 6]>(),
         shuffle in any::<u64>(),
+        fit in any::<bool>(),
     ) {
         let dims = Dims::new(nx, ny, nz);
         let vol = make_volume(dims, voxel, seed, style);
@@ -115,14 +114,16 @@ proptest! {
             zstd_level: 1,
             max_block_edge: (brick as usize) << 1,
             codec: CodecPolicy::Context,
+            fit_model: fit,
         };
-        let (g, packets) = encode_all(&vol, &opts);
+        let (s, packets) = encode_all(&vol, &opts);
+        let g = s.geometry;
         for p in &packets {
             let h = PacketHeader::parse(&p.bytes).unwrap();
             prop_assert!(h.codec == Codec::Context || h.param == 0, "{:?}", h);
         }
         // Everything, scrambled: the original voxels.
-        let mut rec = Reconstructor::from_geometry(g, voxel);
+        let mut rec = s.reconstructor();
         for i in shuffled(packets.len(), shuffle) {
             rec.push_packet(&packets[i].bytes).unwrap();
         }
@@ -146,14 +147,14 @@ proptest! {
         }
         let keys = plan_keys(&g, &roi, target, None).unwrap();
         let idx: Vec<usize> = keys.iter().map(|k| g.key_index(k).unwrap()).collect();
-        let mut rec = Reconstructor::from_geometry(g, voxel);
+        let mut rec = s.reconstructor();
         for j in shuffled(idx.len(), shuffle ^ 0x9e37) {
             rec.push_packet(&packets[idx[j]].bytes).unwrap();
         }
         prop_assert_eq!(rec.pending(), 0);
         let got = rec.extract(&roi, target).unwrap();
-        let (g1, p1) = encode_all(&vol, &EncodeOptions { codec: CodecPolicy::Zstd, ..opts.clone() });
-        let mut r1 = Reconstructor::from_geometry(g1, voxel);
+        let (s1, p1) = encode_all(&vol, &EncodeOptions { codec: CodecPolicy::Zstd, ..opts.clone() });
+        let mut r1 = s1.reconstructor();
         for p in &p1 {
             r1.push_packet(&p.bytes).unwrap();
         }
@@ -177,8 +178,9 @@ proptest! {
             zstd_level: 1,
             max_block_edge: 16,
             codec: CodecPolicy::Context,
+            fit_model: true,
         };
-        let (g, packets) = encode_all(&vol, &opts);
+        let (s, packets) = encode_all(&vol, &opts);
         let i = pick % packets.len();
         let mut bytes = packets[i].bytes.clone();
         let body = bytes.len() - 4;
@@ -190,7 +192,7 @@ proptest! {
         }
         let crc = crc32c::crc32c(&bytes[..body]);
         bytes[body..].copy_from_slice(&crc.to_le_bytes());
-        let mut rec = Reconstructor::from_geometry(g, VoxelType::U16);
+        let mut rec = s.reconstructor();
         for (j, p) in packets.iter().enumerate() {
             if j != i {
                 rec.push_packet(&p.bytes).unwrap();
@@ -206,6 +208,36 @@ proptest! {
     }
 }
 
+/// The fitted weights, and so the packets, do not depend on the number of
+/// threads.
+#[test]
+fn the_fit_is_deterministic() {
+    let dims = Dims::new(70, 66, 41);
+    let vol = make_volume(dims, VoxelType::U16, 11, 0);
+    let opts = EncodeOptions {
+        brick: 8,
+        zstd_level: 1,
+        ..EncodeOptions::default()
+    };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| encode_all(&vol, &opts))
+    };
+    let (s1, p1) = run(1);
+    let (s2, p2) = run(2);
+    assert!(!s1.model.is_builtin(), "the volume is big enough to fit");
+    assert_eq!(s1.model, s2.model);
+    assert_eq!(p1, p2);
+    let mut rec = s1.reconstructor();
+    for p in &p1 {
+        rec.push_packet(&p.bytes).unwrap();
+    }
+    assert_eq!(rec.extract(&dims.full_box(), 0).unwrap().data(), vol.data());
+}
+
 #[test]
 fn waiting_packets_decode_when_their_ancestors_arrive() {
     let dims = Dims::new(40, 33, 20);
@@ -216,9 +248,10 @@ fn waiting_packets_decode_when_their_ancestors_arrive() {
         zstd_level: 1,
         max_block_edge: 16,
         codec: CodecPolicy::Context,
+        fit_model: true,
     };
-    let (g, packets) = encode_all(&vol, &opts);
-    let mut rec = Reconstructor::from_geometry(g, VoxelType::U8);
+    let (s, packets) = encode_all(&vol, &opts);
+    let mut rec = s.reconstructor();
     // Finest first: codec-2 detail packets wait for the coarse ones.
     for p in packets.iter().rev() {
         let h = PacketHeader::parse(&p.bytes).unwrap();
@@ -234,7 +267,7 @@ fn waiting_packets_decode_when_their_ancestors_arrive() {
     assert_eq!(rec.pending(), 0);
     assert_eq!(rec.extract(&dims.full_box(), 0).unwrap().data(), vol.data());
     // `decode` says what a packet waits for.
-    let empty = Reconstructor::from_geometry(g, VoxelType::U8);
+    let empty = s.reconstructor();
     let last = packets.last().unwrap();
     let h = PacketHeader::parse(&last.bytes).unwrap();
     if h.needs_low_band() {
@@ -264,9 +297,9 @@ fn real_volumes_round_trip_with_codec_two() {
             codec: CodecPolicy::Context,
             ..EncodeOptions::default()
         };
-        let (g, packets) = encode_all(&vol, &opts);
+        let (s, packets) = encode_all(&vol, &opts);
         let bytes: usize = packets.iter().map(|p| p.bytes.len()).sum();
-        let mut rec = Reconstructor::from_geometry(g, vol.voxel());
+        let mut rec = s.reconstructor();
         for i in shuffled(packets.len(), 5) {
             rec.push_packet(&packets[i].bytes).unwrap();
         }

@@ -72,6 +72,14 @@ impl VoxelSource for Generated {
 
 #[test]
 fn encoder_memory_is_bounded() {
+    // Without the fit pass the bound is far below the source; the fit's
+    // sample adds a constant (at most FIT_CELLS cells), whatever the volume.
+    for fit_model in [false, true] {
+        check_memory(fit_model);
+    }
+}
+
+fn check_memory(fit_model: bool) {
     let dims = Dims::new(256, 256, 160);
     let source_bytes = dims.byte_len(VoxelType::U16).unwrap();
     let opts = EncodeOptions {
@@ -79,13 +87,14 @@ fn encoder_memory_is_bounded() {
         brick: 8,
         zstd_level: 1,
         max_block_edge: 32,
+        fit_model,
         ..EncodeOptions::default()
     };
     let g = Geometry::new(dims, VoxelType::U16, opts.levels, opts.brick).unwrap();
     let threads = 2;
     let bound = memory_bound(&g, VoxelType::U16, &opts, threads) as usize;
     assert!(
-        bound * 2 < source_bytes,
+        fit_model || bound * 2 < source_bytes,
         "the bound {bound} must be well below the source's {source_bytes} bytes"
     );
 
@@ -112,14 +121,14 @@ fn encoder_memory_is_bounded() {
     });
     let peak = PEAK.load(Ordering::Relaxed) - base;
     println!(
-        "source {source_bytes} bytes, bound {bound}, measured peak {peak}, {} packets, {} compressed bytes",
+        "fit {fit_model}: source {source_bytes} bytes, bound {bound}, measured peak {peak}, {} packets, {} compressed bytes",
         packets.load(Ordering::Relaxed),
         bytes.load(Ordering::Relaxed)
     );
     assert_eq!(packets.load(Ordering::Relaxed), summary.packets);
     assert!(peak <= bound, "peak {peak} exceeds the bound {bound}");
     assert!(
-        peak * 4 < source_bytes,
+        fit_model || peak * 4 < source_bytes,
         "peak {peak} is not small against the source {source_bytes}"
     );
 }

@@ -179,7 +179,8 @@ proptest! {
             max_block_edge: (brick as usize) << block_shift,
             ..EncodeOptions::default()
         };
-        let (g, packets) = encode_all(&vol, &opts);
+        let (s, packets) = encode_all(&vol, &opts);
+        let g = s.geometry;
         prop_assert_eq!(packets.len(), g.packet_count());
         let target = target_pick % (levels + 1);
         let d = dims.to_array();
@@ -194,12 +195,12 @@ proptest! {
         // Only the planned packets, in a scrambled order.
         let keys = plan_keys(&g, &roi, target, None).unwrap();
         let mut order: Vec<usize> = keys.iter().map(|k| g.key_index(k).unwrap()).collect();
-        let mut s = shuffle | 1;
+        let mut h = shuffle | 1;
         for i in (1..order.len()).rev() {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            order.swap(i, (s >> 33) as usize % (i + 1));
+            h = h.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            order.swap(i, (h >> 33) as usize % (i + 1));
         }
-        let mut rec = Reconstructor::from_geometry(g, voxel);
+        let mut rec = s.reconstructor();
         prop_assert_eq!(rec.available_level(&roi), None);
         for &i in &order {
             rec.push_packet(&packets[i].bytes).unwrap();
@@ -229,7 +230,8 @@ proptest! {
         let vol = make_volume(dims, VoxelType::U8, seed, true);
         let levels = 1 + pick[0] % volstream_codec::geometry::max_useful_levels(dims);
         let opts = EncodeOptions { levels: Some(levels), brick: 4, zstd_level: 1, max_block_edge: 16, ..EncodeOptions::default() };
-        let (g, packets) = encode_all(&vol, &opts);
+        let (s, packets) = encode_all(&vol, &opts);
+        let g = s.geometry;
         let target = pick[1] % (levels + 1);
         let context = target + (pick[1] / 7) % (levels - target + 1);
         let d = dims.to_array();
@@ -241,7 +243,7 @@ proptest! {
         let keys = plan_keys(&g, &roi, target, Some(context)).unwrap();
         let mut seen = std::collections::HashSet::new();
         prop_assert!(keys.iter().all(|k| seen.insert(*k)));
-        let mut rec = Reconstructor::from_geometry(g, VoxelType::U8);
+        let mut rec = s.reconstructor();
         for k in &keys {
             rec.push_packet(&packets[g.key_index(k).unwrap()].bytes).unwrap();
         }
@@ -289,8 +291,8 @@ fn missing_packets_are_named_and_levels_degrade() {
         max_block_edge: 32,
         ..EncodeOptions::default()
     };
-    let (g, packets) = encode_all(&vol, &opts);
-    let mut rec = Reconstructor::from_geometry(g, VoxelType::U16);
+    let (s, packets) = encode_all(&vol, &opts);
+    let mut rec = s.reconstructor();
     let full = dims.full_box();
     assert!(matches!(
         rec.extract(&full, 2),
@@ -352,8 +354,8 @@ fn full_range_32_bit_volumes_round_trip() {
                 codec,
                 ..EncodeOptions::default()
             };
-            let (g, packets) = encode_all(&vol, &opts);
-            let mut rec = Reconstructor::from_geometry(g, voxel);
+            let (s, packets) = encode_all(&vol, &opts);
+            let mut rec = s.reconstructor();
             for p in &packets {
                 rec.push_packet(&p.bytes).unwrap();
             }

@@ -367,6 +367,13 @@ pub fn encode_to_store(
         coarse_split: g.coarse_split(),
         codec: codec.id(),
         codec_name: codec.name().into(),
+        // Codec-1 packets do not predict: a store without codec 2 needs
+        // no weights.
+        codec_model: if codec == Codec::Context {
+            volstream_codec::CodecModel::from_model(&summary.model)
+        } else {
+            None
+        },
         value_range: summary.value_range,
         histogram: summary.histogram,
         bytes_per_level,
@@ -547,6 +554,7 @@ impl Store {
     /// An empty reconstructor for this store's volume.
     pub fn reconstructor(&self) -> Reconstructor {
         Reconstructor::from_geometry(self.geom, self.manifest.voxel)
+            .with_model(self.manifest.ctx_model())
             .with_spacing(self.manifest.spacing)
             .with_origin(self.manifest.origin)
             .with_orientation(self.manifest.orientation)

@@ -88,6 +88,71 @@ fn encode_open_decode_verify() {
     assert_eq!(r2.geometry(), store.geometry());
 }
 
+/// The encoder fits codec 2's prediction weights to the volume, writes
+/// them into the manifest, and the store decodes with them (and not with
+/// the built-in ones); a malformed `codec_model` is refused.
+#[test]
+fn fitted_weights_travel_in_the_manifest() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Smooth structure and a little noise: codec 2 codes the details.
+    let dims = Dims::new(96, 80, 40);
+    let mut data = Vec::new();
+    let mut r = 0x2545_f491_4f6c_dd1du64;
+    for i in 0..dims.voxel_count().unwrap() {
+        r ^= r << 13;
+        r ^= r >> 7;
+        r ^= r << 17;
+        let (x, y, z) = (i % 96, (i / 96) % 80, i / (96 * 80));
+        let wave = (x as f64 / 7.0).sin() * (y as f64 / 9.0).cos();
+        let v = 1000.0 + 300.0 * wave + 20.0 * z as f64 + (r % 9) as f64;
+        data.extend_from_slice(&(v as u16).to_le_bytes());
+    }
+    let vol = Volume::new(dims, VoxelType::U16, data).unwrap();
+    let m = encode_to_store(&vol, tmp.path(), &EncodeOptions::default(), &|_, _| {}).unwrap();
+    let model = m.codec_model.as_ref().expect("a fitted model");
+    assert_eq!(model.pred.len(), volstream_codec::ctx::MODEL_WEIGHTS);
+    assert!(!m.ctx_model().is_builtin());
+    let store = Store::open(tmp.path()).unwrap();
+    assert_eq!(store.decode(0, None).unwrap().data(), vol.data());
+    assert!(store.verify().unwrap().is_ok());
+    // The weights matter: a reconstructor without them does not give the
+    // volume back.
+    let mut builtin = Reconstructor::from_geometry(*store.geometry(), m.voxel);
+    let mut failed = false;
+    for i in 0..m.packets.len() {
+        failed |= builtin.push_packet(&store.read_packet(i).unwrap()).is_err();
+    }
+    let back = builtin.extract(&vol.dims().full_box(), 0);
+    assert!(failed || back.map_or(true, |v| v.data() != vol.data()));
+    // Without the fit: no field, the built-in weights.
+    let fixed = EncodeOptions {
+        fit_model: false,
+        ..EncodeOptions::default()
+    };
+    let tmp2 = tempfile::tempdir().unwrap();
+    let m2 = encode_to_store(&vol, tmp2.path(), &fixed, &|_, _| {}).unwrap();
+    assert!(m2.codec_model.is_none());
+    assert_eq!(
+        Store::open(tmp2.path())
+            .unwrap()
+            .decode(0, None)
+            .unwrap()
+            .data(),
+        vol.data()
+    );
+    // Malformed fields are refused.
+    let mut bad = m.clone();
+    bad.codec_model.as_mut().unwrap().pred.pop();
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("codec_model"), "{err}");
+    let mut bad = m2.clone();
+    bad.codec = 1;
+    bad.codec_name = "zstd-planes".into();
+    bad.codec_model = m.codec_model.clone();
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("codec_model"), "{err}");
+}
+
 #[test]
 fn every_voxel_type_round_trips() {
     for voxel in [

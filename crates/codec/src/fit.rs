@@ -1,0 +1,299 @@
+//! Fitting codec 2's prediction weights to one volume (the encoder's
+//! first pass; docs/codec.md section 5.3, step 4).
+//!
+//! The built-in weights ([`crate::ctx::PRED_W`]) were fitted on a handful
+//! of scans; a volume of another kind (a 16-bit MR series with thick
+//! slices, say) predicts its detail coefficients markedly better with
+//! weights of its own. The encoder walks a sample of detail bricks,
+//! gathers the weighted normal equations of the 41-feature predictor per
+//! class and subband, solves them and writes the weights into the
+//! manifest, where every decoder finds them before it decodes a packet.
+//!
+//! The fit is one step of iteratively reweighted least squares around the
+//! built-in weights (each cell weighted by `1 / max(mean |residual|, 1)`
+//! of the built-in prediction, towards least absolute deviations, which
+//! suits the Laplacian residuals), regularised towards the built-in
+//! weights so that a class with few samples keeps them. It is
+//! deterministic: accumulators are merged in brick order.
+
+use crate::ctx::{CtxModel, DetailLayout, Io, Models, NF, PRED_CLASSES, PRED_EDGE};
+use crate::rans::{Bit, Cdf};
+
+/// Fewer samples than this in a class and subband keep the built-in
+/// weights.
+const MIN_SAMPLES: u64 = 512;
+
+/// The weighted normal matrix of one predictor class.
+#[derive(Clone)]
+struct Normal {
+    /// Upper triangle (row `i`, columns `i..NF`) of `sum w f fᵀ`.
+    a: Vec<f64>,
+    /// Cells added.
+    n: u64,
+}
+
+/// The right-hand side of one class and subband.
+#[derive(Clone)]
+struct Rhs {
+    /// `sum w f t`.
+    b: [f64; NF],
+    /// Coefficients added.
+    n: u64,
+}
+
+/// The statistics of the fit: normal equations per predictor class and
+/// subband, summed over the sampled bricks.
+#[derive(Clone)]
+pub struct ModelFit {
+    normal: Vec<Normal>,
+    rhs: Vec<Rhs>,
+    start: CtxModel,
+}
+
+impl Default for ModelFit {
+    fn default() -> Self {
+        ModelFit::new(CtxModel::default())
+    }
+}
+
+impl ModelFit {
+    /// Empty statistics around the weights `start` (the residuals that
+    /// weight the samples are those of `start`).
+    pub fn new(start: CtxModel) -> ModelFit {
+        ModelFit {
+            normal: vec![
+                Normal {
+                    a: vec![0.0; NF * NF],
+                    n: 0,
+                };
+                PRED_CLASSES
+            ],
+            rhs: vec![Rhs { b: [0.0; NF], n: 0 }; PRED_CLASSES * 7],
+            start,
+        }
+    }
+
+    /// Coefficients gathered so far.
+    pub fn samples(&self) -> u64 {
+        self.rhs.iter().map(|r| r.n).sum()
+    }
+
+    /// Adds the cells of one detail brick: `low` its level-`k` low band per
+    /// component, `coeffs` its coefficients in payload order (as for
+    /// [`crate::ctx::encode_detail`]).
+    pub fn add_detail(&mut self, e: [usize; 3], odd: u8, low: &[&[i32]], coeffs: &[i32]) {
+        let lay = DetailLayout::new(e, odd);
+        let mut models = Models::new();
+        let start = self.start.clone();
+        let mut io = FitIo { fit: self };
+        let mut c = coeffs.to_vec();
+        crate::ctx::detail(&mut io, &mut models, &start, &lay, low, &mut c);
+    }
+
+    /// Adds another brick's statistics (merge in a fixed order for a
+    /// deterministic result).
+    pub fn merge(&mut self, other: &ModelFit) {
+        for (n, o) in self.normal.iter_mut().zip(&other.normal) {
+            for (a, b) in n.a.iter_mut().zip(&o.a) {
+                *a += b;
+            }
+            n.n += o.n;
+        }
+        for (r, o) in self.rhs.iter_mut().zip(&other.rhs) {
+            for (a, b) in r.b.iter_mut().zip(&o.b) {
+                *a += b;
+            }
+            r.n += o.n;
+        }
+    }
+
+    /// The fitted weights: per class and subband the solution of the
+    /// regularised normal equations, the starting weights where the
+    /// samples are too few or the system cannot be solved.
+    pub fn solve(&self) -> CtxModel {
+        let mut w = *self.start.weights();
+        for (idx, r) in self.rhs.iter().enumerate() {
+            if r.n < MIN_SAMPLES {
+                continue;
+            }
+            let (class, s) = (idx / 7, idx % 7);
+            let n = &self.normal[class];
+            let w0: [f64; NF] = std::array::from_fn(|i| f64::from(w[class][s][i]) / 256.0);
+            let mut a = vec![0.0; NF * NF];
+            for i in 0..NF {
+                for j in i..NF {
+                    a[i * NF + j] = n.a[i * NF + j];
+                    a[j * NF + i] = n.a[i * NF + j];
+                }
+            }
+            let mut b = r.b;
+            // Ridge towards the starting weights.
+            for i in 0..NF {
+                let r = 1e-3 * (1.0 + a[i * NF + i]) + 1.0;
+                a[i * NF + i] += r;
+                b[i] += r * w0[i];
+            }
+            let Some(sol) = solve(a, b.to_vec()) else {
+                continue;
+            };
+            if sol.iter().any(|v| !v.is_finite()) {
+                continue;
+            }
+            for i in 0..NF {
+                w[class][s][i] = (sol[i] * 256.0).round().clamp(-32768.0, 32767.0) as i16;
+            }
+        }
+        CtxModel::from_weights(w)
+    }
+}
+
+/// Solves `a x = b` for a symmetric positive definite `a` (`n × n`, row
+/// major) by Gaussian elimination; `None` on a vanishing pivot.
+pub fn solve(mut a: Vec<f64>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+    let n = b.len();
+    debug_assert_eq!(a.len(), n * n);
+    for i in 0..n {
+        let piv = a[i * n + i];
+        if piv.abs() < 1e-12 || !piv.is_finite() {
+            return None;
+        }
+        for j in i + 1..n {
+            let m = a[j * n + i] / piv;
+            if m == 0.0 {
+                continue;
+            }
+            for k in i..n {
+                a[j * n + k] -= m * a[i * n + k];
+            }
+            b[j] -= m * b[i];
+        }
+    }
+    let mut x = vec![0.0; n];
+    for i in (0..n).rev() {
+        let mut acc = b[i];
+        for k in i + 1..n {
+            acc -= a[i * n + k] * x[k];
+        }
+        x[i] = acc / a[i * n + i];
+    }
+    Some(x)
+}
+
+/// The walk's side that only looks: symbols are passed through, every
+/// non-zero cell's features are added to the normal equations.
+struct FitIo<'a> {
+    fit: &'a mut ModelFit,
+}
+
+impl Io for FitIo<'_> {
+    fn sym(&mut self, _m: &mut Cdf, s: usize) -> usize {
+        s
+    }
+    fn bit(&mut self, _m: &mut Bit, b: bool) -> bool {
+        b
+    }
+    fn bits(&mut self, v: u32, _n: u32) -> u32 {
+        v
+    }
+    fn note_cell(&mut self, f: &[f32; NF], c: &[i32; 8], exists: &[bool; 8], rng: u32) {
+        let class = usize::from(rng > PRED_EDGE);
+        let preds = self.fit.start.predict(class, f);
+        // One weight per cell (the mean residual of the start weights):
+        // the seven subbands then share one matrix, seven times cheaper
+        // than a weight per coefficient and about as good.
+        let mut sum = 0f64;
+        let mut k = 0u32;
+        for s in 1..8 {
+            if exists[s] {
+                sum += (f64::from(c[s]) - f64::from(preds[s - 1])).abs();
+                k += 1;
+            }
+        }
+        let wt = 1.0 / (sum / f64::from(k.max(1))).max(1.0);
+        let fd: [f64; NF] = std::array::from_fn(|i| f64::from(f[i]));
+        let n = &mut self.fit.normal[class];
+        n.n += 1;
+        for i in 0..NF {
+            let fi = fd[i] * wt;
+            if fi == 0.0 {
+                continue;
+            }
+            let row = &mut n.a[i * NF..(i + 1) * NF];
+            for j in i..NF {
+                row[j] += fi * fd[j];
+            }
+        }
+        for s in 1..8 {
+            if exists[s] {
+                let t = f64::from(c[s]) * wt;
+                let b = &mut self.fit.rhs[class * 7 + s - 1];
+                b.n += 1;
+                for (bi, &fi) in b.b.iter_mut().zip(&fd) {
+                    *bi += fi * t;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solves_a_small_system() {
+        let a = vec![4.0, 1.0, 1.0, 3.0];
+        let x = solve(a, vec![1.0, 2.0]).unwrap();
+        assert!((x[0] - 1.0 / 11.0).abs() < 1e-12 && (x[1] - 7.0 / 11.0).abs() < 1e-12);
+        assert!(solve(vec![0.0; 4], vec![1.0, 1.0]).is_none());
+    }
+
+    #[test]
+    fn no_samples_keep_the_start() {
+        let fit = ModelFit::default();
+        assert_eq!(fit.samples(), 0);
+        assert!(fit.solve().is_builtin());
+    }
+
+    #[test]
+    fn learns_a_planted_predictor() {
+        // Bricks whose subband-1 coefficients are a fixed multiple of the
+        // low band's x tendency: the fit should find weights that predict
+        // them better than the built-in ones.
+        let e = [8, 8, 8];
+        let lay = DetailLayout::new(e, 0);
+        let n = 512;
+        let mut fit = ModelFit::default();
+        let mut bricks = Vec::new();
+        for seed in 0..4u32 {
+            let low: Vec<i32> = (0..n)
+                .map(|i| {
+                    let x = (i % 8) as i32;
+                    let h = (i as u32).wrapping_mul(2_654_435_761).wrapping_add(seed) >> 28;
+                    x * 9 + h as i32
+                })
+                .collect();
+            let mut coeffs = vec![0i32; lay.per_comp];
+            for i in 0..n {
+                // Subband 1 (HLL) sits first in payload order.
+                let x = i % 8;
+                let l = low[i];
+                let r = if x + 1 < 8 { low[i + 1] } else { l };
+                let le = if x > 0 { low[i - 1] } else { l };
+                coeffs[i] = (r - le) / 2 + 1;
+            }
+            fit.add_detail(e, 0, &[&low], &coeffs);
+            bricks.push((low, coeffs));
+        }
+        assert!(fit.samples() > 0);
+        let fitted = fit.solve();
+        assert!(!fitted.is_builtin());
+        let cost = |m: &CtxModel| -> usize {
+            bricks
+                .iter()
+                .map(|(low, c)| crate::ctx::encode_detail(e, 0, &[low], c, m).len())
+                .sum()
+        };
+        assert!(cost(&fitted) < cost(&CtxModel::default()));
+    }
+}
