@@ -397,57 +397,86 @@ fn inverse_cell(c: &[i32; 8], n: [usize; 3]) -> [i32; 8] {
     t
 }
 
-/// The prediction weights a store's codec-2 packets use (docs/codec.md
-/// section 5.3, step 4): the built-in [`PRED_W`], or weights the encoder
-/// fitted to the volume and wrote into the manifest (`codec_model`).
+/// The weights a store's codec-2 packets use (docs/codec.md section 5.3,
+/// steps 4 and 5): the built-in [`PRED_W`] and [`MAG_W`], or weights the
+/// encoder fitted to the volume and wrote into the manifest
+/// (`codec_model`).
 #[derive(Clone, PartialEq)]
 pub struct CtxModel {
-    /// The weights, units of 1/256.
-    weights: [[[i16; NF]; 7]; PRED_CLASSES],
+    /// Prediction weights, units of 1/256.
+    pred: [[[i16; NF]; 7]; PRED_CLASSES],
     /// The same as `f32` (exact), lane `s - 1` for subband `s`, lane 7
     /// unused: the form the predictor multiplies with.
     lanes: [[[f32; 8]; NF]; PRED_CLASSES],
+    /// Magnitude-estimate weights, each at most [`MAG_MAX`].
+    mag: [[u32; NM]; 7],
 }
 
-/// How many weights a [`CtxModel`] holds.
+/// How many prediction weights a [`CtxModel`] holds.
 pub const MODEL_WEIGHTS: usize = PRED_CLASSES * 7 * NF;
+/// How many magnitude-estimate weights a [`CtxModel`] holds.
+pub const MODEL_MAG_WEIGHTS: usize = 7 * NM;
+/// The largest magnitude-estimate weight: with features of at most 65535
+/// the estimate of eight terms stays below 2^32.
+pub const MAG_MAX: u32 = 4095;
 
 impl CtxModel {
-    /// A model from prediction weights (units of 1/256).
-    pub fn from_weights(weights: [[[i16; NF]; 7]; PRED_CLASSES]) -> CtxModel {
+    /// A model from prediction weights (units of 1/256) and
+    /// magnitude-estimate weights; `None` when a magnitude weight exceeds
+    /// [`MAG_MAX`].
+    pub fn new(pred: [[[i16; NF]; 7]; PRED_CLASSES], mag: [[u32; NM]; 7]) -> Option<CtxModel> {
+        if mag.iter().flatten().any(|&w| w > MAG_MAX) {
+            return None;
+        }
         let mut lanes = [[[0f32; 8]; NF]; PRED_CLASSES];
-        for (c, class) in weights.iter().enumerate() {
+        for (c, class) in pred.iter().enumerate() {
             for (s, sub) in class.iter().enumerate() {
                 for (i, &w) in sub.iter().enumerate() {
                     lanes[c][i][s] = f32::from(w) / 256.0;
                 }
             }
         }
-        CtxModel { weights, lanes }
+        Some(CtxModel { pred, lanes, mag })
     }
 
-    /// A model from its weights flattened class by class, subband by
-    /// subband (the manifest's `codec_model.pred`); `None` unless there
-    /// are exactly [`MODEL_WEIGHTS`].
-    pub fn from_flat(flat: &[i16]) -> Option<CtxModel> {
-        if flat.len() != MODEL_WEIGHTS {
+    /// A model from its weights flattened (the manifest's `codec_model`):
+    /// `pred` class by class, subband by subband, feature by feature;
+    /// `mag` subband by subband. `None` unless there are exactly
+    /// [`MODEL_WEIGHTS`] and [`MODEL_MAG_WEIGHTS`] and the magnitude
+    /// weights are at most [`MAG_MAX`].
+    pub fn from_flat(pred: &[i16], mag: &[u32]) -> Option<CtxModel> {
+        if pred.len() != MODEL_WEIGHTS || mag.len() != MODEL_MAG_WEIGHTS {
             return None;
         }
-        let mut w = [[[0i16; NF]; 7]; PRED_CLASSES];
-        for (dst, src) in w.iter_mut().flatten().zip(flat.chunks_exact(NF)) {
+        let mut p = [[[0i16; NF]; 7]; PRED_CLASSES];
+        for (dst, src) in p.iter_mut().flatten().zip(pred.chunks_exact(NF)) {
             dst.copy_from_slice(src);
         }
-        Some(CtxModel::from_weights(w))
+        let mut m = [[0u32; NM]; 7];
+        for (dst, src) in m.iter_mut().zip(mag.chunks_exact(NM)) {
+            dst.copy_from_slice(src);
+        }
+        CtxModel::new(p, m)
     }
 
-    /// The weights flattened (see [`CtxModel::from_flat`]).
-    pub fn to_flat(&self) -> Vec<i16> {
-        self.weights.iter().flatten().flatten().copied().collect()
+    /// The prediction weights flattened (see [`CtxModel::from_flat`]).
+    pub fn pred_flat(&self) -> Vec<i16> {
+        self.pred.iter().flatten().flatten().copied().collect()
     }
 
-    /// The weights.
-    pub fn weights(&self) -> &[[[i16; NF]; 7]; PRED_CLASSES] {
-        &self.weights
+    /// The magnitude-estimate weights flattened.
+    pub fn mag_flat(&self) -> Vec<u32> {
+        self.mag.iter().flatten().copied().collect()
+    }
+
+    /// The prediction weights.
+    pub fn pred(&self) -> &[[[i16; NF]; 7]; PRED_CLASSES] {
+        &self.pred
+    }
+
+    /// The magnitude-estimate weights.
+    pub fn mag(&self) -> &[[u32; NM]; 7] {
+        &self.mag
     }
 
     /// The seven predictions (lane `s - 1`) of a cell of predictor class
@@ -458,20 +487,20 @@ impl CtxModel {
 
     /// Whether these are the built-in weights.
     pub fn is_builtin(&self) -> bool {
-        self.weights == PRED_W
+        self.pred == PRED_W && self.mag == MAG_W
     }
 }
 
 impl Default for CtxModel {
-    /// The built-in weights [`PRED_W`].
+    /// The built-in weights [`PRED_W`] and [`MAG_W`].
     fn default() -> Self {
-        CtxModel::from_weights(PRED_W)
+        CtxModel::new(PRED_W, MAG_W).expect("built-in weights are in range")
     }
 }
 
 impl std::fmt::Debug for CtxModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let sum: i64 = self.to_flat().iter().map(|&w| i64::from(w)).sum();
+        let sum: i64 = self.pred_flat().iter().map(|&w| i64::from(w)).sum();
         f.debug_struct("CtxModel")
             .field("builtin", &self.is_builtin())
             .field("weight_sum", &sum)
@@ -792,10 +821,12 @@ pub(crate) fn detail<I: Io>(
                                 u32::from(left.mean),
                                 u32::from(back.mean),
                             ];
-                            let mut est = 0u32;
-                            for i in 0..NM {
-                                est += MAG_W[s - 1][i] * feats[i];
-                            }
+                            // At most 8 · MAG_MAX · 65535 < 2^32.
+                            let est: u32 = model.mag[s - 1]
+                                .iter()
+                                .zip(&feats)
+                                .map(|(w, f)| w * f)
+                                .sum();
                             let b = bucket(est >> 7);
                             // A mixed subband's sign tends to the product of its
                             // axes' signs (a spot or a corner in the cell).

@@ -435,11 +435,25 @@ fn fit_model(
         return Ok(CtxModel::default());
     }
     samples.sort_by_key(|s| (s.0.level, s.0.brick[2], s.0.brick[1], s.0.brick[0]));
+    let mut model = CtxModel::default();
+    for _ in 0..FIT_ROUNDS {
+        model = fit_round(&samples, model);
+    }
+    Ok(model)
+}
+
+/// Rounds of reweighted least squares: each weights the samples by the
+/// residuals of the weights before (the first by the built-in ones).
+pub const FIT_ROUNDS: usize = 2;
+
+/// One round of the fit on the samples (sorted), in fixed chunks summed in
+/// order.
+fn fit_round(samples: &[FitSample], start: CtxModel) -> CtxModel {
     const CHUNKS: usize = 8;
     let per = samples.len().div_ceil(CHUNKS);
     let chunks: Vec<&[FitSample]> = samples.chunks(per).collect();
     let fit_chunk = |chunk: &&[FitSample]| {
-        let mut fit = ModelFit::default();
+        let mut fit = ModelFit::new(start.clone());
         for (_, e, odd, low, coeffs) in chunk.iter() {
             let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
             fit.add_detail(*e, *odd, &lows, coeffs);
@@ -453,11 +467,11 @@ fn fit_model(
     };
     #[cfg(not(feature = "parallel"))]
     let fits: Vec<ModelFit> = chunks.iter().map(fit_chunk).collect();
-    let mut total = ModelFit::default();
+    let mut total = ModelFit::new(start.clone());
     for f in &fits {
         total.merge(f);
     }
-    Ok(total.solve())
+    total.solve()
 }
 
 /// A hash of a packet key, uniform over `u64` (SplitMix64 finaliser).

@@ -1,22 +1,24 @@
 //! Fitting codec 2's prediction weights to one volume (the encoder's
 //! first pass; docs/codec.md section 5.3, step 4).
 //!
-//! The built-in weights ([`crate::ctx::PRED_W`]) were fitted on a handful
-//! of scans; a volume of another kind (a 16-bit MR series with thick
+//! The built-in weights ([`crate::ctx::PRED_W`], [`crate::ctx::MAG_W`])
+//! were fitted on a handful of scans; a volume of another kind (a 16-bit MR series with thick
 //! slices, say) predicts its detail coefficients markedly better with
 //! weights of its own. The encoder walks a sample of detail bricks,
 //! gathers the weighted normal equations of the 41-feature predictor per
 //! class and subband, solves them and writes the weights into the
 //! manifest, where every decoder finds them before it decodes a packet.
 //!
-//! The fit is one step of iteratively reweighted least squares around the
-//! built-in weights (each cell weighted by `1 / max(mean |residual|, 1)`
-//! of the built-in prediction, towards least absolute deviations, which
-//! suits the Laplacian residuals), regularised towards the built-in
-//! weights so that a class with few samples keeps them. It is
-//! deterministic: accumulators are merged in brick order.
+//! Each round of the fit is a step of iteratively reweighted least squares
+//! around the weights before it (the first round's are the built-in ones):
+//! each cell weighted by `1 / max(mean |residual|, 1)` of those weights,
+//! towards least absolute deviations, which suits the Laplacian residuals,
+//! and regularised towards them so that a class with few samples keeps
+//! them. The same round fits the magnitude-estimate weights to the
+//! residual magnitudes of those weights. It is deterministic:
+//! accumulators are merged in brick order.
 
-use crate::ctx::{CtxModel, DetailLayout, Io, Models, NF, PRED_CLASSES, PRED_EDGE};
+use crate::ctx::{CtxModel, DetailLayout, Io, Models, MAG_MAX, NF, NM, PRED_CLASSES, PRED_EDGE};
 use crate::rans::{Bit, Cdf};
 
 /// Fewer samples than this in a class and subband keep the built-in
@@ -41,12 +43,22 @@ struct Rhs {
     n: u64,
 }
 
+/// The weighted normal equations of one subband's magnitude estimate.
+#[derive(Clone, Default)]
+struct MagNormal {
+    a: [[f64; NM]; NM],
+    b: [f64; NM],
+    n: u64,
+}
+
 /// The statistics of the fit: normal equations per predictor class and
-/// subband, summed over the sampled bricks.
+/// subband, and of the magnitude estimate per subband, summed over the
+/// sampled bricks.
 #[derive(Clone)]
 pub struct ModelFit {
     normal: Vec<Normal>,
     rhs: Vec<Rhs>,
+    mag: Vec<MagNormal>,
     start: CtxModel,
 }
 
@@ -69,6 +81,7 @@ impl ModelFit {
                 PRED_CLASSES
             ],
             rhs: vec![Rhs { b: [0.0; NF], n: 0 }; PRED_CLASSES * 7],
+            mag: vec![MagNormal::default(); 7],
             start,
         }
     }
@@ -105,13 +118,25 @@ impl ModelFit {
             }
             r.n += o.n;
         }
+        for (m, o) in self.mag.iter_mut().zip(&other.mag) {
+            for (ra, rb) in m.a.iter_mut().zip(&o.a) {
+                for (a, b) in ra.iter_mut().zip(rb) {
+                    *a += b;
+                }
+            }
+            for (a, b) in m.b.iter_mut().zip(&o.b) {
+                *a += b;
+            }
+            m.n += o.n;
+        }
     }
 
     /// The fitted weights: per class and subband the solution of the
     /// regularised normal equations, the starting weights where the
-    /// samples are too few or the system cannot be solved.
+    /// samples are too few or the system cannot be solved. The magnitude
+    /// weights fit the residuals of the starting prediction weights.
     pub fn solve(&self) -> CtxModel {
-        let mut w = *self.start.weights();
+        let mut w = *self.start.pred();
         for (idx, r) in self.rhs.iter().enumerate() {
             if r.n < MIN_SAMPLES {
                 continue;
@@ -143,7 +168,28 @@ impl ModelFit {
                 w[class][s][i] = (sol[i] * 256.0).round().clamp(-32768.0, 32767.0) as i16;
             }
         }
-        CtxModel::from_weights(w)
+        let mut mag = *self.start.mag();
+        for (s, m) in self.mag.iter().enumerate() {
+            if m.n < MIN_SAMPLES {
+                continue;
+            }
+            let mut a = m.a.concat();
+            for i in 0..NM {
+                for j in 0..i {
+                    a[i * NM + j] = a[j * NM + i];
+                }
+                a[i * NM + i] += 1e-3 * (1.0 + a[i * NM + i]);
+            }
+            let Some(sol) = solve(a, m.b.to_vec()) else {
+                continue;
+            };
+            if sol.iter().all(|v| v.is_finite()) {
+                for i in 0..NM {
+                    mag[s][i] = (sol[i] * 64.0).round().clamp(0.0, f64::from(MAG_MAX)) as u32;
+                }
+            }
+        }
+        CtxModel::new(w, mag).expect("magnitude weights clamped to range")
     }
 }
 
@@ -194,6 +240,25 @@ impl Io for FitIo<'_> {
     }
     fn bits(&mut self, v: u32, _n: u32) -> u32 {
         v
+    }
+    fn note_mag(&mut self, s: usize, feats: &[u32; NM], mag: u32) {
+        // Least squares of four times the magnitude on the features, the
+        // large residuals damped (as the built-in weights were fitted).
+        let t = 4.0 * f64::from(mag);
+        let w = 1.0 / (1.0 + t / 64.0);
+        let m = &mut self.fit.mag[s - 1];
+        m.n += 1;
+        let f: [f64; NM] = std::array::from_fn(|i| f64::from(feats[i]));
+        for i in 0..NM {
+            let fi = w * f[i];
+            if fi == 0.0 {
+                continue;
+            }
+            m.b[i] += fi * t;
+            for (a, &fj) in m.a[i].iter_mut().zip(&f).skip(i) {
+                *a += fi * fj;
+            }
+        }
     }
     fn note_cell(&mut self, f: &[f32; NF], c: &[i32; 8], exists: &[bool; 8], rng: u32) {
         let class = usize::from(rng > PRED_EDGE);

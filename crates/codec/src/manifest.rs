@@ -4,7 +4,7 @@
 //! [`Manifest::validate`] checks that a manifest (perhaps from a damaged
 //! or foreign file) is self-consistent before anything trusts it.
 
-use crate::ctx::{CtxModel, MODEL_WEIGHTS};
+use crate::ctx::{CtxModel, MAG_MAX, MODEL_MAG_WEIGHTS, MODEL_WEIGHTS};
 use crate::geometry::{Geometry, PacketKey, PacketKind};
 use crate::packet::{Codec, HEADER_LEN, TRAILER_LEN};
 use volstream_volume::{Dims, VoxelType};
@@ -115,15 +115,16 @@ impl PacketEntry {
     }
 }
 
-/// Codec 2's per-volume model: the prediction weights, units of 1/256,
-/// flattened class by class, subband by subband, feature by feature
-/// ([`crate::ctx::CtxModel::from_flat`], [`crate::ctx::MODEL_WEIGHTS`]
-/// numbers).
+/// Codec 2's per-volume model ([`crate::ctx::CtxModel::from_flat`]).
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CodecModel {
-    /// The weights.
+    /// The prediction weights, units of 1/256, class by class, subband by
+    /// subband, feature by feature ([`MODEL_WEIGHTS`] numbers).
     pub pred: Vec<i16>,
+    /// The magnitude-estimate weights, subband by subband
+    /// ([`MODEL_MAG_WEIGHTS`] numbers, each at most [`MAG_MAX`]).
+    pub mag: Vec<u32>,
 }
 
 impl CodecModel {
@@ -131,7 +132,8 @@ impl CodecModel {
     /// which need no field).
     pub fn from_model(model: &CtxModel) -> Option<CodecModel> {
         (!model.is_builtin()).then(|| CodecModel {
-            pred: model.to_flat(),
+            pred: model.pred_flat(),
+            mag: model.mag_flat(),
         })
     }
 }
@@ -282,7 +284,25 @@ impl Manifest {
             if m.pred.len() != MODEL_WEIGHTS {
                 return field(
                     "codec_model",
-                    format!("{} weights, expected {MODEL_WEIGHTS}", m.pred.len()),
+                    format!(
+                        "{} prediction weights, expected {MODEL_WEIGHTS}",
+                        m.pred.len()
+                    ),
+                );
+            }
+            if m.mag.len() != MODEL_MAG_WEIGHTS {
+                return field(
+                    "codec_model",
+                    format!(
+                        "{} magnitude weights, expected {MODEL_MAG_WEIGHTS}",
+                        m.mag.len()
+                    ),
+                );
+            }
+            if let Some(w) = m.mag.iter().find(|&&w| w > MAG_MAX) {
+                return field(
+                    "codec_model",
+                    format!("magnitude weight {w} is above {MAG_MAX}"),
                 );
             }
         }
@@ -378,7 +398,7 @@ impl Manifest {
     pub fn ctx_model(&self) -> CtxModel {
         self.codec_model
             .as_ref()
-            .and_then(|m| CtxModel::from_flat(&m.pred))
+            .and_then(|m| CtxModel::from_flat(&m.pred, &m.mag))
             .unwrap_or_default()
     }
 

@@ -111,6 +111,7 @@ fn fitted_weights_travel_in_the_manifest() {
     let m = encode_to_store(&vol, tmp.path(), &EncodeOptions::default(), &|_, _| {}).unwrap();
     let model = m.codec_model.as_ref().expect("a fitted model");
     assert_eq!(model.pred.len(), volstream_codec::ctx::MODEL_WEIGHTS);
+    assert_eq!(model.mag.len(), volstream_codec::ctx::MODEL_MAG_WEIGHTS);
     assert!(!m.ctx_model().is_builtin());
     let store = Store::open(tmp.path()).unwrap();
     assert_eq!(store.decode(0, None).unwrap().data(), vol.data());
@@ -145,6 +146,10 @@ fn fitted_weights_travel_in_the_manifest() {
     bad.codec_model.as_mut().unwrap().pred.pop();
     let err = bad.validate().unwrap_err().to_string();
     assert!(err.contains("codec_model"), "{err}");
+    let mut bad = m.clone();
+    bad.codec_model.as_mut().unwrap().mag[3] = volstream_codec::ctx::MAG_MAX + 1;
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("magnitude weight"), "{err}");
     let mut bad = m2.clone();
     bad.codec = 1;
     bad.codec_name = "zstd-planes".into();
