@@ -95,7 +95,7 @@ def main():
         base = f"{url}/api/datasets/chest"
         with urllib.request.urlopen(base) as r:
             manifest = json.load(r)
-        mid = len(manifest["packets"]) // 2
+        mid = len(manifest["packet_lengths"]) // 2
         idle_rss = rss_kib(proc.pid, "VmRSS")
         rows = []
         for name, path in [

@@ -198,7 +198,7 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
           voxel: d.voxel,
           spacing: d.spacing ?? null,
           original_bytes: orig,
-          compressed_bytes: m.packets.reduce((s, p) => s + p.length, 0),
+          compressed_bytes: m.compressed_bytes,
         };
       });
       send(res, 200, JSON.stringify(list));
@@ -208,7 +208,7 @@ export async function startMockServer(decoderDir: string): Promise<MockServer> {
     if (pk) {
       const raw = manifests.get(pk[1]!);
       const n = Number(pk[2]);
-      if (!raw || n >= raw.packets.length) {
+      if (!raw || n >= raw.packet_lengths.length) {
         send(res, 404, JSON.stringify({ error: `no packet ${n}` }));
         return;
       }

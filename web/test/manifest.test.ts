@@ -11,10 +11,9 @@ const store = {
   brick: 32,
   value_range: [0, 3926],
   histogram: { source: 'value', min: 0, max: 3926, counts: [1, 2, 3] },
-  packets: [
-    { level: 1, kind: 'coarse', brick: [0, 0, 0], offset: 0, length: 10 },
-    { level: 1, kind: 'detail', brick: [0, 0, 0], offset: 10, length: 20 },
-  ],
+  coarse_split: false,
+  // The coarse packet, then the 1x1x2 detail bricks of level 1 (32x32x47).
+  packet_lengths: [10, 20, 21],
   checksum: 'abcd1234',
 };
 
@@ -28,11 +27,13 @@ describe('manifest and dataset list', () => {
     expect(m.valueRange).toEqual([0, 3926]);
     expect(m.spacing).toEqual([3.2, 3.2, 1.5]);
     expect(m.packets[1]!.kind).toBe('detail');
+    expect(m.packets[0]).toEqual({ level: 1, kind: 'coarse', brick: [0, 0, 0], offset: 0, length: 10 });
+    expect(m.packets[2]).toEqual({ level: 1, kind: 'detail', brick: [0, 0, 1], offset: 30, length: 21 });
     expect(m.text).toBe(text);
   });
 
   it('reads the array forms too', () => {
-    const m = parseManifest({ ...store, dims: [4, 5, 6], histogram: [7, 8] }, 'x');
+    const m = parseManifest({ ...store, dims: [4, 5, 6], histogram: [7, 8], packet_lengths: [10, 20] }, 'x');
     expect(m.dims).toEqual([4, 5, 6]);
     expect(m.histogram).toEqual([7, 8]);
     expect(m.histogramRange).toEqual([0, 3926]);
@@ -43,8 +44,12 @@ describe('manifest and dataset list', () => {
       /manifest.voxel: unknown voxel type/,
     );
     expect(() => parseManifest({ ...store, dims: { x: 0, y: 1, z: 1 } }, 'x')).toThrow(/manifest.dims\[0\]/);
-    const bad = { ...store, packets: [{ level: 9, kind: 'coarse', brick: [0, 0, 0], offset: 0, length: 1 }] };
-    expect(() => parseManifest(bad, 'x')).toThrow(ManifestError);
+    const bad = { ...store, packet_lengths: [10, 20] };
+    expect(() => parseManifest(bad, 'x')).toThrow(/packet_lengths: 2 entries, the geometry has 3 packets/);
+    expect(() => parseManifest({ ...store, packet_lengths: [10, -1, 5] }, 'x')).toThrow(ManifestError);
+    // A huge claimed geometry is refused by its count, not listed.
+    const huge = { ...store, dims: { x: 1 << 20, y: 1 << 20, z: 1 << 20 } };
+    expect(() => parseManifest(huge, 'x')).toThrow(/packet_lengths/);
     expect(() => parseManifestText('{', 'x')).toThrow(/not JSON/);
   });
 

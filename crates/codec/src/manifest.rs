@@ -139,8 +139,13 @@ impl CodecModel {
 }
 
 /// The manifest of a coded volume (see `docs/codec.md` for every field).
+///
+/// In JSON the packet index is only the packets' lengths
+/// (`packet_lengths`): their keys and offsets follow from the geometry and
+/// the canonical order, and [`Manifest::packets`] is rebuilt from them on
+/// reading.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "ManifestJson", into = "ManifestJson")]
 pub struct Manifest {
     /// Always `"volstream"`.
     pub format: String,
@@ -194,6 +199,150 @@ pub struct Manifest {
     /// this field empty; written and checked by `volstream-store`.
     #[serde(default)]
     pub checksum: String,
+}
+
+/// The JSON form of [`Manifest`]: the packet index as lengths only.
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ManifestJson {
+    /// Always `"volstream"`.
+    pub format: String,
+    /// Manifest version, 1.
+    pub version: u32,
+    /// Level-0 dimensions.
+    pub dims: Dims,
+    /// Voxel type.
+    pub voxel: VoxelType,
+    /// Voxel spacing at level 0, where known.
+    pub spacing: Option<[f64; 3]>,
+    /// Position of voxel (0, 0, 0), where known.
+    pub origin: Option<[f64; 3]>,
+    /// Directions of the voxel axes in patient space (RAS or LPS), where
+    /// the source says; absent otherwise (and in stores written before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<volstream_volume::Orientation>,
+    /// Number of levels `L`.
+    pub levels: u32,
+    /// Brick edge `B`.
+    pub brick: u32,
+    /// True when the coarse band is cut into bricks (more than 64³
+    /// positions).
+    pub coarse_split: bool,
+    /// Codec id of every packet (1).
+    pub codec: u8,
+    /// Name of that codec.
+    pub codec_name: String,
+    /// Codec 2's prediction weights fitted to this volume (docs/codec.md
+    /// section 5.3); absent when the packets use the built-in ones (and
+    /// in stores written before the fit existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub codec_model: Option<CodecModel>,
+    /// Smallest and largest component value (all components together).
+    pub value_range: [f64; 2],
+    /// Histogram of values (scalar) or luma (colour).
+    pub histogram: Histogram,
+    /// `bytes_per_level[k]`: bytes of the packets that produce level `k`
+    /// from level `k + 1` (the detail packets of level `k + 1`), and for
+    /// `k = L` the coarse packets. Level `T` in full needs
+    /// `sum(bytes_per_level[T..=L])`.
+    pub bytes_per_level: Vec<u64>,
+    /// Bytes of the voxels in memory (`x * y * z * bytes_per_voxel`).
+    pub original_bytes: u64,
+    /// Bytes of all packets (the length of `packets.bin`).
+    pub compressed_bytes: u64,
+    /// The length of every packet, in the canonical order.
+    pub packet_lengths: Vec<u32>,
+    /// CRC32C (8 hex digits) of the compact JSON of this manifest with
+    /// this field empty; written and checked by `volstream-store`.
+    #[serde(default)]
+    pub checksum: String,
+}
+
+impl From<Manifest> for ManifestJson {
+    fn from(m: Manifest) -> Self {
+        ManifestJson {
+            format: m.format,
+            version: m.version,
+            dims: m.dims,
+            voxel: m.voxel,
+            spacing: m.spacing,
+            origin: m.origin,
+            orientation: m.orientation,
+            levels: m.levels,
+            brick: m.brick,
+            coarse_split: m.coarse_split,
+            codec: m.codec,
+            codec_name: m.codec_name,
+            codec_model: m.codec_model,
+            value_range: m.value_range,
+            histogram: m.histogram,
+            bytes_per_level: m.bytes_per_level,
+            original_bytes: m.original_bytes,
+            compressed_bytes: m.compressed_bytes,
+            packet_lengths: m.packets.iter().map(|p| p.length).collect(),
+            checksum: m.checksum,
+        }
+    }
+}
+
+impl TryFrom<ManifestJson> for Manifest {
+    type Error = ManifestError;
+
+    /// Rebuilds the packet index from the geometry, after checking that
+    /// the geometry is valid and has as many packets as there are lengths
+    /// (a hostile geometry may claim more packets than fit in memory).
+    fn try_from(j: ManifestJson) -> Result<Self, ManifestError> {
+        let g = Geometry::new(j.dims, j.voxel, Some(j.levels), j.brick)?;
+        let count = g.packet_count();
+        if count != j.packet_lengths.len() {
+            return Err(ManifestError::Field {
+                field: "packet_lengths",
+                detail: format!(
+                    "{} entries, the geometry has {count} packets",
+                    j.packet_lengths.len()
+                ),
+            });
+        }
+        let mut offset = 0u64;
+        let packets = g
+            .keys()
+            .into_iter()
+            .zip(&j.packet_lengths)
+            .map(|(k, &length)| {
+                let e = PacketEntry {
+                    level: k.level,
+                    kind: k.kind,
+                    brick: k.brick,
+                    offset,
+                    length,
+                };
+                offset += u64::from(length);
+                e
+            })
+            .collect();
+        Ok(Manifest {
+            format: j.format,
+            version: j.version,
+            dims: j.dims,
+            voxel: j.voxel,
+            spacing: j.spacing,
+            origin: j.origin,
+            orientation: j.orientation,
+            levels: j.levels,
+            brick: j.brick,
+            coarse_split: j.coarse_split,
+            codec: j.codec,
+            codec_name: j.codec_name,
+            codec_model: j.codec_model,
+            value_range: j.value_range,
+            histogram: j.histogram,
+            bytes_per_level: j.bytes_per_level,
+            original_bytes: j.original_bytes,
+            compressed_bytes: j.compressed_bytes,
+            packets,
+            checksum: j.checksum,
+        })
+    }
 }
 
 /// Errors of a manifest that does not describe a valid coded volume.
@@ -473,5 +622,66 @@ mod tests {
         ));
         m.dims = g.dims;
         assert!(m.validate().is_err());
+    }
+
+    /// The JSON index is lengths only; reading rebuilds keys and offsets,
+    /// and a count that does not match the geometry is refused before the
+    /// keys are listed (a hostile geometry cannot make it allocate).
+    #[test]
+    fn the_index_round_trips_as_lengths() {
+        let g = Geometry::with_components(Dims::new(20, 9, 9), 1, Some(2), 4).unwrap();
+        let keys = g.keys();
+        let packets: Vec<PacketEntry> = keys
+            .iter()
+            .enumerate()
+            .map(|(i, k)| PacketEntry {
+                level: k.level,
+                kind: k.kind,
+                brick: k.brick,
+                offset: (i * 100) as u64,
+                length: 100,
+            })
+            .collect();
+        let m = Manifest {
+            format: FORMAT_NAME.into(),
+            version: MANIFEST_VERSION,
+            dims: g.dims,
+            voxel: VoxelType::U8,
+            spacing: None,
+            origin: None,
+            orientation: None,
+            levels: 2,
+            brick: 4,
+            coarse_split: g.coarse_split(),
+            codec: 1,
+            codec_name: "zstd-planes".into(),
+            codec_model: None,
+            value_range: [0.0, 0.0],
+            histogram: Histogram {
+                source: HistogramSource::Value,
+                min: 0.0,
+                max: 0.0,
+                counts: vec![0; 256],
+            },
+            bytes_per_level: vec![0; 3],
+            original_bytes: 20 * 9 * 9,
+            compressed_bytes: 100 * keys.len() as u64,
+            packets,
+            checksum: String::new(),
+        };
+        let json = serde_json::to_string(&m).unwrap();
+        assert!(json.contains("\"packet_lengths\":[100,100,"), "{json}");
+        assert!(!json.contains("\"packets\""));
+        let back: Manifest = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, m);
+        let hostile = json
+            .replace("\"x\":20", "\"x\":2097152")
+            .replace("\"y\":9", "\"y\":2097152");
+        let err = serde_json::from_str::<Manifest>(&hostile)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("packet_lengths"), "{err}");
+        let old = json.replace("packet_lengths", "packets");
+        assert!(serde_json::from_str::<Manifest>(&old).is_err());
     }
 }

@@ -30,12 +30,15 @@ export interface Manifest {
   coarse_split: boolean;
   codec: number;
   codec_name: string;
+  /** Codec 2's weights fitted to the volume, when they differ from the built-in ones. */
+  codec_model?: { pred: number[]; mag: number[] };
   value_range: [number, number];
   histogram: { source: "value" | "luma"; min: number; max: number; counts: number[] };
   bytes_per_level: number[];
   original_bytes: number;
   compressed_bytes: number;
-  packets: PacketEntry[];
+  /** The length of every packet, in the canonical order (the decoder's `packets` rebuilds the index). */
+  packet_lengths: number[];
   checksum: string;
 }
 

@@ -106,7 +106,27 @@ export class Decoder {
     /** The parsed manifest. */
     this.manifest = manifest;
     /** The packet index: `{ level, kind, brick, offset, length }` each. */
-    this.packets = manifest.packets;
+    this.packets = this.packetIndex();
+  }
+
+  /** The packet index as the decoder rebuilt it from `packet_lengths`. */
+  packetIndex() {
+    const e = this.vs.exports;
+    const n = e.vs_packet_index(this.handle);
+    if (n < 0) this.vs.fail("packet index");
+    const v = new Uint32Array(this.vs.memory.buffer, e.vs_plan_ptr(this.handle), 8 * n).slice();
+    const out = [];
+    for (let i = 0; i < n; i++) {
+      const r = v.subarray(8 * i, 8 * i + 8);
+      out.push({
+        level: r[0],
+        kind: r[1] === 0 ? "coarse" : "detail",
+        brick: [r[2], r[3], r[4]],
+        offset: r[5] + r[6] * 2 ** 32,
+        length: r[7],
+      });
+    }
+    return out;
   }
 
   check() {

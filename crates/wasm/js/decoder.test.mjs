@@ -104,7 +104,10 @@ test("damaged packets and manifests are refused with a message", () => {
   const tampered = store.manifestText.replace('"brick":', '"brick": ');
   // Whitespace does not change the content, so the checksum still holds.
   vs.decoder(tampered).free();
-  const changed = store.manifestText.replace(/"levels":(\d+)/, (_, l) => `"levels":${Number(l) + 1}`);
+  const changed = store.manifestText.replace(/"original_bytes":(\d+)/, (_, l) => `"original_bytes":${Number(l) + 1}`);
   assert.throws(() => vs.decoder(changed), /checksum/);
+  // A packet index that does not fit the geometry is refused by its count.
+  const short = store.manifestText.replace(/"packet_lengths":\[\d+,/, '"packet_lengths":[');
+  assert.throws(() => vs.decoder(short), /packet_lengths/);
   assert.throws(() => vs.decoder("{"), /manifest JSON/);
 });

@@ -9,6 +9,7 @@
 //! | `vs_alloc(len) -> ptr` / `vs_free(ptr) -> 0 \| -1` | a buffer in module memory for the caller to fill |
 //! | `vs_decoder_new(ptr, len) -> handle` (0: error) | a decoder from manifest JSON (checked) |
 //! | `vs_decoder_free(handle)` | drops it |
+//! | `vs_packet_index(handle) -> n` (-1: error) | the packet index, 8 `u32` per packet at `vs_plan_ptr`: level, kind, brick x y z, offset low and high, length |
 //! | `vs_push_packet(handle, ptr, len) -> index` (-1: error) | checks, decodes and keeps one packet (a codec-2 packet that arrives before the coarser packets it needs is kept and decoded when they arrive); returns its manifest index |
 //! | `vs_available_level(handle, x0, y0, z0, x1, y1, z1) -> level` (-1: none) | finest level extractable for a box |
 //! | `vs_extract(handle, level, x0, y0, z0, x1, y1, z1) -> 0 \| -1` | reconstructs the box into the output buffer |
@@ -31,7 +32,7 @@
 
 use std::cell::RefCell;
 use std::collections::HashMap;
-use volstream_codec::{Manifest, PacketKey, Reconstructor};
+use volstream_codec::{Manifest, PacketKey, PacketKind, Reconstructor};
 use volstream_volume::Box3;
 
 struct Decoder {
@@ -277,6 +278,35 @@ mod exports {
                     .map_err(|e| e.to_string())?;
             d.plan = plan.into_iter().map(|i| i as u32).collect();
             Ok(d.plan.len() as i32)
+        })
+    }
+
+    /// Writes the packet index (rebuilt from the manifest's lengths) at
+    /// [`vs_plan_ptr`], eight `u32` per packet: level, kind (0 coarse, 1
+    /// detail), brick x, y, z, offset (low, high 32 bits), length. Returns
+    /// the number of packets, or -1.
+    #[no_mangle]
+    pub extern "C" fn vs_packet_index(h: u32) -> i32 {
+        with_state(-1, |s| {
+            let d = s.decoder(h)?;
+            d.plan = d
+                .manifest
+                .packets
+                .iter()
+                .flat_map(|p| {
+                    [
+                        p.level,
+                        u32::from(p.kind == PacketKind::Detail),
+                        p.brick[0],
+                        p.brick[1],
+                        p.brick[2],
+                        p.offset as u32,
+                        (p.offset >> 32) as u32,
+                        p.length,
+                    ]
+                })
+                .collect();
+            Ok(d.manifest.packets.len() as i32)
         })
     }
 

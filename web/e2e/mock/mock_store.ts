@@ -5,7 +5,8 @@
  * mock decoder generates voxels from the phantom instead of decoding them.
  */
 import { levelDims } from '../../src/base/roi';
-import type { Vec3, VoxelType } from '../../src/base/types';
+import { packetIndex } from '../../src/base/manifest';
+import type { PacketInfo, Vec3, VoxelType } from '../../src/base/types';
 import { voxelBytes } from '../../src/base/types';
 import { headPhantom, phantomAtLevel } from './phantom';
 
@@ -19,13 +20,8 @@ export interface MockManifestJson {
   readonly brick: number;
   readonly value_range: [number, number];
   readonly histogram: { source: 'value'; min: number; max: number; counts: number[] };
-  readonly packets: Array<{
-    level: number;
-    kind: 'coarse' | 'detail';
-    brick: [number, number, number];
-    offset: number;
-    length: number;
-  }>;
+  readonly coarse_split: false;
+  readonly packet_lengths: number[];
   readonly original_bytes: number;
   readonly compressed_bytes: number;
 }
@@ -50,21 +46,18 @@ export function mockManifest(spec: MockDatasetSpec): MockManifestJson {
   const brick = spec.brick ?? 32;
   const levels = defaultLevels(spec.dims);
   const bpv = voxelBytes(spec.voxel);
-  const packets: MockManifestJson['packets'] = [];
+  const lengths: number[] = [];
   let offset = 0;
-  const add = (
-    level: number,
-    kind: 'coarse' | 'detail',
-    b: [number, number, number],
-    positions: number,
-  ): void => {
+  // Packets in the canonical order (coarse, then levels L..1 in raster
+  // order): the client rebuilds their keys from the lengths.
+  const add = (level: number, kind: 'coarse' | 'detail', positions: number): void => {
     const ratio = kind === 'coarse' ? 2 : 3 + level;
     const length = 64 + Math.ceil((positions * (kind === 'coarse' ? 1 : 7) * bpv) / ratio);
-    packets.push({ level, kind, brick: b, offset, length });
+    lengths.push(length);
     offset += length;
   };
   const top = levelDims(spec.dims, levels);
-  add(levels, 'coarse', [0, 0, 0], top[0] * top[1] * top[2]);
+  add(levels, 'coarse', top[0] * top[1] * top[2]);
   for (let k = levels; k >= 1; k--) {
     const d = levelDims(spec.dims, k);
     for (let z = 0; z * brick < d[2]; z++) {
@@ -75,7 +68,7 @@ export function mockManifest(spec: MockDatasetSpec): MockManifestJson {
               Math.min(brick, d[1] - y * brick) *
               Math.min(brick, d[2] - z * brick)) |
             0;
-          add(k, 'detail', [x, y, z], n);
+          add(k, 'detail', n);
         }
       }
     }
@@ -108,7 +101,8 @@ export function mockManifest(spec: MockDatasetSpec): MockManifestJson {
     brick,
     value_range: range,
     histogram: { source: 'value', min: range[0], max: range[1], counts: hist },
-    packets,
+    coarse_split: false,
+    packet_lengths: lengths,
     original_bytes: spec.dims[0] * spec.dims[1] * spec.dims[2] * bpv,
     compressed_bytes: offset,
   };
@@ -116,9 +110,21 @@ export function mockManifest(spec: MockDatasetSpec): MockManifestJson {
 
 export const MOCK_MAGIC = 0x4b434f4d; // "MOCK" little endian
 
+const indexes = new WeakMap<MockManifestJson, PacketInfo[]>();
+
+/** The packet index of a mock manifest (as the client rebuilds it). */
+export function mockPackets(m: MockManifestJson): PacketInfo[] {
+  let ix = indexes.get(m);
+  if (!ix) {
+    ix = packetIndex([m.dims.x, m.dims.y, m.dims.z], m.levels, m.brick, false, m.packet_lengths);
+    indexes.set(m, ix);
+  }
+  return ix;
+}
+
 /** The bytes of packet `index`: header (magic, index, level, kind, brick) and filler. */
 export function mockPacket(m: MockManifestJson, index: number): Uint8Array {
-  const p = m.packets[index]!;
+  const p = mockPackets(m)[index]!;
   const out = new Uint8Array(p.length);
   const dv = new DataView(out.buffer);
   dv.setUint32(0, MOCK_MAGIC, true);

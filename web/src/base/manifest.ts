@@ -5,6 +5,7 @@
  */
 import type { DatasetSummary, Manifest, Orientation, PacketInfo, Vec3, VoxelType } from './types';
 import { VOXEL_TYPES } from './types';
+import { levelDims } from './roi';
 
 export class ManifestError extends Error {
   constructor(path: string, message: string) {
@@ -139,6 +140,49 @@ export function parseManifestText(text: string, id: string): Manifest {
   return parseManifest(v, id, text);
 }
 
+/**
+ * The packet index of a store from its packets' lengths (docs/codec.md
+ * section 6): the coarse bricks, then the detail bricks of levels L down
+ * to 1, bricks in raster order (x fastest), laid back to back from offset
+ * 0. The count is checked against the geometry before anything is listed.
+ */
+export function packetIndex(
+  dims: Vec3,
+  levels: number,
+  brick: number,
+  coarseSplit: boolean,
+  lengths: readonly number[],
+): PacketInfo[] {
+  const grid = (k: number): Vec3 => {
+    const d = levelDims(dims, k);
+    return [Math.ceil(d[0] / brick), Math.ceil(d[1] / brick), Math.ceil(d[2] / brick)];
+  };
+  const count = (g: Vec3): number => g[0] * g[1] * g[2];
+  const coarseGrid: Vec3 = coarseSplit ? grid(levels) : [1, 1, 1];
+  let expected = count(coarseGrid);
+  for (let k = levels; k >= 1; k--) expected += count(grid(k));
+  if (expected !== lengths.length) {
+    throw new ManifestError(
+      'manifest.packet_lengths',
+      `${lengths.length} entries, the geometry has ${expected} packets`,
+    );
+  }
+  const out: PacketInfo[] = [];
+  let offset = 0;
+  const push = (level: number, kind: 'coarse' | 'detail', g: Vec3): void => {
+    for (let z = 0; z < g[2]; z++)
+      for (let y = 0; y < g[1]; y++)
+        for (let x = 0; x < g[0]; x++) {
+          const length = lengths[out.length]!;
+          out.push({ level, kind, brick: [x, y, z], offset, length });
+          offset += length;
+        }
+  };
+  push(levels, 'coarse', coarseGrid);
+  for (let k = levels; k >= 1; k--) push(k, 'detail', grid(k));
+  return out;
+}
+
 export function parseManifest(v: Json, id: string, text?: string): Manifest {
   const o = obj(v, 'manifest');
   const dims = vec3(o['dims'], 'manifest.dims', 1, true);
@@ -167,25 +211,11 @@ export function parseManifest(v: Json, id: string, text?: string): Manifest {
       histogramRange = [ho['min'], ho['max'] === ho['min'] ? ho['min'] + 1 : ho['max']];
     }
   }
-  const rawPackets = o['packets'];
-  if (!Array.isArray(rawPackets)) throw new ManifestError('manifest.packets', 'expected an array');
-  const packets: PacketInfo[] = rawPackets.map((e: Json, i: number) => {
-    const p = `manifest.packets[${i}]`;
-    const po = obj(e, p);
-    const kind = str(po['kind'], `${p}.kind`);
-    if (kind !== 'coarse' && kind !== 'detail') {
-      throw new ManifestError(`${p}.kind`, `expected "coarse" or "detail", got ${JSON.stringify(kind)}`);
-    }
-    const level = int(po['level'], `${p}.level`, 0);
-    if (level > levels) throw new ManifestError(`${p}.level`, `level ${level} is beyond levels ${levels}`);
-    return {
-      level,
-      kind: kind,
-      brick: vec3(po['brick'], `${p}.brick`, 0, true),
-      offset: int(po['offset'], `${p}.offset`, 0),
-      length: int(po['length'], `${p}.length`, 0),
-    };
-  });
+  const rawLengths = o['packet_lengths'];
+  if (!Array.isArray(rawLengths)) throw new ManifestError('manifest.packet_lengths', 'expected an array');
+  const lengths = rawLengths.map((e: Json, i: number) => int(e, `manifest.packet_lengths[${i}]`, 0));
+  const coarseSplit = o['coarse_split'] === true;
+  const packets = packetIndex(dims, levels, brick, coarseSplit, lengths);
   return {
     id,
     name: typeof o['name'] === 'string' ? o['name'] : id,
