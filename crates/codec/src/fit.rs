@@ -1,12 +1,13 @@
-//! Fitting codec 2's prediction weights to one volume (the encoder's
-//! first pass; docs/codec.md section 5.3, step 4).
+//! Fitting codec 2's weights to one volume (the encoder's first pass;
+//! docs/codec.md section 5.6).
 //!
 //! The built-in weights ([`crate::ctx::PRED_W`], [`crate::ctx::MAG_W`])
-//! were fitted on a handful of scans; a volume of another kind (a 16-bit MR series with thick
-//! slices, say) predicts its detail coefficients markedly better with
-//! weights of its own. The encoder walks a sample of detail bricks,
-//! gathers the weighted normal equations of the 41-feature predictor per
-//! class and subband, solves them and writes the weights into the
+//! were fitted on a handful of scans; a volume of another kind (a 16-bit
+//! MR series with thick slices, say) predicts its detail coefficients
+//! markedly better with weights of its own. The encoder walks a sample of
+//! detail bricks, gathers the weighted normal equations of the 41-feature
+//! predictor per class and subband and of the 8-feature magnitude
+//! estimate per subband, solves them and writes the weights into the
 //! manifest, where every decoder finds them before it decodes a packet.
 //!
 //! Each round of the fit is a step of iteratively reweighted least squares
@@ -21,8 +22,8 @@
 use crate::ctx::{CtxModel, DetailLayout, Io, Models, MAG_MAX, NF, NM, PRED_CLASSES, PRED_EDGE};
 use crate::rans::{Bit, Cdf};
 
-/// Fewer samples than this in a class and subband keep the built-in
-/// weights.
+/// Fewer samples than this in a class and subband keep the weights they
+/// had.
 const MIN_SAMPLES: u64 = 512;
 
 /// The weighted normal matrix of one predictor class.
