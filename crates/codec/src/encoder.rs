@@ -435,11 +435,72 @@ fn fit_model(
         return Ok(CtxModel::default());
     }
     samples.sort_by_key(|s| (s.0.level, s.0.brick[2], s.0.brick[1], s.0.brick[0]));
-    let mut model = CtxModel::default();
-    for _ in 0..FIT_ROUNDS {
-        model = fit_round(&samples, model);
+    let builtin = CtxModel::default();
+    let all: Vec<&FitSample> = samples.iter().collect();
+    let fit = |samples: &[&FitSample]| {
+        let mut model = builtin.clone();
+        for _ in 0..FIT_ROUNDS {
+            model = fit_round(samples, model);
+        }
+        model
+    };
+    let cells_of = |samples: &[&FitSample]| samples.iter().map(|s| volume(s.1)).sum::<usize>();
+    // The weights are kept only where they code the volume smaller by more
+    // than the manifest spends on them. Judged on the bricks they were
+    // fitted on they would always look better, so unless the sample is the
+    // whole volume, every third brick is held out: weights fitted on the
+    // others code it with and without, the difference scaled to the
+    // volume decides, and the weights kept are then fitted on all.
+    let model = if cells_of(&all) == cells {
+        let model = fit(&all);
+        let saved = coded_bytes(&all, &builtin) as f64 - coded_bytes(&all, &model) as f64;
+        (saved > model_json_bytes(&model) as f64).then_some(model)
+    } else {
+        let held: Vec<&FitSample> = all.iter().skip(2).step_by(3).copied().collect();
+        let rest: Vec<&FitSample> = all
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| i % 3 != 2)
+            .map(|(_, s)| *s)
+            .collect();
+        let trial = fit(&rest);
+        let saved = (coded_bytes(&held, &builtin) as f64 - coded_bytes(&held, &trial) as f64)
+            * cells as f64
+            / cells_of(&held).max(1) as f64;
+        (saved > model_json_bytes(&trial) as f64).then(|| fit(&all))
+    };
+    Ok(model.unwrap_or(builtin))
+}
+
+/// The codec-2 payload bytes of the sampled bricks with `model`.
+fn coded_bytes(samples: &[&FitSample], model: &CtxModel) -> usize {
+    let code = |s: &&FitSample| {
+        let lows: Vec<&[i32]> = s.3.iter().map(Vec::as_slice).collect();
+        crate::ctx::encode_detail(s.1, s.2, &lows, &s.4, model).len()
+    };
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        samples.par_iter().map(code).sum()
     }
-    Ok(model)
+    #[cfg(not(feature = "parallel"))]
+    samples.iter().map(code).sum()
+}
+
+/// About the bytes the weights take in the manifest's JSON.
+fn model_json_bytes(model: &CtxModel) -> usize {
+    let digits = |v: i64| v.unsigned_abs().max(1).ilog10() as usize + 1 + usize::from(v < 0);
+    let pred: usize = model
+        .pred_flat()
+        .iter()
+        .map(|&w| digits(i64::from(w)) + 1)
+        .sum();
+    let mag: usize = model
+        .mag_flat()
+        .iter()
+        .map(|&w| digits(i64::from(w)) + 1)
+        .sum();
+    pred + mag + r#","codec_model":{"pred":[],"mag":[]}"#.len()
 }
 
 /// Rounds of reweighted least squares: each weights the samples by the
@@ -448,11 +509,11 @@ pub const FIT_ROUNDS: usize = 2;
 
 /// One round of the fit on the samples (sorted), in fixed chunks summed in
 /// order.
-fn fit_round(samples: &[FitSample], start: CtxModel) -> CtxModel {
+fn fit_round(samples: &[&FitSample], start: CtxModel) -> CtxModel {
     const CHUNKS: usize = 8;
     let per = samples.len().div_ceil(CHUNKS);
-    let chunks: Vec<&[FitSample]> = samples.chunks(per).collect();
-    let fit_chunk = |chunk: &&[FitSample]| {
+    let chunks: Vec<&[&FitSample]> = samples.chunks(per).collect();
+    let fit_chunk = |chunk: &&[&FitSample]| {
         let mut fit = ModelFit::new(start.clone());
         for (_, e, odd, low, coeffs) in chunk.iter() {
             let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();

@@ -238,6 +238,22 @@ fn the_fit_is_deterministic() {
     assert_eq!(rec.extract(&dims.full_box(), 0).unwrap().data(), vol.data());
 }
 
+/// Where fitted weights would not save what they cost in the manifest
+/// (noise: nothing predicts it), the store keeps the built-in ones.
+#[test]
+fn the_fit_is_kept_only_where_it_pays() {
+    let dims = Dims::new(48, 40, 36);
+    let noise = make_volume(dims, VoxelType::U8, 5, 1);
+    let (s, _) = encode_all(&noise, &EncodeOptions::default());
+    assert!(s.model.is_builtin());
+    let fixed = EncodeOptions {
+        fit_model: false,
+        ..EncodeOptions::default()
+    };
+    let (s, _) = encode_all(&make_volume(dims, VoxelType::U16, 5, 0), &fixed);
+    assert!(s.model.is_builtin());
+}
+
 #[test]
 fn waiting_packets_decode_when_their_ancestors_arrive() {
     let dims = Dims::new(40, 33, 20);
