@@ -137,7 +137,7 @@ fuzz:
 	rustup toolchain list | grep -q nightly || rustup toolchain install nightly --profile minimal
 	cd fuzz && for t in $$($(CARGO) +nightly fuzz list); do \
 	  mkdir -p corpus/$$t; \
-	  $(CARGO) +nightly fuzz run $$t corpus/$$t ../tests/bad-input -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048 || exit 1; \
+	  $(CARGO) +nightly fuzz run $$t corpus/$$t ../tests/bad-input $$(test -d seeds/$$t && echo seeds/$$t) -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048 || exit 1; \
 	done
 
 ## Measurements --------------------------------------------------------------
