@@ -627,22 +627,26 @@ mod tests {
     /// The JSON index is lengths only; reading rebuilds keys and offsets,
     /// and a count that does not match the geometry is refused before the
     /// keys are listed (a hostile geometry cannot make it allocate).
-    #[test]
-    fn the_index_round_trips_as_lengths() {
-        let g = Geometry::with_components(Dims::new(20, 9, 9), 1, Some(2), 4).unwrap();
-        let keys = g.keys();
-        let packets: Vec<PacketEntry> = keys
+    /// A manifest of geometry `g` (u8) whose packets have `lengths`.
+    fn manifest_of(g: &Geometry, lengths: &[u32]) -> Manifest {
+        let mut offset = 0;
+        let packets: Vec<PacketEntry> = g
+            .keys()
             .iter()
-            .enumerate()
-            .map(|(i, k)| PacketEntry {
-                level: k.level,
-                kind: k.kind,
-                brick: k.brick,
-                offset: (i * 100) as u64,
-                length: 100,
+            .zip(lengths)
+            .map(|(k, &length)| {
+                let e = PacketEntry {
+                    level: k.level,
+                    kind: k.kind,
+                    brick: k.brick,
+                    offset,
+                    length,
+                };
+                offset += u64::from(length);
+                e
             })
             .collect();
-        let m = Manifest {
+        Manifest {
             format: FORMAT_NAME.into(),
             version: MANIFEST_VERSION,
             dims: g.dims,
@@ -650,8 +654,8 @@ mod tests {
             spacing: None,
             origin: None,
             orientation: None,
-            levels: 2,
-            brick: 4,
+            levels: g.levels,
+            brick: g.brick,
             coarse_split: g.coarse_split(),
             codec: 1,
             codec_name: "zstd-planes".into(),
@@ -663,12 +667,48 @@ mod tests {
                 max: 0.0,
                 counts: vec![0; 256],
             },
-            bytes_per_level: vec![0; 3],
-            original_bytes: 20 * 9 * 9,
-            compressed_bytes: 100 * keys.len() as u64,
+            bytes_per_level: vec![0; g.levels as usize + 1],
+            original_bytes: g.dims.voxel_count().unwrap() as u64,
+            compressed_bytes: offset,
             packets,
             checksum: String::new(),
-        };
+        }
+    }
+
+    proptest::proptest! {
+        /// Any geometry's index survives JSON as lengths, keys and offsets
+        /// rebuilt in the canonical order; one length more or fewer is
+        /// refused.
+        #[test]
+        fn any_index_round_trips(
+            nx in 1usize..300, ny in 1usize..300, nz in 1usize..200,
+            level_pick in 0u32..8, brick in 4u32..40,
+            seed in proptest::prelude::any::<u32>(),
+        ) {
+            let dims = Dims::new(nx, ny, nz);
+            let levels = 1 + level_pick % crate::geometry::max_useful_levels(dims);
+            let g = Geometry::with_components(dims, 1, Some(levels), brick).unwrap();
+            let lengths: Vec<u32> = (0..g.packet_count() as u32)
+                .map(|i| 48 + (i.wrapping_mul(2_654_435_761) ^ seed) % 5000)
+                .collect();
+            let m = manifest_of(&g, &lengths);
+            let json = serde_json::to_string(&m).unwrap();
+            let back: Manifest = serde_json::from_str(&json).unwrap();
+            proptest::prop_assert_eq!(&back, &m);
+            let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
+            v["packet_lengths"].as_array_mut().unwrap().push(7.into());
+            proptest::prop_assert!(serde_json::from_value::<Manifest>(v.clone()).is_err());
+            let a = v["packet_lengths"].as_array_mut().unwrap();
+            a.pop();
+            a.pop();
+            proptest::prop_assert!(serde_json::from_value::<Manifest>(v).is_err());
+        }
+    }
+
+    #[test]
+    fn the_index_round_trips_as_lengths() {
+        let g = Geometry::with_components(Dims::new(20, 9, 9), 1, Some(2), 4).unwrap();
+        let m = manifest_of(&g, &vec![100; g.packet_count()]);
         let json = serde_json::to_string(&m).unwrap();
         assert!(json.contains("\"packet_lengths\":[100,100,"), "{json}");
         assert!(!json.contains("\"packets\""));
