@@ -198,7 +198,17 @@ pub fn manifest_checksum(m: &Manifest) -> String {
 /// # Errors
 /// A message naming what is wrong.
 pub fn parse_manifest(json: &[u8]) -> Result<(Manifest, Geometry), String> {
-    let m: Manifest = serde_json::from_slice(json).map_err(|e| e.to_string())?;
+    let m: Manifest = serde_json::from_slice(json).map_err(|e| {
+        // Stores of volstream before the compact index listed every packet
+        // in full; say so rather than only which field is unknown.
+        if e.to_string().contains("unknown field `packets`") {
+            "it lists its packets in the older full form (`packets`), which \
+             this volstream no longer reads: encode the volume again"
+                .to_string()
+        } else {
+            e.to_string()
+        }
+    })?;
     let computed = manifest_checksum(&m);
     if m.checksum != computed {
         return Err(format!(

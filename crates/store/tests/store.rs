@@ -158,6 +158,25 @@ fn fitted_weights_travel_in_the_manifest() {
     assert!(err.contains("codec_model"), "{err}");
 }
 
+/// A store written before the compact packet index is refused with a
+/// message that says what to do.
+#[test]
+fn an_old_full_index_is_refused_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let vol = synthetic(Dims::new(20, 20, 20), VoxelType::U8);
+    encode_to_store(&vol, tmp.path(), &small_opts(), &|_, _| {}).unwrap();
+    let path = tmp.path().join(MANIFEST_FILE);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let old = text.replace("\"packet_lengths\":[", "\"packets\":[");
+    assert_ne!(old, text);
+    std::fs::write(&path, old).unwrap();
+    let err = Store::open(tmp.path()).unwrap_err().to_string();
+    assert!(
+        err.contains("older full form") && err.contains("encode the volume again"),
+        "{err}"
+    );
+}
+
 #[test]
 fn every_voxel_type_round_trips() {
     for voxel in [
