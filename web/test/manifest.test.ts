@@ -1,5 +1,11 @@
 import { describe, expect, it } from 'vitest';
-import { ManifestError, parseDatasetList, parseManifest, parseManifestText } from '../src/base/manifest';
+import {
+  ManifestError,
+  packetIndex,
+  parseDatasetList,
+  parseManifest,
+  parseManifestText,
+} from '../src/base/manifest';
 
 const store = {
   format: 'volstream',
@@ -51,6 +57,19 @@ describe('manifest and dataset list', () => {
     const huge = { ...store, dims: { x: 1 << 20, y: 1 << 20, z: 1 << 20 } };
     expect(() => parseManifest(huge, 'x')).toThrow(/packet_lengths/);
     expect(() => parseManifestText('{', 'x')).toThrow(/not JSON/);
+  });
+
+  it('rebuilds a split coarse band: its bricks first, then each level raster order', () => {
+    // 300^3 at one level: a coarse band of 150^3 (> 64^3) cut into 5^3 bricks of 32.
+    const ix = packetIndex([300, 300, 300], 1, 32, true, new Array<number>(250).fill(100));
+    expect(ix).toHaveLength(250);
+    expect(ix[0]).toEqual({ level: 1, kind: 'coarse', brick: [0, 0, 0], offset: 0, length: 100 });
+    expect(ix[1]!.brick).toEqual([1, 0, 0]);
+    expect(ix[124]).toMatchObject({ kind: 'coarse', brick: [4, 4, 4] });
+    expect(ix[125]).toMatchObject({ kind: 'detail', level: 1, brick: [0, 0, 0], offset: 12500 });
+    expect(() => packetIndex([300, 300, 300], 1, 32, false, new Array<number>(250).fill(100))).toThrow(
+      /126 packets/,
+    );
   });
 
   it('accepts list entries still being ingested', () => {
