@@ -9,7 +9,7 @@ import {
 
 const store = {
   format: 'volstream',
-  version: 1,
+  version: 2,
   dims: { x: 64, y: 64, z: 93 },
   voxel: 'i16',
   spacing: [3.2, 3.2, 1.5],

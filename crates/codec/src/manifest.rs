@@ -11,8 +11,9 @@ use volstream_volume::{Dims, VoxelType};
 
 /// The value of [`Manifest::format`].
 pub const FORMAT_NAME: &str = "volstream";
-/// The manifest version this crate writes and reads.
-pub const MANIFEST_VERSION: u32 = 1;
+/// The manifest version this crate writes and reads: 2 since the packet
+/// index became `packet_lengths` (version 1 listed full entries).
+pub const MANIFEST_VERSION: u32 = 2;
 /// Histogram bins.
 pub const HISTOGRAM_BINS: usize = 256;
 
@@ -149,7 +150,7 @@ impl CodecModel {
 pub struct Manifest {
     /// Always `"volstream"`.
     pub format: String,
-    /// Manifest version, 1.
+    /// Manifest version, [`MANIFEST_VERSION`].
     pub version: u32,
     /// Level-0 dimensions.
     pub dims: Dims,
@@ -207,7 +208,7 @@ pub struct Manifest {
 struct ManifestJson {
     /// Always `"volstream"`.
     pub format: String,
-    /// Manifest version, 1.
+    /// Manifest version, [`MANIFEST_VERSION`].
     pub version: u32,
     /// Level-0 dimensions.
     pub dims: Dims,
@@ -350,7 +351,7 @@ impl TryFrom<ManifestJson> for Manifest {
 #[non_exhaustive]
 pub enum ManifestError {
     /// Not a volstream manifest or another version.
-    #[error("manifest format {format:?} version {version} is not supported (expected \"volstream\" version 1)")]
+    #[error("manifest format {format:?} version {version} is not supported (expected \"volstream\" version {MANIFEST_VERSION})")]
     Format {
         /// The format field.
         format: String,

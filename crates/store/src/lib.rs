@@ -202,8 +202,9 @@ pub fn parse_manifest(json: &[u8]) -> Result<(Manifest, Geometry), String> {
         // Stores of volstream before the compact index listed every packet
         // in full; say so rather than only which field is unknown.
         if e.to_string().contains("unknown field `packets`") {
-            "it lists its packets in the older full form (`packets`), which \
-             this volstream no longer reads: encode the volume again"
+            "it is a version-1 manifest that lists its packets in the older \
+             full form (`packets`), which this volstream no longer reads: \
+             encode the volume again"
                 .to_string()
         } else {
             e.to_string()

@@ -12,7 +12,7 @@ import { headPhantom, phantomAtLevel } from './phantom';
 
 export interface MockManifestJson {
   readonly format: 'volstream';
-  readonly version: 1;
+  readonly version: 2;
   readonly dims: { x: number; y: number; z: number };
   readonly voxel: VoxelType;
   readonly spacing: Vec3 | null;
@@ -93,7 +93,7 @@ export function mockManifest(spec: MockDatasetSpec): MockManifestJson {
   }
   return {
     format: 'volstream',
-    version: 1,
+    version: 2,
     dims: { x: spec.dims[0], y: spec.dims[1], z: spec.dims[2] },
     voxel: spec.voxel,
     spacing: spec.spacing ?? null,
