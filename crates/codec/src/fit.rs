@@ -138,20 +138,15 @@ impl ModelFit {
     /// weights fit the residuals of the starting prediction weights.
     pub fn solve(&self) -> CtxModel {
         let mut w = *self.start.pred();
+        // One matrix per class, shared by its seven subbands.
+        let full: Vec<Vec<f64>> = self.normal.iter().map(|n| symmetric(&n.a, NF)).collect();
         for (idx, r) in self.rhs.iter().enumerate() {
             if r.n < MIN_SAMPLES {
                 continue;
             }
             let (class, s) = (idx / 7, idx % 7);
-            let n = &self.normal[class];
             let w0: [f64; NF] = std::array::from_fn(|i| f64::from(w[class][s][i]) / 256.0);
-            let mut a = vec![0.0; NF * NF];
-            for i in 0..NF {
-                for j in i..NF {
-                    a[i * NF + j] = n.a[i * NF + j];
-                    a[j * NF + i] = n.a[i * NF + j];
-                }
-            }
+            let mut a = full[class].clone();
             let mut b = r.b;
             // Ridge towards the starting weights.
             for i in 0..NF {
@@ -174,11 +169,8 @@ impl ModelFit {
             if m.n < MIN_SAMPLES {
                 continue;
             }
-            let mut a = m.a.concat();
+            let mut a = symmetric(&m.a.concat(), NM);
             for i in 0..NM {
-                for j in 0..i {
-                    a[i * NM + j] = a[j * NM + i];
-                }
                 a[i * NM + i] += 1e-3 * (1.0 + a[i * NM + i]);
             }
             let Some(sol) = solve(a, m.b.to_vec()) else {
@@ -192,6 +184,18 @@ impl ModelFit {
         }
         CtxModel::new(w, mag).expect("magnitude weights clamped to range")
     }
+}
+
+/// The full `n × n` symmetric matrix (row major) whose upper triangle
+/// (row `i`, columns `i..n`) `upper` holds; its lower part is ignored.
+fn symmetric(upper: &[f64], n: usize) -> Vec<f64> {
+    let mut a = upper.to_vec();
+    for i in 0..n {
+        for j in 0..i {
+            a[i * n + j] = a[j * n + i];
+        }
+    }
+    a
 }
 
 /// Solves `a x = b` for a symmetric positive definite `a` (`n × n`, row
