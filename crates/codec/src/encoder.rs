@@ -224,9 +224,27 @@ struct Piece {
 /// this many cells).
 pub const FIT_CELLS: usize = 1 << 18;
 
-/// A detail brick kept for the fit: key, extent, odd mask, low band per
-/// component, coefficients.
-type FitSample = (PacketKey, [usize; 3], u8, Vec<Vec<i32>>, Vec<i32>);
+/// A detail brick kept for the fit.
+struct FitSample {
+    key: PacketKey,
+    /// Extent (level-`k` positions).
+    extent: [usize; 3],
+    odd: u8,
+    /// The level-`k` low band per component.
+    low: Vec<Vec<i32>>,
+    /// The coefficients in payload order.
+    coeffs: Vec<i32>,
+}
+
+impl FitSample {
+    fn cells(&self) -> usize {
+        volume(self.extent)
+    }
+
+    fn lows(&self) -> Vec<&[i32]> {
+        self.low.iter().map(Vec::as_slice).collect()
+    }
+}
 
 /// The bricks the fit pass keeps: of the candidates (key hash at most the
 /// threshold), those of the smallest hashes whose cells add up to at most
@@ -245,7 +263,7 @@ impl FitSamples {
         if self.ceiling.is_some_and(|c| hash >= c) {
             return;
         }
-        self.cells += volume(sample.1);
+        self.cells += sample.cells();
         self.kept.push((hash, sample));
         while self.cells > FIT_CELLS {
             let (i, _) = self
@@ -255,7 +273,7 @@ impl FitSamples {
                 .max_by_key(|(_, (h, _))| *h)
                 .expect("non-empty when over the cap");
             let (h, gone) = self.kept.swap_remove(i);
-            self.cells -= volume(gone.1);
+            self.cells -= gone.cells();
             self.ceiling = Some(self.ceiling.map_or(h, |c| c.min(h)));
         }
     }
@@ -434,7 +452,7 @@ fn fit_model(
     if samples.is_empty() {
         return Ok(CtxModel::default());
     }
-    samples.sort_by_key(|s| (s.0.level, s.0.brick[2], s.0.brick[1], s.0.brick[0]));
+    samples.sort_by_key(|s| (s.key.level, s.key.brick[2], s.key.brick[1], s.key.brick[0]));
     let builtin = CtxModel::default();
     let all: Vec<&FitSample> = samples.iter().collect();
     let fit = |samples: &[&FitSample]| {
@@ -444,7 +462,7 @@ fn fit_model(
         }
         model
     };
-    let cells_of = |samples: &[&FitSample]| samples.iter().map(|s| volume(s.1)).sum::<usize>();
+    let cells_of = |samples: &[&FitSample]| samples.iter().map(|s| s.cells()).sum::<usize>();
     // The weights are kept only where they code the volume smaller by more
     // than the manifest spends on them. Judged on the bricks they were
     // fitted on they would always look better, so unless the sample is the
@@ -475,8 +493,7 @@ fn fit_model(
 /// The codec-2 payload bytes of the sampled bricks with `model`.
 fn coded_bytes(samples: &[&FitSample], model: &CtxModel) -> usize {
     let code = |s: &&FitSample| {
-        let lows: Vec<&[i32]> = s.3.iter().map(Vec::as_slice).collect();
-        crate::ctx::encode_detail(s.1, s.2, &lows, &s.4, model).len()
+        crate::ctx::encode_detail(s.extent, s.odd, &s.lows(), &s.coeffs, model).len()
     };
     #[cfg(feature = "parallel")]
     {
@@ -515,9 +532,8 @@ fn fit_round(samples: &[&FitSample], start: CtxModel) -> CtxModel {
     let chunks: Vec<&[&FitSample]> = samples.chunks(per).collect();
     let fit_chunk = |chunk: &&[&FitSample]| {
         let mut fit = ModelFit::new(start.clone());
-        for (_, e, odd, low, coeffs) in chunk.iter() {
-            let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
-            fit.add_detail(*e, *odd, &lows, coeffs);
+        for s in chunk.iter() {
+            fit.add_detail(s.extent, s.odd, &s.lows(), &s.coeffs);
         }
         fit
     };
@@ -717,10 +733,16 @@ impl<'a> Ctx<'a> {
         }
         if let Pass::Fit { samples, .. } = &self.pass {
             if !lows.is_empty() {
-                samples
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .offer(key_hash(&key), (key, e, odd, lows, coeffs));
+                samples.lock().unwrap_or_else(|e| e.into_inner()).offer(
+                    key_hash(&key),
+                    FitSample {
+                        key,
+                        extent: e,
+                        odd,
+                        low: lows,
+                        coeffs,
+                    },
+                );
             }
             return Ok(());
         }
