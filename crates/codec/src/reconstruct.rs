@@ -134,11 +134,17 @@ impl Reconstructor {
     /// [`ReconstructError::Manifest`] when the manifest is inconsistent.
     pub fn new(manifest: &Manifest) -> Result<Self, ReconstructError> {
         let g = manifest.validate()?;
-        Ok(Self::from_geometry(g, manifest.voxel)
+        Ok(Self::for_manifest(g, manifest))
+    }
+
+    /// A reconstructor for a manifest already validated to describe `geom`
+    /// ([`Manifest::validate`]): its voxel type, placement and weights.
+    pub fn for_manifest(geom: Geometry, manifest: &Manifest) -> Self {
+        Self::from_geometry(geom, manifest.voxel)
             .with_spacing(manifest.spacing)
             .with_origin(manifest.origin)
             .with_orientation(manifest.orientation)
-            .with_model(manifest.ctx_model()))
+            .with_model(manifest.ctx_model())
     }
 
     /// A reconstructor from a bare geometry.

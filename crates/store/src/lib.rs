@@ -564,11 +564,7 @@ impl Store {
 
     /// An empty reconstructor for this store's volume.
     pub fn reconstructor(&self) -> Reconstructor {
-        Reconstructor::from_geometry(self.geom, self.manifest.voxel)
-            .with_model(self.manifest.ctx_model())
-            .with_spacing(self.manifest.spacing)
-            .with_origin(self.manifest.origin)
-            .with_orientation(self.manifest.orientation)
+        Reconstructor::for_manifest(self.geom, &self.manifest)
     }
 
     /// Reads packet `index` and checks its header against the index and
