@@ -14,6 +14,10 @@ use volstream_codec::{plan, Manifest, Reconstructor};
 use volstream_volume::Box3;
 
 fuzz_target!(|data: &[u8]| {
+    // The reader's own path (version, fields, checksum) ...
+    let _ = Manifest::from_json(data);
+    // ... and, past the checksum that mutated inputs rarely keep, the
+    // fields and everything built on them.
     let Ok(m) = serde_json::from_slice::<Manifest>(data) else {
         return;
     };

@@ -1,6 +1,7 @@
 //! The manifest: everything a reader needs besides the packet bytes.
 //!
-//! Serde types only; `volstream-store` writes them as `manifest.json`.
+//! Serde types; `volstream-store` writes them as `manifest.json`.
+//! [`Manifest::from_json`] reads one (version and checksum first) and
 //! [`Manifest::validate`] checks that a manifest (perhaps from a damaged
 //! or foreign file) is self-consistent before anything trusts it.
 
@@ -351,7 +352,10 @@ impl TryFrom<ManifestJson> for Manifest {
 #[non_exhaustive]
 pub enum ManifestError {
     /// Not a volstream manifest or another version.
-    #[error("manifest format {format:?} version {version} is not supported (expected \"volstream\" version {MANIFEST_VERSION})")]
+    #[error(
+        "manifest format {format:?} version {version} is not supported (this volstream reads \"volstream\" version {MANIFEST_VERSION}){}",
+        version_hint(format, *version)
+    )]
     Format {
         /// The format field.
         format: String,
@@ -369,6 +373,17 @@ pub enum ManifestError {
         /// What is wrong.
         detail: String,
     },
+    /// Not JSON, or not the fields of this version.
+    #[error("manifest JSON is invalid: {0}")]
+    Json(String),
+    /// The `checksum` field does not match the rest.
+    #[error("manifest checksum {stated:?} does not match its content ({computed})")]
+    Checksum {
+        /// The checksum field.
+        stated: String,
+        /// The checksum of the content.
+        computed: String,
+    },
     /// A packet entry that is not where the canonical order puts it.
     #[error("manifest packet {index} at offset {offset} is wrong: {detail}")]
     Packet {
@@ -381,7 +396,68 @@ pub enum ManifestError {
     },
 }
 
+/// What to do about a volstream manifest of another version.
+fn version_hint(format: &str, version: u32) -> &'static str {
+    match (format == FORMAT_NAME, version.cmp(&MANIFEST_VERSION)) {
+        (true, std::cmp::Ordering::Less) => ": encode the volume again",
+        (true, std::cmp::Ordering::Greater) => ": a newer volstream wrote it",
+        _ => "",
+    }
+}
+
+/// The two fields every manifest version has, read before the rest so
+/// that another version is named as such (its other fields differ).
+#[derive(serde::Deserialize)]
+struct VersionFields {
+    format: String,
+    version: u32,
+}
+
 impl Manifest {
+    /// Parses manifest JSON: first its format and version (another version
+    /// is refused as such, not by the first field it does not know), then
+    /// every field, then the checksum. [`Manifest::validate`] still has to
+    /// check the fields against each other.
+    ///
+    /// # Errors
+    /// [`ManifestError::Format`], [`ManifestError::Json`],
+    /// [`ManifestError::Checksum`], or the packet-index errors of reading.
+    pub fn from_json(json: &[u8]) -> Result<Manifest, ManifestError> {
+        let head: VersionFields =
+            serde_json::from_slice(json).map_err(|e| ManifestError::Json(e.to_string()))?;
+        if head.format != FORMAT_NAME || head.version != MANIFEST_VERSION {
+            return Err(ManifestError::Format {
+                format: head.format,
+                version: head.version,
+            });
+        }
+        let m: Manifest =
+            serde_json::from_slice(json).map_err(|e| ManifestError::Json(e.to_string()))?;
+        let computed = m.checksum_of_content();
+        if m.checksum != computed {
+            return Err(ManifestError::Checksum {
+                stated: m.checksum,
+                computed,
+            });
+        }
+        Ok(m)
+    }
+
+    /// The compact JSON of the manifest (the form `manifest.json` holds).
+    pub fn to_json(&self) -> Vec<u8> {
+        // Every field is a plain number, string, list or map with string
+        // keys: serialising cannot fail.
+        serde_json::to_vec(self).unwrap_or_default()
+    }
+
+    /// The CRC32C (8 lowercase hex digits) of the manifest's compact JSON
+    /// with its `checksum` field empty: what `checksum` must hold.
+    pub fn checksum_of_content(&self) -> String {
+        let mut m = self.clone();
+        m.checksum.clear();
+        format!("{:08x}", crc32c::crc32c(&m.to_json()))
+    }
+
     /// The geometry the manifest describes (without full validation).
     ///
     /// # Errors
@@ -704,6 +780,29 @@ mod tests {
             a.pop();
             proptest::prop_assert!(serde_json::from_value::<Manifest>(v).is_err());
         }
+    }
+
+    #[test]
+    fn from_json_checks_version_then_fields_then_checksum() {
+        let g = Geometry::with_components(Dims::new(20, 9, 9), 1, Some(2), 4).unwrap();
+        let mut m = manifest_of(&g, &vec![100; g.packet_count()]);
+        m.checksum = m.checksum_of_content();
+        let json = String::from_utf8(m.to_json()).unwrap();
+        assert_eq!(Manifest::from_json(json.as_bytes()).unwrap(), m);
+        let err = |text: &str| Manifest::from_json(text.as_bytes()).unwrap_err();
+        assert!(matches!(err("not json"), ManifestError::Json(_)));
+        assert!(matches!(err("{}"), ManifestError::Json(_)));
+        let v1 = json.replace("\"version\":2", "\"version\":1");
+        let e = err(&v1.replace("packet_lengths", "packets"));
+        assert!(matches!(e, ManifestError::Format { version: 1, .. }));
+        assert!(e.to_string().ends_with(": encode the volume again"), "{e}");
+        let foreign = json.replace("\"volstream\"", "\"other\"");
+        assert!(!err(&foreign).to_string().contains("again"));
+        let stated = m.checksum.clone();
+        let tampered = json.replace(&stated, "00000000");
+        assert!(matches!(err(&tampered), ManifestError::Checksum { .. }));
+        let changed = json.replace("\"brick\":4", "\"brick\":4 ");
+        assert_eq!(Manifest::from_json(changed.as_bytes()).unwrap(), m);
     }
 
     #[test]

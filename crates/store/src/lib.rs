@@ -184,39 +184,13 @@ impl VerifyReport {
     }
 }
 
-/// The CRC32C (8 lowercase hex digits) of a manifest's compact JSON with
-/// its `checksum` field empty.
-pub fn manifest_checksum(m: &Manifest) -> String {
-    let mut m = m.clone();
-    m.checksum.clear();
-    let json = serde_json::to_vec(&m).unwrap_or_default();
-    format!("{:08x}", crc32c::crc32c(&json))
-}
-
-/// Parses and checks manifest JSON: syntax, checksum and consistency.
+/// Parses and checks manifest JSON: syntax, version, checksum and
+/// consistency.
 ///
 /// # Errors
 /// A message naming what is wrong.
 pub fn parse_manifest(json: &[u8]) -> Result<(Manifest, Geometry), String> {
-    let m: Manifest = serde_json::from_slice(json).map_err(|e| {
-        // Stores of volstream before the compact index listed every packet
-        // in full; say so rather than only which field is unknown.
-        if e.to_string().contains("unknown field `packets`") {
-            "it is a version-1 manifest that lists its packets in the older \
-             full form (`packets`), which this volstream no longer reads: \
-             encode the volume again"
-                .to_string()
-        } else {
-            e.to_string()
-        }
-    })?;
-    let computed = manifest_checksum(&m);
-    if m.checksum != computed {
-        return Err(format!(
-            "checksum {:?} does not match its content ({computed})",
-            m.checksum
-        ));
-    }
+    let m = Manifest::from_json(json).map_err(|e| e.to_string())?;
     let g = m.validate().map_err(|e: ManifestError| e.to_string())?;
     Ok((m, g))
 }
@@ -393,7 +367,7 @@ pub fn encode_to_store(
         packets: entries,
         checksum: String::new(),
     };
-    manifest.checksum = manifest_checksum(&manifest);
+    manifest.checksum = manifest.checksum_of_content();
     // The encoder's own output must be a valid store; anything else is a bug
     // worth failing loudly on rather than writing.
     manifest.validate().map_err(|e| StoreError::Manifest {

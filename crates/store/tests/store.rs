@@ -158,23 +158,38 @@ fn fitted_weights_travel_in_the_manifest() {
     assert!(err.contains("codec_model"), "{err}");
 }
 
-/// A store written before the compact packet index is refused with a
-/// message that says what to do.
+/// A store of another manifest version is refused as such, with what to
+/// do, before any field of the other version is looked at.
 #[test]
-fn an_old_full_index_is_refused_clearly() {
+fn another_manifest_version_is_refused_clearly() {
     let tmp = tempfile::tempdir().unwrap();
     let vol = synthetic(Dims::new(20, 20, 20), VoxelType::U8);
     encode_to_store(&vol, tmp.path(), &small_opts(), &|_, _| {}).unwrap();
     let path = tmp.path().join(MANIFEST_FILE);
     let text = std::fs::read_to_string(&path).unwrap();
-    let old = text.replace("\"packet_lengths\":[", "\"packets\":[");
-    assert_ne!(old, text);
-    std::fs::write(&path, old).unwrap();
-    let err = Store::open(tmp.path()).unwrap_err().to_string();
+    let open_with = |json: &str| {
+        std::fs::write(&path, json).unwrap();
+        Store::open(tmp.path()).unwrap_err().to_string()
+    };
+    // Version 1 listed every packet in full (`packets`).
+    let v1 = text
+        .replace("\"version\":2", "\"version\":1")
+        .replace("\"packet_lengths\":[", "\"packets\":[");
+    assert_ne!(v1, text);
+    let err = open_with(&v1);
     assert!(
-        err.contains("older full form") && err.contains("encode the volume again"),
+        err.contains("version 1 is not supported") && err.contains("encode the volume again"),
         "{err}"
     );
+    let v3 = text.replace("\"version\":2", "\"version\":3");
+    let err = open_with(&v3);
+    assert!(err.contains("a newer volstream wrote it"), "{err}");
+    // The right version with a field it does not have: named.
+    let err = open_with(&text.replace("\"packet_lengths\":[", "\"packets\":["));
+    assert!(err.contains("unknown field `packets`"), "{err}");
+    // And the store is still as it was once the manifest is.
+    std::fs::write(&path, &text).unwrap();
+    Store::open(tmp.path()).unwrap();
 }
 
 #[test]

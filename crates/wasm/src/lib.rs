@@ -54,26 +54,9 @@ thread_local! {
     static STATE: RefCell<State> = RefCell::new(State::default());
 }
 
-/// The CRC32C (8 hex digits) of a manifest's compact JSON with its
-/// `checksum` field empty: the same rule as `volstream-store`.
-fn manifest_checksum(m: &Manifest) -> String {
-    let mut m = m.clone();
-    m.checksum.clear();
-    let json = serde_json::to_vec(&m).unwrap_or_default();
-    format!("{:08x}", crc32c::crc32c(&json))
-}
-
 /// Parses and checks manifest JSON, then builds a reconstructor.
 fn new_decoder(json: &[u8]) -> Result<Decoder, String> {
-    let manifest: Manifest =
-        serde_json::from_slice(json).map_err(|e| format!("manifest JSON: {e}"))?;
-    let computed = manifest_checksum(&manifest);
-    if manifest.checksum != computed {
-        return Err(format!(
-            "manifest checksum {:?} does not match its content ({computed})",
-            manifest.checksum
-        ));
-    }
+    let manifest = Manifest::from_json(json).map_err(|e| e.to_string())?;
     let rec = Reconstructor::new(&manifest).map_err(|e| e.to_string())?;
     Ok(Decoder {
         manifest,
