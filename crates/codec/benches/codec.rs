@@ -4,7 +4,9 @@
 //! `cargo bench -p volstream-codec --bench codec` (real volumes from
 //! `../shared/data` or `$VOLSTREAM_SHARED_DATA`, skipped when missing, and
 //! a synthetic 128³ u16 cube). Everything runs on one thread except
-//! `extract`, which uses rayon over tiles like the library does.
+//! `extract`, which uses rayon over tiles like the library does. The
+//! `packet_*` rows are codec 1 (zstd planes), the `context_*` rows codec
+//! 2 (`make bench` sets both beside the peers).
 
 // criterion's macros generate undocumented functions.
 #![allow(missing_docs)]
@@ -190,6 +192,33 @@ fn benches(c: &mut Criterion) {
                     let h = volstream_codec::PacketHeader::parse(p).unwrap();
                     black_box(volstream_codec::packet::decode_payload_pure(&h, p).unwrap());
                 }
+            })
+        });
+        // Codec 2, the default where it is smaller: a detail packet decodes
+        // after its ancestors, so whole stores in plan order, as
+        // `Store::decode` on one core does.
+        let context = EncodeOptions {
+            codec: CodecPolicy::Context,
+            ..EncodeOptions::default()
+        };
+        g.bench_function("context_encode_1thread", |b| {
+            b.iter(|| one.install(|| encode_in_memory(black_box(&vol), &context).unwrap()))
+        });
+        let (summary, ctx_packets) = one.install(|| encode_in_memory(&vol, &context)).unwrap();
+        let ctx_bytes: usize = ctx_packets.iter().map(|p| p.bytes.len()).sum();
+        println!(
+            "{name}: codec 2 {ctx_bytes} bytes, ratio {:.3}",
+            bytes as f64 / ctx_bytes as f64
+        );
+        g.bench_function("context_decode_1thread", |b| {
+            b.iter(|| {
+                one.install(|| {
+                    let mut rec = summary.reconstructor();
+                    for p in &ctx_packets {
+                        rec.push_packet(black_box(&p.bytes)).unwrap();
+                    }
+                    rec
+                })
             })
         });
         let g0 = volstream_codec::Geometry::new(vol.dims(), vol.voxel(), None, 32).unwrap();
