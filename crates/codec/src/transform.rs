@@ -111,26 +111,14 @@ pub fn forward_cycle_from<T: Copy + Into<i32>>(src: &[T], n: [usize; 3], out: &m
     }
     let [nx, ny, nz] = n;
     let hx = h[0];
-    let [s0, s1, s2, s3, s4, s5, s6, s7] = split8(out, hn);
+    let mut subbands = split8(out, hn);
     let row = |y: usize, z: usize| &src[(z * ny + y) * nx..(z * ny + y + 1) * nx];
     for kz in 0..h[2] {
         let z1 = 2 * kz + 1 < nz;
         for ky in 0..h[1] {
             let y1 = 2 * ky + 1 < ny;
             let o = (kz * h[1] + ky) * hx;
-            let r = o..o + hx;
-            let (o0, o1, o2, o3) = (
-                &mut s0[r.clone()],
-                &mut s1[r.clone()],
-                &mut s2[r.clone()],
-                &mut s3[r.clone()],
-            );
-            let (o4, o5, o6, o7) = (
-                &mut s4[r.clone()],
-                &mut s5[r.clone()],
-                &mut s6[r.clone()],
-                &mut s7[r],
-            );
+            let [o0, o1, o2, o3, o4, o5, o6, o7] = subbands.each_mut().map(|b| &mut b[o..o + hx]);
             // Slots before the y and z steps: bit 0 x band, bit 1 y position,
             // bit 2 z position; each step turns a position bit into a band bit.
             fwd_x(row(2 * ky, 2 * kz), o0, o1);
@@ -185,25 +173,13 @@ pub fn inverse_cycle(bands: &mut [i32], n: [usize; 3], out: &mut [i32]) {
     }
     let [nx, ny, nz] = n;
     let hx = h[0];
-    let [s0, s1, s2, s3, s4, s5, s6, s7] = split8(bands, hn);
+    let mut subbands = split8(bands, hn);
     for kz in 0..h[2] {
         let z1 = 2 * kz + 1 < nz;
         for ky in 0..h[1] {
             let y1 = 2 * ky + 1 < ny;
             let o = (kz * h[1] + ky) * hx;
-            let r = o..o + hx;
-            let (o0, o1, o2, o3) = (
-                &mut s0[r.clone()],
-                &mut s1[r.clone()],
-                &mut s2[r.clone()],
-                &mut s3[r.clone()],
-            );
-            let (o4, o5, o6, o7) = (
-                &mut s4[r.clone()],
-                &mut s5[r.clone()],
-                &mut s6[r.clone()],
-                &mut s7[r],
-            );
+            let [o0, o1, o2, o3, o4, o5, o6, o7] = subbands.each_mut().map(|b| &mut b[o..o + hx]);
             if z1 {
                 inv_pair(o0, o4);
                 inv_pair(o1, o5);
