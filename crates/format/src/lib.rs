@@ -28,6 +28,7 @@
 
 pub mod dicom;
 mod error;
+pub mod file_source;
 pub mod folder;
 pub mod nifti;
 pub mod nrrd;
@@ -38,6 +39,7 @@ mod util;
 pub mod vol;
 
 pub use error::{FormatError, Result};
+pub use file_source::FileSource;
 pub use raw::{Endian, RawSpec};
 pub use util::natural_cmp;
 pub use vol::{V2Reader, VolFlavor, VolHeader};
@@ -366,16 +368,36 @@ pub fn read_path_with(path: &Path, raw: Option<&RawSpec>) -> Result<Volume> {
     }
 }
 
-/// Opens a volume for box-by-box reading: VOL V2 files are read chunk by
-/// chunk with positioned reads; other formats are read into memory.
+/// Opens a volume for box-by-box reading. Files whose voxels lie
+/// uncompressed are read a box at a time with positioned reads, never
+/// whole: VOL V2 (chunk by chunk), raw files, uncompressed NIfTI (`.nii`)
+/// and raw-encoded NRRD ([`FileSource`]). The other formats (compressed,
+/// text, slice series, VOL V1 with x slowest) are read into memory.
 ///
 /// # Errors
 /// I/O errors or an invalid file.
 pub fn open_source(path: &Path, raw: Option<&RawSpec>) -> Result<Box<dyn VoxelSource + Send>> {
-    if detect(path, raw)? == FileFormat::Vol {
-        if let VolHeader::V2(_) = vol::probe(path)? {
-            return Ok(Box::new(V2Reader::open(path)?));
+    match detect(path, raw)? {
+        FileFormat::Vol => {
+            if let VolHeader::V2(_) = vol::probe(path)? {
+                return Ok(Box::new(V2Reader::open(path)?));
+            }
         }
+        FileFormat::Raw => {
+            let spec = raw.expect("detect returns Raw only with a spec");
+            return Ok(Box::new(raw::file_source(path, spec)?));
+        }
+        FileFormat::Nifti => {
+            if let Some(source) = nifti::file_source(path)? {
+                return Ok(Box::new(source));
+            }
+        }
+        FileFormat::Nrrd => {
+            if let Some(source) = nrrd::file_source(path)? {
+                return Ok(Box::new(source));
+            }
+        }
+        _ => {}
     }
     Ok(Box::new(read_path_with(path, raw)?))
 }

@@ -660,6 +660,32 @@ pub fn read(path: &Path) -> Result<(Volume, NiftiHeader)> {
     Ok((vol, h))
 }
 
+/// An uncompressed `.nii` opened for box-by-box reading (see
+/// [`crate::FileSource`]); `None` for `.nii.gz` and for component planes
+/// (the rgbab64 vector), which are read whole.
+///
+/// # Errors
+/// As [`read`], for the header and the data's extent.
+pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
+    if is_gz(path) {
+        return Ok(None);
+    }
+    let (mut r, _) = open_reader(path)?;
+    let h = read_header_from(&mut r)?;
+    if h.planar_components > 1 {
+        return Ok(None);
+    }
+    let stored = if h.datatype == 128 {
+        crate::file_source::Stored::Rgb24
+    } else if h.big_endian && h.voxel.component_bytes() > 1 {
+        crate::file_source::Stored::Big
+    } else {
+        crate::file_source::Stored::Little
+    };
+    let source = crate::FileSource::open(path, h.vox_offset, h.dims, h.voxel, stored)?;
+    Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
+}
+
 fn to_canonical(h: &NiftiHeader, mut raw: Vec<u8>) -> Vec<u8> {
     let cb = h.voxel.component_bytes();
     if h.big_endian && cb > 1 {

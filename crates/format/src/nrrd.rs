@@ -600,13 +600,14 @@ fn truncated(h: &NrrdHeader, need: u64, got: u64) -> FormatError {
     ))
 }
 
-/// A reader positioned at the first data byte (decompressed for gzip).
-fn data_reader(path: &Path, h: &NrrdHeader) -> Result<Box<dyn Read>> {
+/// The data file (the header's own file or its `data file`), opened, and
+/// where its data starts before `line skip` and a positive `byte skip`.
+fn data_file_start(path: &Path, h: &NrrdHeader) -> Result<(PathBuf, std::fs::File, u64)> {
     let (file_path, start) = match &h.data_file {
         Some(name) => (resolve_data_file(path, name)?, 0u64),
         None => (path.to_path_buf(), h.header_len as u64),
     };
-    let mut file = std::fs::File::open(&file_path)?;
+    let file = std::fs::File::open(&file_path)?;
     let len = file.metadata()?.len();
     let need = h
         .data_len()
@@ -619,18 +620,34 @@ fn data_reader(path: &Path, h: &NrrdHeader) -> Result<Box<dyn Read>> {
     } else {
         start
     };
+    Ok((file_path, file, start))
+}
+
+/// Skips `line skip` lines; returns the bytes they took.
+fn skip_lines(r: &mut dyn BufRead, h: &NrrdHeader) -> Result<u64> {
+    let mut bytes = 0u64;
+    for _ in 0..h.line_skip {
+        let mut line = Vec::new();
+        match r.read_until(b'\n', &mut line)? {
+            0 => {
+                return Err(invalid(format!(
+                    "NRRD line skip {}: the data ends first",
+                    h.line_skip
+                )))
+            }
+            n => bytes += n as u64,
+        }
+    }
+    Ok(bytes)
+}
+
+/// A reader positioned at the first data byte (decompressed for gzip).
+fn data_reader(path: &Path, h: &NrrdHeader) -> Result<Box<dyn Read>> {
+    let (_, mut file, start) = data_file_start(path, h)?;
     use std::io::Seek;
     file.seek(std::io::SeekFrom::Start(start))?;
     let mut r: Box<dyn BufRead> = Box::new(std::io::BufReader::with_capacity(1 << 16, file));
-    for _ in 0..h.line_skip {
-        let mut line = Vec::new();
-        if r.read_until(b'\n', &mut line)? == 0 {
-            return Err(invalid(format!(
-                "NRRD line skip {}: the data ends first",
-                h.line_skip
-            )));
-        }
-    }
+    skip_lines(&mut r, h)?;
     let mut r: Box<dyn Read> = match h.encoding {
         Encoding::Gzip => Box::new(flate2::read::MultiGzDecoder::new(r)),
         _ => r,
@@ -646,6 +663,33 @@ fn data_reader(path: &Path, h: &NrrdHeader) -> Result<Box<dyn Read>> {
         }
     }
     Ok(r)
+}
+
+/// A raw-encoded `.nrrd` or `.nhdr` volume opened for box-by-box reading
+/// (see [`crate::FileSource`]); `None` for the other encodings, which are
+/// read whole.
+///
+/// # Errors
+/// As [`probe`], for the header and the data's extent.
+pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
+    let h = read_header_file(path)?.0;
+    if h.encoding != Encoding::Raw {
+        return Ok(None);
+    }
+    let (file_path, mut file, start) = data_file_start(path, &h)?;
+    use std::io::Seek;
+    file.seek(std::io::SeekFrom::Start(start))?;
+    let skipped = skip_lines(&mut std::io::BufReader::new(file), &h)?;
+    let offset = start + skipped + h.byte_skip.max(0) as u64;
+    let stored = if h.stored_components == 3 && h.voxel == VoxelType::Rgba8 {
+        crate::file_source::Stored::Rgb24
+    } else if h.big_endian && h.voxel.component_bytes() > 1 {
+        crate::file_source::Stored::Big
+    } else {
+        crate::file_source::Stored::Little
+    };
+    let source = crate::FileSource::open(&file_path, offset, h.dims, h.voxel, stored)?;
+    Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }
 
 fn decode_text(h: &NrrdHeader, mut r: Box<dyn Read>) -> Result<Vec<u8>> {

@@ -42,21 +42,15 @@ pub struct RawSpec {
     pub offset: u64,
 }
 
-/// Reads a raw file; its length must be exactly `offset` plus the voxels.
-///
-/// # Errors
-/// [`crate::FormatError::Invalid`] when the length does not match.
-pub fn read(path: &Path, spec: &RawSpec) -> Result<Volume> {
-    let mut file = File::open(path)?;
-    let len = file.metadata()?.len();
+/// The length a raw file must have: `offset` plus the voxels.
+fn expected_len(spec: &RawSpec) -> Result<u64> {
     if !spec.dims.is_valid() {
         return Err(invalid(format!(
             "dimensions {} must each be at least 1",
             spec.dims
         )));
     }
-    let need = spec
-        .dims
+    spec.dims
         .byte_len(spec.voxel)
         .and_then(|n| (n as u64).checked_add(spec.offset))
         .ok_or_else(|| {
@@ -64,13 +58,27 @@ pub fn read(path: &Path, spec: &RawSpec) -> Result<Volume> {
                 "dimensions {} of {} overflow",
                 spec.dims, spec.voxel
             ))
-        })?;
+        })
+}
+
+fn check_len(spec: &RawSpec, len: u64) -> Result<u64> {
+    let need = expected_len(spec)?;
     if need != len {
         return Err(invalid(format!(
             "raw file is {len} bytes; {} {} voxels from offset {} need {need}",
             spec.dims, spec.voxel, spec.offset
         )));
     }
+    Ok(need)
+}
+
+/// Reads a raw file; its length must be exactly `offset` plus the voxels.
+///
+/// # Errors
+/// [`crate::FormatError::Invalid`] when the length does not match.
+pub fn read(path: &Path, spec: &RawSpec) -> Result<Volume> {
+    let mut file = File::open(path)?;
+    let need = check_len(spec, file.metadata()?.len())?;
     std::io::copy(&mut (&mut file).take(spec.offset), &mut std::io::sink())?;
     let mut data = Vec::with_capacity((need - spec.offset) as usize);
     file.read_to_end(&mut data)?;
@@ -81,6 +89,21 @@ pub fn read(path: &Path, spec: &RawSpec) -> Result<Volume> {
         }
     }
     Ok(Volume::new(spec.dims, spec.voxel, data)?)
+}
+
+/// A raw file opened for box-by-box reading (see [`crate::FileSource`]),
+/// after the same length check as [`read`].
+///
+/// # Errors
+/// [`crate::FormatError::Invalid`] when the length does not match.
+pub fn file_source(path: &Path, spec: &RawSpec) -> Result<crate::FileSource> {
+    check_len(spec, std::fs::metadata(path)?.len())?;
+    let stored = if spec.endian == Endian::Big && spec.voxel.component_bytes() > 1 {
+        crate::file_source::Stored::Big
+    } else {
+        crate::file_source::Stored::Little
+    };
+    crate::FileSource::open(path, spec.offset, spec.dims, spec.voxel, stored)
 }
 
 /// Writes the canonical bytes (x fastest, little-endian) atomically.

@@ -21,6 +21,30 @@ pub(crate) fn swap_components(data: &mut [u8], cb: usize) {
     }
 }
 
+/// Reads `buf.len()` bytes at `offset` without moving a shared cursor, so
+/// that threads can read one file at once.
+#[cfg(unix)]
+pub(crate) fn read_exact_at(
+    file: &std::fs::File,
+    buf: &mut [u8],
+    offset: u64,
+) -> std::io::Result<()> {
+    std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
+}
+
+/// Reads `buf.len()` bytes at `offset` (elsewhere: a seek, then a read).
+#[cfg(not(unix))]
+pub(crate) fn read_exact_at(
+    file: &std::fs::File,
+    buf: &mut [u8],
+    offset: u64,
+) -> std::io::Result<()> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = file;
+    f.seek(SeekFrom::Start(offset))?;
+    f.read_exact(buf)
+}
+
 /// Natural order of file names: runs of digits compare as numbers
 /// (`img2` before `img10`), everything else byte by byte, ties broken by
 /// the plain byte order.

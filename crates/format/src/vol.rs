@@ -10,6 +10,7 @@
 //! big-endian words, `R10 G12 B10` and `alpha16 beta16`.
 
 use crate::error::{invalid, FormatError, Result};
+use crate::util::read_exact_at;
 use std::fs::File;
 use std::io::Write;
 use std::path::Path;
@@ -656,19 +657,6 @@ pub fn write_atomic_with(
     tmp.as_file().sync_all()?;
     tmp.persist(path).map_err(|e| FormatError::Io(e.error))?;
     Ok(())
-}
-
-#[cfg(unix)]
-fn read_exact_at(file: &File, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
-    std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
-}
-
-#[cfg(not(unix))]
-fn read_exact_at(file: &File, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
-    use std::io::{Read, Seek, SeekFrom};
-    let mut f = file;
-    f.seek(SeekFrom::Start(offset))?;
-    f.read_exact(buf)
 }
 
 #[cfg(test)]

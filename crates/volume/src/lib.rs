@@ -167,6 +167,32 @@ pub struct Image2D {
     pub data: Vec<u8>,
 }
 
+/// The origin and metadata of the box that starts at voxel `min` of a
+/// volume with these: the origin moved `min` voxels along the axis
+/// directions, NIfTI's transforms shifted by `min` (what [`Volume::crop`]
+/// gives, for readers that read a box without the whole volume).
+pub fn sub_box_geometry(
+    origin: Option<[f64; 3]>,
+    spacing: Option<[f64; 3]>,
+    meta: &Metadata,
+    min: [usize; 3],
+) -> (Option<[f64; 3]>, Metadata) {
+    let origin = match (origin, spacing) {
+        (Some(o), Some(s)) => Some(Orientation::moved(
+            meta.orientation.as_ref(),
+            o,
+            std::array::from_fn(|a| s[a] * min[a] as f64),
+        )),
+        (o, _) => o,
+    };
+    let mut meta = *meta;
+    if let Some(x) = meta.nifti.as_mut() {
+        x.qform = x.qform.map(|m| meta::shift_affine(&m, min));
+        x.sform = x.sform.map(|m| meta::shift_affine(&m, min));
+    }
+    (origin, meta)
+}
+
 impl Volume {
     /// A volume from canonical bytes; the length must match exactly.
     ///
@@ -314,19 +340,7 @@ impl Volume {
                 out.extend_from_slice(&self.data[start..start + row]);
             }
         }
-        let origin = match (self.origin, self.spacing) {
-            (Some(o), Some(s)) => Some(Orientation::moved(
-                self.meta.orientation.as_ref(),
-                o,
-                std::array::from_fn(|a| s[a] * roi.min[a] as f64),
-            )),
-            (o, _) => o,
-        };
-        let mut meta = self.meta;
-        if let Some(x) = meta.nifti.as_mut() {
-            x.qform = x.qform.map(|m| meta::shift_affine(&m, roi.min));
-            x.sform = x.sform.map(|m| meta::shift_affine(&m, roi.min));
-        }
+        let (origin, meta) = sub_box_geometry(self.origin, self.spacing, &self.meta, roi.min);
         Ok(Volume::new(out_dims, self.voxel, out)?
             .with_spacing(self.spacing)
             .with_origin(origin)

@@ -1,0 +1,202 @@
+//! Raw files, uncompressed NIfTI and raw NRRD are read box by box
+//! ([`volstream_format::FileSource`]): every box equals the same box cut
+//! from the whole volume read into memory, metadata included, and only
+//! the box's bytes are read.
+
+use proptest::prelude::*;
+use std::path::Path;
+use volstream_format::{open_source, read_path_with, write_path, Endian, RawSpec};
+use volstream_volume::{Box3, Dims, Metadata, Volume, VoxelType};
+
+fn pattern(n: usize, seed: u64) -> Vec<u8> {
+    let mut s = seed | 1;
+    (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 24) as u8
+        })
+        .collect()
+}
+
+/// Every box of `boxes` read through `open_source` equals the in-memory
+/// crop.
+fn same_boxes(path: &Path, spec: Option<&RawSpec>, boxes: &[Box3]) {
+    let whole = read_path_with(path, spec).unwrap();
+    let source = open_source(path, spec).unwrap();
+    assert_eq!(source.dims(), whole.dims());
+    assert_eq!(source.voxel(), whole.voxel());
+    assert_eq!(source.spacing(), whole.spacing());
+    assert_eq!(source.origin(), whole.origin());
+    assert_eq!(source.orientation(), whole.metadata().orientation);
+    for b in boxes {
+        assert_eq!(
+            source.read_box(b).unwrap(),
+            whole.crop(b).unwrap(),
+            "{} box {b:?}",
+            path.display()
+        );
+    }
+}
+
+fn some_boxes(d: Dims) -> Vec<Box3> {
+    vec![
+        d.full_box(),
+        Box3::new([0, 0, 0], [1, 1, 1]),
+        Box3::new([d.x / 3, d.y / 2, d.z / 4], [d.x, d.y, d.z / 4 + 1]),
+        Box3::new([0, d.y / 3, 1], [d.x, d.y / 3 + 2, d.z]),
+        Box3::new([1, 0, 0], [d.x - 1, d.y, d.z]),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    #[test]
+    fn raw_boxes_equal_the_crop(
+        dims in (1usize..10, 1usize..10, 1usize..10),
+        voxel in prop::sample::select(vec![
+            VoxelType::U8, VoxelType::I16, VoxelType::U16, VoxelType::U32,
+            VoxelType::F32, VoxelType::Rgba8, VoxelType::Rgbab64,
+        ]),
+        big in any::<bool>(),
+        offset in 0u64..40,
+        corner in (0usize..10, 0usize..10, 0usize..10, 0usize..10, 0usize..10, 0usize..10),
+        seed in any::<u64>(),
+    ) {
+        let d = Dims::new(dims.0, dims.1, dims.2);
+        let bytes = pattern(d.byte_len(voxel).unwrap() + offset as usize, seed);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v.raw");
+        std::fs::write(&path, &bytes).unwrap();
+        let spec = RawSpec {
+            dims: d,
+            voxel,
+            endian: if big { Endian::Big } else { Endian::Little },
+            offset,
+        };
+        let lo = [corner.0 % d.x, corner.1 % d.y, corner.2 % d.z];
+        let hi = [
+            lo[0] + 1 + corner.3 % (d.x - lo[0]),
+            lo[1] + 1 + corner.4 % (d.y - lo[1]),
+            lo[2] + 1 + corner.5 % (d.z - lo[2]),
+        ];
+        same_boxes(&path, Some(&spec), &[Box3::new(lo, hi)]);
+    }
+}
+
+#[test]
+fn nifti_boxes_keep_the_geometry_of_the_crop() {
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let head = read_path_with(&sample, None).unwrap();
+    assert!(head.metadata().nifti.is_some() && head.origin().is_some());
+    let dir = tempfile::tempdir().unwrap();
+    let nii = dir.path().join("head.nii");
+    write_path(&head, &nii, None).unwrap();
+    same_boxes(&nii, None, &some_boxes(head.dims()));
+    // RGB24 (datatype 128) reads as rgba8 with alpha 255.
+    let d = Dims::new(7, 5, 4);
+    let rgba: Vec<u8> = pattern(d.voxel_count().unwrap() * 4, 3)
+        .chunks_exact(4)
+        .flat_map(|p| [p[0], p[1], p[2], 255])
+        .collect();
+    let meta = Metadata {
+        opaque_rgb: true,
+        ..Metadata::default()
+    };
+    let rgb = Volume::new(d, VoxelType::Rgba8, rgba)
+        .unwrap()
+        .with_metadata(meta);
+    let rgb_path = dir.path().join("rgb.nii");
+    write_path(&rgb, &rgb_path, None).unwrap();
+    assert_eq!(
+        std::fs::metadata(&rgb_path).unwrap().len(),
+        352 + 7 * 5 * 4 * 3,
+        "written as RGB24"
+    );
+    same_boxes(&rgb_path, None, &some_boxes(d));
+}
+
+#[test]
+fn raw_nrrd_boxes_equal_the_crop() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = Dims::new(9, 6, 5);
+    let data = pattern(d.byte_len(VoxelType::I16).unwrap(), 11);
+    let head = "NRRD0004\ntype: short\ndimension: 3\nsizes: 9 6 5\nendian: big\n\
+                encoding: raw\nspacings: 0.5 0.75 2\n";
+    // Attached.
+    let attached = dir.path().join("a.nrrd");
+    std::fs::write(&attached, [format!("{head}\n").as_bytes(), &data].concat()).unwrap();
+    same_boxes(&attached, None, &some_boxes(d));
+    // Detached, with a line skip and a byte skip.
+    let nhdr = dir.path().join("d.nhdr");
+    std::fs::write(
+        &nhdr,
+        format!("{head}line skip: 2\nbyte skip: 3\ndata file: d.data\n"),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("d.data"),
+        [&b"one\ntwo\nxyz"[..], &data].concat(),
+    )
+    .unwrap();
+    same_boxes(&nhdr, None, &some_boxes(d));
+    // byte skip -1: the data ends the file.
+    let tail = dir.path().join("t.nhdr");
+    std::fs::write(&tail, format!("{head}byte skip: -1\ndata file: t.data\n")).unwrap();
+    std::fs::write(dir.path().join("t.data"), [&b"junk"[..], &data].concat()).unwrap();
+    same_boxes(&tail, None, &some_boxes(d));
+}
+
+#[test]
+fn a_short_file_is_refused_when_opened() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = Dims::new(9, 6, 5);
+    let data = pattern(d.byte_len(VoxelType::I16).unwrap() - 1, 11);
+    let path = dir.path().join("short.nrrd");
+    let head =
+        "NRRD0004\ntype: short\ndimension: 3\nsizes: 9 6 5\nendian: little\nencoding: raw\n\n";
+    std::fs::write(&path, [head.as_bytes(), &data].concat()).unwrap();
+    let err = open_source(&path, None).err().unwrap().to_string();
+    assert!(
+        err.contains("the file is 616 bytes") && err.contains("need 617"),
+        "{err}"
+    );
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let nii = dir.path().join("head.nii");
+    write_path(&read_path_with(&sample, None).unwrap(), &nii, None).unwrap();
+    let f = std::fs::OpenOptions::new().write(true).open(&nii).unwrap();
+    f.set_len(f.metadata().unwrap().len() - 2).unwrap();
+    let err = open_source(&nii, None).err().unwrap().to_string();
+    assert!(err.contains("the file is") && err.contains("need"), "{err}");
+}
+
+/// A raw file far larger than this test could hold in memory (sparse on
+/// disk) opens at once and a box reads only its own bytes.
+#[test]
+fn a_huge_raw_file_is_never_read_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("huge.raw");
+    let d = Dims::new(4096, 4096, 512);
+    let f = std::fs::File::create(&path).unwrap();
+    f.set_len(d.byte_len(VoxelType::U16).unwrap() as u64)
+        .unwrap(); // 16 GiB
+    drop(f);
+    let spec = RawSpec {
+        dims: d,
+        voxel: VoxelType::U16,
+        endian: Endian::Little,
+        offset: 0,
+    };
+    let source = volstream_format::raw::file_source(&path, &spec).unwrap();
+    let roi = Box3::new([100, 200, 300], [164, 264, 364]);
+    let got = source.read_region(&roi).unwrap();
+    assert_eq!(got.dims(), Dims::new(64, 64, 64));
+    assert!(got.data().iter().all(|&b| b == 0));
+    assert_eq!(source.bytes_read(), 64 * 64 * 64 * 2);
+    // And through the public entry point.
+    let boxed = open_source(&path, Some(&spec)).unwrap();
+    assert_eq!(boxed.read_box(&roi).unwrap(), got);
+}
