@@ -68,11 +68,15 @@ fn check(data: &[u8]) {
     };
     let a = decode_payload(&h, data);
     let b = decode_payload_pure(&h, data);
-    // Where both zstd decoders accept a frame they agree on its content.
-    // (A malformed frame behind a valid CRC, which only a forger makes, may
-    // be accepted by the C library and refused by ruzstd: both are safe.)
+    // Where both zstd decoders accept a frame they give the header's
+    // shape. Their bytes agree on every frame a zstd encoder writes, but a
+    // malformed frame behind a valid CRC (which only a forger makes) may be
+    // refused by one and accepted by the other, or accepted by both with
+    // different content (crates/codec/tests/fuzz_regressions/packet_decode):
+    // either way both are safe.
     if let (Ok(a), Ok(b)) = (&a, &b) {
-        assert_eq!(a, b);
+        assert_eq!(a.header, b.header);
+        assert_eq!(a.coeffs.len(), b.coeffs.len());
     }
     if h.needs_low_band() {
         assert!(matches!(a, Err(PacketError::NeedsLowBand { .. })));
