@@ -104,6 +104,29 @@ def compare(name, binary, src, want, spacing, affine_ras=None, slope=None, work=
         s, i = float(img.dataobj.slope), float(img.dataobj.inter)
         check(f"{name}: scaling", np.isclose(s, slope[0], rtol=1e-6) and np.isclose(i, slope[1], atol=1e-5),
               f"({s}, {i}) vs {slope}")
+    # `extract` reads a box through the box-by-box readers (positioned reads
+    # for raw, .nii, raw NRRD and uncompressed TIFF): the reference's crop,
+    # with the affine moved to the box's first voxel.
+    shape = want.shape[:3]
+    lo = [n // 4 for n in shape[:2]] + [shape[2] // 2]
+    hi = [shape[0], max(lo[1] + 1, (2 * shape[1]) // 3), shape[2]]
+    box = Path(work) / (Path(str(src)).name.replace("#", "_") + ".box.nii.gz")
+    try:
+        run(binary, "extract", src, "--roi", ",".join(str(v) for v in lo + hi), "-o", box, *extra)
+        bimg = nib.load(str(box))
+        bgot = np.asanyarray(bimg.dataobj.get_unscaled()) if hasattr(bimg.dataobj, "get_unscaled") else np.asanyarray(bimg.dataobj)
+        if rgb:
+            bgot = np.stack([bgot[f] for f in bgot.dtype.names], axis=-1) if bgot.dtype.names else bgot
+        bwant = want[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+        check(f"{name}: extract voxels", bgot.shape == bwant.shape and np.array_equal(bgot, bwant),
+              f"shape {bgot.shape} vs {bwant.shape}")
+        if affine_ras is not None:
+            a = np.asarray(affine_ras, dtype=float)
+            moved = a[:3, 3] + a[:3, :3] @ np.asarray(lo, dtype=float)
+            check(f"{name}: extract affine", np.allclose(bimg.affine[:3, 3], moved, atol=1e-3)
+                  and np.allclose(bimg.affine[:3, :3], a[:3, :3], atol=1e-3), f"\n{bimg.affine}\nvs origin {moved}")
+    except RuntimeError as e:
+        check(f"{name}: extract", False, str(e))
     # The NRRD export carries the same voxels and spacing (pynrrd reads x fastest).
     nout = Path(work) / (Path(str(src)).name.replace("#", "_") + ".nrrd")
     try:

@@ -1,8 +1,10 @@
 //! Box-by-box reading of files whose voxels lie uncompressed, x fastest,
-//! at one offset: raw files, uncompressed NIfTI (`.nii`) and raw-encoded
-//! NRRD. The encoder and the server read such a file a block at a time
-//! with positioned reads instead of loading it whole, so a volume larger
-//! than memory still encodes (as VOL V2 files do through [`crate::V2Reader`]).
+//! slice after slice at one offset (raw files, uncompressed NIfTI `.nii`,
+//! raw-encoded NRRD) or each slice at an offset of its own (the pages of an
+//! uncompressed TIFF stack). The encoder and the server read such a file a
+//! block at a time with positioned reads instead of loading it whole, so a
+//! volume larger than memory still encodes (as VOL V2 files do through
+//! [`crate::V2Reader`]).
 
 use crate::error::{invalid, Result};
 use crate::util::{read_exact_at, swap_components};
@@ -39,6 +41,9 @@ impl Stored {
 pub struct FileSource {
     path: PathBuf,
     file: File,
+    /// Where each z slice starts: `None` when the slices follow each other
+    /// from `data_offset`.
+    slice_offsets: Option<Vec<u64>>,
     data_offset: u64,
     dims: Dims,
     voxel: VoxelType,
@@ -74,7 +79,55 @@ impl FileSource {
         Ok(FileSource {
             path: path.to_path_buf(),
             file,
+            slice_offsets: None,
             data_offset,
+            dims,
+            voxel,
+            stored,
+            spacing: None,
+            origin: None,
+            metadata: Metadata::default(),
+            bytes_read: AtomicU64::new(0),
+        })
+    }
+
+    /// Opens `path` whose z slice `z` (`dims.x × dims.y` voxels of `voxel`,
+    /// stored as `stored`) starts at `slice_offsets[z]`, after checking
+    /// that the file holds every slice.
+    pub(crate) fn open_slices(
+        path: &Path,
+        slice_offsets: Vec<u64>,
+        dims: Dims,
+        voxel: VoxelType,
+        stored: Stored,
+    ) -> Result<FileSource> {
+        if slice_offsets.len() != dims.z {
+            return Err(invalid(format!(
+                "{} slice offsets for {} slices",
+                slice_offsets.len(),
+                dims.z
+            )));
+        }
+        let file = File::open(path)?;
+        let len = file.metadata()?.len();
+        let slice = Dims::new(dims.x, dims.y, 1)
+            .voxel_count()
+            .and_then(|n| (n as u64).checked_mul(stored.bytes_per_voxel(voxel) as u64))
+            .ok_or_else(|| invalid(format!("dimensions {dims} of {voxel} overflow")))?;
+        if let Some((z, &o)) = slice_offsets
+            .iter()
+            .enumerate()
+            .find(|(_, &o)| o.checked_add(slice).is_none_or(|end| end > len))
+        {
+            return Err(invalid(format!(
+                "the file is {len} bytes; slice {z} of {slice} bytes at offset {o} does not fit"
+            )));
+        }
+        Ok(FileSource {
+            path: path.to_path_buf(),
+            file,
+            slice_offsets: Some(slice_offsets),
+            data_offset: 0,
             dims,
             voxel,
             stored,
@@ -130,8 +183,11 @@ impl FileSource {
         let mut dst = 0usize;
         for z in roi.min[2]..roi.max[2] {
             for y in (roi.min[1]..roi.max[1]).step_by(rows_per_read) {
-                let voxel = (z * full[1] + y) * full[0] + roi.min[0];
-                let offset = self.data_offset + (voxel * stored_bpv) as u64;
+                let (slice_start, row) = match &self.slice_offsets {
+                    Some(offsets) => (offsets[z], y),
+                    None => (self.data_offset, z * full[1] + y),
+                };
+                let offset = slice_start + ((row * full[0] + roi.min[0]) * stored_bpv) as u64;
                 read_exact_at(&self.file, &mut buf, offset)?;
                 self.bytes_read.fetch_add(run as u64, Ordering::Relaxed);
                 let out_run = &mut out[dst..dst + w * rows_per_read * bpv];

@@ -370,9 +370,10 @@ pub fn read_path_with(path: &Path, raw: Option<&RawSpec>) -> Result<Volume> {
 
 /// Opens a volume for box-by-box reading. Files whose voxels lie
 /// uncompressed are read a box at a time with positioned reads, never
-/// whole: VOL V2 (chunk by chunk), raw files, uncompressed NIfTI (`.nii`)
-/// and raw-encoded NRRD ([`FileSource`]). The other formats (compressed,
-/// text, slice series, VOL V1 with x slowest) are read into memory.
+/// whole: VOL V2 (chunk by chunk), raw files, uncompressed NIfTI (`.nii`),
+/// raw-encoded NRRD and uncompressed TIFF stacks ([`FileSource`]). The
+/// other formats (compressed, text, slice series, VOL V1 with x slowest)
+/// are read into memory.
 ///
 /// # Errors
 /// I/O errors or an invalid file.
@@ -394,6 +395,11 @@ pub fn open_source(path: &Path, raw: Option<&RawSpec>) -> Result<Box<dyn VoxelSo
         }
         FileFormat::Nrrd => {
             if let Some(source) = nrrd::file_source(path)? {
+                return Ok(Box::new(source));
+            }
+        }
+        FileFormat::Tiff => {
+            if let Some(source) = tiff::file_source(path)? {
                 return Ok(Box::new(source));
             }
         }

@@ -283,6 +283,147 @@ fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
     ))
 }
 
+/// A TIFF stack whose full-resolution pages are all uncompressed, in one
+/// run of strips each, opened for box-by-box reading (see
+/// [`crate::FileSource`]): ImageJ, tifffile and most microscopes write
+/// such stacks. `None` for anything else (compression, tiles, a predictor,
+/// planar samples, white-is-zero, strips out of order), which is read whole.
+///
+/// # Errors
+/// Malformed TIFF, or pages of different sizes or types.
+pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
+    let mut magic = [0u8; 2];
+    std::fs::File::open(path)?.read_exact(&mut magic)?;
+    let stored_endian = match &magic {
+        b"II" => crate::file_source::Stored::Little,
+        b"MM" => crate::file_source::Stored::Big,
+        _ => return Ok(None),
+    };
+    let file = std::fs::File::open(path)?;
+    let mut d = Decoder::new(BufReader::new(file)).map_err(tiff_error)?;
+    let mut offsets = Vec::new();
+    let mut first: Option<(u32, u32, ColorType, VoxelType, bool)> = None;
+    let mut spacing = [None; 3];
+    loop {
+        // The first value of a tag (SampleFormat has one per sample).
+        let tag = |d: &mut Decoder<BufReader<std::fs::File>>, t: Tag, default: u32| {
+            Ok::<u32, FormatError>(match d.find_tag(t).map_err(tiff_error)? {
+                None => default,
+                Some(v) => v
+                    .into_u32_vec()
+                    .map_err(tiff_error)?
+                    .first()
+                    .copied()
+                    .unwrap_or(default),
+            })
+        };
+        let subfile = tag(&mut d, Tag::NewSubfileType, 0)?;
+        if subfile & 1 == 0 || first.is_none() {
+            let (w, h) = d.dimensions().map_err(tiff_error)?;
+            let color = d.colortype().map_err(tiff_error)?;
+            let sample_format = tag(&mut d, Tag::SampleFormat, 1)?;
+            let Some((voxel, rgb)) = plain_voxel(color, sample_format) else {
+                return Ok(None);
+            };
+            let photometric = tag(&mut d, Tag::PhotometricInterpretation, u32::MAX)?;
+            let plain = tag(&mut d, Tag::Compression, 1)? == 1
+                && tag(&mut d, Tag::Predictor, 1)? == 1
+                && tag(&mut d, Tag::FillOrder, 1)? == 1
+                && (tag(&mut d, Tag::PlanarConfiguration, 1)? == 1
+                    || matches!(color, ColorType::Gray(_)))
+                && photometric
+                    == if matches!(color, ColorType::Gray(_)) {
+                        1
+                    } else {
+                        2
+                    }
+                && d.find_tag(Tag::TileOffsets).map_err(tiff_error)?.is_none();
+            if !plain {
+                return Ok(None);
+            }
+            match first {
+                Some((w0, h0, c0, v0, _)) if (w, h, color, voxel) != (w0, h0, c0, v0) => {
+                    return Err(invalid(format!(
+                        "TIFF page {} is {w}x{h} {color:?}, page 1 is {w0}x{h0} {c0:?}: a stack needs equal pages",
+                        offsets.len() + 1
+                    )));
+                }
+                Some(_) => {}
+                None => {
+                    spacing = page_spacing(&mut d)?;
+                    first = Some((w, h, color, voxel, rgb));
+                }
+            }
+            let starts = d.get_tag_u64_vec(Tag::StripOffsets).map_err(tiff_error)?;
+            let counts = d
+                .get_tag_u64_vec(Tag::StripByteCounts)
+                .map_err(tiff_error)?;
+            let per_pixel = if rgb {
+                3
+            } else {
+                voxel.bytes_per_voxel() as u64
+            };
+            let page = u64::from(w) * u64::from(h) * per_pixel;
+            // One run: each strip starts where the one before it ends, and
+            // together they hold exactly the page.
+            let run = starts.len() == counts.len()
+                && !starts.is_empty()
+                && starts
+                    .windows(2)
+                    .zip(&counts)
+                    .all(|(s, &c)| s[0].checked_add(c) == Some(s[1]))
+                && counts.iter().try_fold(0u64, |a, &c| a.checked_add(c)) == Some(page);
+            if !run {
+                return Ok(None);
+            }
+            offsets.push(starts[0]);
+        }
+        if !d.more_images() {
+            break;
+        }
+        d.next_image().map_err(tiff_error)?;
+    }
+    let (w, h, _, voxel, rgb) =
+        first.ok_or_else(|| invalid("TIFF file has no full-resolution page"))?;
+    let stored = if rgb {
+        crate::file_source::Stored::Rgb24
+    } else if voxel.component_bytes() > 1 {
+        stored_endian
+    } else {
+        crate::file_source::Stored::Little
+    };
+    let dims = Dims::new(w as usize, h as usize, offsets.len());
+    let spacing = match spacing {
+        [Some(x), Some(y), Some(z)] => Some([x, y, z]),
+        _ => None,
+    };
+    let source = crate::FileSource::open_slices(path, offsets, dims, voxel, stored)?;
+    let metadata = Metadata {
+        opaque_rgb: rgb,
+        ..Metadata::default()
+    };
+    Ok(Some(source.with_geometry(spacing, None, metadata)))
+}
+
+/// The voxel type of pages of `color` with `SampleFormat` `format` (1
+/// unsigned, 2 signed, 3 float), as [`voxel_of`] gives for decoded pages,
+/// and whether the pages are RGB; `None` for anything else.
+fn plain_voxel(color: ColorType, format: u32) -> Option<(VoxelType, bool)> {
+    Some(match (color, format) {
+        (ColorType::Gray(8), 1) => (VoxelType::U8, false),
+        (ColorType::Gray(8), 2) => (VoxelType::I8, false),
+        (ColorType::Gray(16), 1) => (VoxelType::U16, false),
+        (ColorType::Gray(16), 2) => (VoxelType::I16, false),
+        (ColorType::Gray(32), 1) => (VoxelType::U32, false),
+        (ColorType::Gray(32), 2) => (VoxelType::I32, false),
+        (ColorType::Gray(32), 3) => (VoxelType::F32, false),
+        (ColorType::Gray(64), 3) => (VoxelType::F64, false),
+        (ColorType::RGB(8), 1) => (VoxelType::Rgba8, true),
+        (ColorType::RGBA(8), 1) => (VoxelType::Rgba8, false),
+        _ => return None,
+    })
+}
+
 /// Reads the pages of a TIFF file without keeping them: the header facts,
 /// with every page checked to decode.
 ///

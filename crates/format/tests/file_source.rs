@@ -200,3 +200,126 @@ fn a_huge_raw_file_is_never_read_whole() {
     let boxed = open_source(&path, Some(&spec)).unwrap();
     assert_eq!(boxed.read_box(&roi).unwrap(), got);
 }
+
+/// Writes a stack of `pages` pages with the `tiff` crate (uncompressed
+/// unless `compression` says, several strips a page).
+fn tiff_stack<C: tiff::encoder::colortype::ColorType>(
+    path: &Path,
+    w: u32,
+    h: u32,
+    pages: &[Vec<C::Inner>],
+    compression: tiff::encoder::Compression,
+) where
+    [C::Inner]: tiff::encoder::TiffValue,
+{
+    let mut enc = tiff::encoder::TiffEncoder::new(std::fs::File::create(path).unwrap())
+        .unwrap()
+        .with_compression(compression);
+    for page in pages {
+        let mut image = enc.new_image::<C>(w, h).unwrap();
+        image.rows_per_strip(3).unwrap();
+        image.write_data(page).unwrap();
+    }
+}
+
+#[test]
+fn uncompressed_tiff_stacks_are_read_box_by_box() {
+    use tiff::encoder::{colortype, Compression};
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h, z) = (37u32, 23u32, 6usize);
+    let d = Dims::new(w as usize, h as usize, z);
+    let n = (w * h) as usize;
+    let is_file_source = |p: &Path| volstream_format::tiff::file_source(p).unwrap().is_some();
+
+    let p = dir.path().join("g16.tif");
+    let pages: Vec<Vec<u16>> = (0..z)
+        .map(|k| (0..n).map(|i| (i * 31 + k * 977) as u16).collect())
+        .collect();
+    tiff_stack::<colortype::Gray16>(&p, w, h, &pages, Compression::Uncompressed);
+    assert!(is_file_source(&p));
+    same_boxes(&p, None, &some_boxes(d));
+
+    let p = dir.path().join("g8.tif");
+    let pages: Vec<Vec<u8>> = (0..z).map(|k| pattern(n, k as u64 + 1)).collect();
+    tiff_stack::<colortype::Gray8>(&p, w, h, &pages, Compression::Uncompressed);
+    assert!(is_file_source(&p));
+    same_boxes(&p, None, &some_boxes(d));
+
+    let p = dir.path().join("f32.tif");
+    let pages: Vec<Vec<f32>> = (0..z)
+        .map(|k| (0..n).map(|i| i as f32 * 0.25 - k as f32).collect())
+        .collect();
+    tiff_stack::<colortype::Gray32Float>(&p, w, h, &pages, Compression::Uncompressed);
+    assert!(is_file_source(&p));
+    same_boxes(&p, None, &some_boxes(d));
+
+    let p = dir.path().join("rgb.tif");
+    let pages: Vec<Vec<u8>> = (0..z).map(|k| pattern(n * 3, k as u64 + 9)).collect();
+    tiff_stack::<colortype::RGB8>(&p, w, h, &pages, Compression::Uncompressed);
+    assert!(is_file_source(&p));
+    same_boxes(&p, None, &some_boxes(d));
+
+    // Compressed pages are read whole, with the same result.
+    let p = dir.path().join("lzw.tif");
+    let pages: Vec<Vec<u16>> = (0..z)
+        .map(|k| (0..n).map(|i| (i / 7 + k) as u16).collect())
+        .collect();
+    tiff_stack::<colortype::Gray16>(&p, w, h, &pages, Compression::Lzw);
+    assert!(!is_file_source(&p));
+    same_boxes(&p, None, &some_boxes(d));
+}
+
+/// A big-endian ("MM") stack of two 3×2 u16 pages, one strip each,
+/// written by hand.
+#[test]
+fn big_endian_tiff_pages_are_swapped() {
+    let (w, h) = (3u16, 2u16);
+    let mut file = b"MM\x00\x2a".to_vec();
+    let data_at = 8u32;
+    let page_bytes = u32::from(w * h * 2);
+    let ifd_at = data_at + 2 * page_bytes;
+    file.extend_from_slice(&ifd_at.to_be_bytes());
+    let values: Vec<u16> = (0..12).map(|i| 1000 * i + 7).collect();
+    for v in &values {
+        file.extend_from_slice(&v.to_be_bytes());
+    }
+    let entries = |strip: u32, next: u32| {
+        let mut ifd = Vec::new();
+        let tags: [(u16, u16, u32); 8] = [
+            (256, 3, u32::from(w)), // ImageWidth, SHORT
+            (257, 3, u32::from(h)), // ImageLength
+            (258, 3, 16),           // BitsPerSample
+            (259, 3, 1),            // Compression: none
+            (262, 3, 1),            // BlackIsZero
+            (273, 4, strip),        // StripOffsets, LONG
+            (278, 3, u32::from(h)), // RowsPerStrip
+            (279, 4, page_bytes),   // StripByteCounts
+        ];
+        ifd.extend_from_slice(&(tags.len() as u16).to_be_bytes());
+        for (tag, kind, value) in tags {
+            ifd.extend_from_slice(&tag.to_be_bytes());
+            ifd.extend_from_slice(&kind.to_be_bytes());
+            ifd.extend_from_slice(&1u32.to_be_bytes());
+            if kind == 3 {
+                ifd.extend_from_slice(&(value as u16).to_be_bytes());
+                ifd.extend_from_slice(&[0, 0]);
+            } else {
+                ifd.extend_from_slice(&value.to_be_bytes());
+            }
+        }
+        ifd.extend_from_slice(&next.to_be_bytes());
+        ifd
+    };
+    let first = entries(data_at, 0);
+    let second_at = ifd_at + first.len() as u32;
+    file.extend_from_slice(&entries(data_at, second_at));
+    file.extend_from_slice(&entries(data_at + page_bytes, 0));
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("mm.tif");
+    std::fs::write(&p, &file).unwrap();
+    assert!(volstream_format::tiff::file_source(&p).unwrap().is_some());
+    let d = Dims::new(3, 2, 2);
+    same_boxes(&p, None, &[d.full_box(), Box3::new([1, 1, 1], [3, 2, 2])]);
+    let whole = read_path_with(&p, None).unwrap();
+    assert_eq!(whole.voxel_bytes(2, 1, 1), &(11007u16).to_le_bytes());
+}
