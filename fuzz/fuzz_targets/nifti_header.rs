@@ -1,6 +1,9 @@
 //! Fuzzes the NIfTI-1 header parser and reader; a volume that reads must
-//! round-trip through the writer.
+//! read the same box by box and round-trip through the writer.
 #![no_main]
+
+#[path = "common/boxes.rs"]
+mod boxes;
 
 use libfuzzer_sys::fuzz_target;
 use volstream_format::nifti;
@@ -16,6 +19,9 @@ fuzz_target!(|data: &[u8]| {
     let Ok((vol, _)) = nifti::read(&path) else {
         return;
     };
+    if let Some(source) = nifti::file_source(&path).unwrap() {
+        boxes::same_as_whole(&source, &vol);
+    }
     let out = dir.join("out.nii");
     nifti::write(&vol, &out).unwrap();
     let (back, _) = nifti::read(&out).unwrap();

@@ -1,7 +1,11 @@
 //! Fuzzes the NRRD header parser and reader (attached data, every
 //! encoding); a volume that reads must round-trip through both writers
-//! (attached gzip and detached raw) with its voxels and geometry intact.
+//! (attached gzip and detached raw) with its voxels and geometry intact,
+//! and read the same box by box (raw encoding).
 #![no_main]
+
+#[path = "common/boxes.rs"]
+mod boxes;
 
 use libfuzzer_sys::fuzz_target;
 use volstream_format::nrrd;
@@ -22,6 +26,9 @@ fuzz_target!(|data: &[u8]| {
     let Ok((vol, _)) = nrrd::read(&path) else {
         return;
     };
+    if let Some(source) = nrrd::file_source(&path).unwrap() {
+        boxes::same_as_whole(&source, &vol);
+    }
     for name in ["out.nrrd", "out.nhdr"] {
         let out = dir.join(name);
         if name.ends_with("nhdr") {

@@ -287,11 +287,18 @@ fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
 /// run of strips each, opened for box-by-box reading (see
 /// [`crate::FileSource`]): ImageJ, tifffile and most microscopes write
 /// such stacks. `None` for anything else (compression, tiles, a predictor,
-/// planar samples, white-is-zero, strips out of order), which is read whole.
+/// planar samples, white-is-zero, strips out of order) and for a file this
+/// walk finds anything wrong with: [`read`] then reads it whole, or says
+/// what is wrong in its own words.
 ///
 /// # Errors
-/// Malformed TIFF, or pages of different sizes or types.
+/// Only when the file cannot be opened.
 pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
+    std::fs::File::open(path)?;
+    Ok(plain_stack(path).ok().flatten())
+}
+
+fn plain_stack(path: &Path) -> Result<Option<crate::FileSource>> {
     let mut magic = [0u8; 2];
     std::fs::File::open(path)?.read_exact(&mut magic)?;
     let stored_endian = match &magic {
