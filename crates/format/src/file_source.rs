@@ -55,6 +55,30 @@ pub struct FileSource {
 }
 
 impl FileSource {
+    fn new(
+        path: &Path,
+        file: File,
+        slice_offsets: Option<Vec<u64>>,
+        data_offset: u64,
+        dims: Dims,
+        voxel: VoxelType,
+        stored: Stored,
+    ) -> FileSource {
+        FileSource {
+            path: path.to_path_buf(),
+            file,
+            slice_offsets,
+            data_offset,
+            dims,
+            voxel,
+            stored,
+            spacing: None,
+            origin: None,
+            metadata: Metadata::default(),
+            bytes_read: AtomicU64::new(0),
+        }
+    }
+
     /// Opens `path` whose voxels (`dims` of `voxel`, stored as `stored`)
     /// start at `data_offset`, after checking that the file holds them all.
     pub(crate) fn open(
@@ -76,19 +100,15 @@ impl FileSource {
                 "the file is {len} bytes; {dims} voxels of {voxel} from offset {data_offset} need {need}"
             )));
         }
-        Ok(FileSource {
-            path: path.to_path_buf(),
+        Ok(FileSource::new(
+            path,
             file,
-            slice_offsets: None,
+            None,
             data_offset,
             dims,
             voxel,
             stored,
-            spacing: None,
-            origin: None,
-            metadata: Metadata::default(),
-            bytes_read: AtomicU64::new(0),
-        })
+        ))
     }
 
     /// Opens `path` whose z slice `z` (`dims.x × dims.y` voxels of `voxel`,
@@ -123,19 +143,15 @@ impl FileSource {
                 "the file is {len} bytes; slice {z} of {slice} bytes at offset {o} does not fit"
             )));
         }
-        Ok(FileSource {
-            path: path.to_path_buf(),
+        Ok(FileSource::new(
+            path,
             file,
-            slice_offsets: Some(slice_offsets),
-            data_offset: 0,
+            Some(slice_offsets),
+            0,
             dims,
             voxel,
             stored,
-            spacing: None,
-            origin: None,
-            metadata: Metadata::default(),
-            bytes_read: AtomicU64::new(0),
-        })
+        ))
     }
 
     /// Sets the spacing, origin and metadata the file's header gives.

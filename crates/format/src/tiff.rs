@@ -199,6 +199,11 @@ fn page_bytes(result: DecodingResult, rgb: bool) -> Vec<u8> {
     }
 }
 
+/// The spacing when x, y and z are all known.
+fn full_spacing(s: [Option<f64>; 3]) -> Option<[f64; 3]> {
+    Some([s[0]?, s[1]?, s[2]?])
+}
+
 /// Reads every full-resolution page; `keep` false only checks them.
 fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
     let file = std::fs::File::open(path)?;
@@ -267,10 +272,7 @@ fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
     }
     let (w, h, _, voxel, rgb) =
         first.ok_or_else(|| invalid("TIFF file has no full-resolution page"))?;
-    let spacing = match spacing {
-        [Some(x), Some(y), Some(z)] => Some([x, y, z]),
-        _ => None,
-    };
+    let spacing = full_spacing(spacing);
     Ok((
         TiffHeader {
             dims: Dims::new(w as usize, h as usize, pages),
@@ -400,10 +402,7 @@ fn plain_stack(path: &Path) -> Result<Option<crate::FileSource>> {
         crate::file_source::Stored::Little
     };
     let dims = Dims::new(w as usize, h as usize, offsets.len());
-    let spacing = match spacing {
-        [Some(x), Some(y), Some(z)] => Some([x, y, z]),
-        _ => None,
-    };
+    let spacing = full_spacing(spacing);
     let source = crate::FileSource::open_slices(path, offsets, dims, voxel, stored)?;
     let metadata = Metadata {
         opaque_rgb: rgb,
