@@ -36,15 +36,21 @@ impl Stored {
     }
 }
 
+/// Where the z slices of a [`FileSource`] start.
+#[derive(Debug)]
+enum SliceStarts {
+    /// One after the other from this offset.
+    From(u64),
+    /// Slice `z` at offset `z` of the list.
+    At(Vec<u64>),
+}
+
 /// A volume read from one file by positioned reads, a box at a time.
 #[derive(Debug)]
 pub struct FileSource {
     path: PathBuf,
     file: File,
-    /// Where each z slice starts: `None` when the slices follow each other
-    /// from `data_offset`.
-    slice_offsets: Option<Vec<u64>>,
-    data_offset: u64,
+    slices: SliceStarts,
     dims: Dims,
     voxel: VoxelType,
     stored: Stored,
@@ -58,8 +64,7 @@ impl FileSource {
     fn new(
         path: &Path,
         file: File,
-        slice_offsets: Option<Vec<u64>>,
-        data_offset: u64,
+        slices: SliceStarts,
         dims: Dims,
         voxel: VoxelType,
         stored: Stored,
@@ -67,8 +72,7 @@ impl FileSource {
         FileSource {
             path: path.to_path_buf(),
             file,
-            slice_offsets,
-            data_offset,
+            slices,
             dims,
             voxel,
             stored,
@@ -100,15 +104,8 @@ impl FileSource {
                 "the file is {len} bytes; {dims} voxels of {voxel} from offset {data_offset} need {need}"
             )));
         }
-        Ok(FileSource::new(
-            path,
-            file,
-            None,
-            data_offset,
-            dims,
-            voxel,
-            stored,
-        ))
+        let slices = SliceStarts::From(data_offset);
+        Ok(FileSource::new(path, file, slices, dims, voxel, stored))
     }
 
     /// Opens `path` whose z slice `z` (`dims.x × dims.y` voxels of `voxel`,
@@ -143,15 +140,8 @@ impl FileSource {
                 "the file is {len} bytes; slice {z} of {slice} bytes at offset {o} does not fit"
             )));
         }
-        Ok(FileSource::new(
-            path,
-            file,
-            Some(slice_offsets),
-            0,
-            dims,
-            voxel,
-            stored,
-        ))
+        let slices = SliceStarts::At(slice_offsets);
+        Ok(FileSource::new(path, file, slices, dims, voxel, stored))
     }
 
     /// Sets the spacing, origin and metadata the file's header gives.
@@ -199,9 +189,9 @@ impl FileSource {
         let mut dst = 0usize;
         for z in roi.min[2]..roi.max[2] {
             for y in (roi.min[1]..roi.max[1]).step_by(rows_per_read) {
-                let (slice_start, row) = match &self.slice_offsets {
-                    Some(offsets) => (offsets[z], y),
-                    None => (self.data_offset, z * full[1] + y),
+                let (slice_start, row) = match &self.slices {
+                    SliceStarts::At(offsets) => (offsets[z], y),
+                    SliceStarts::From(offset) => (*offset, z * full[1] + y),
                 };
                 let offset = slice_start + ((row * full[0] + roi.min[0]) * stored_bpv) as u64;
                 read_exact_at(&self.file, &mut buf, offset)?;
