@@ -1,7 +1,7 @@
 //! Fuzzes the TIFF stack reader (the `tiff` crate's IFDs and decoders
 //! behind volstream's page checks and spacing parsing) and the box-by-box
-//! reader of uncompressed stacks: a stack that reads whole must read the
-//! same box by box, and `probe` must agree with `read`.
+//! reader of uncompressed stacks: where the `tiff` crate decodes a stack,
+//! `read`, `probe` and box-by-box reads agree with it.
 #![no_main]
 
 #[path = "common/boxes.rs"]
@@ -18,13 +18,22 @@ fuzz_target!(|data: &[u8]| {
     let _ = std::fs::create_dir_all(&dir);
     let path = dir.join("in.tif");
     std::fs::write(&path, data).unwrap();
-    let read = tiff::read(&path);
-    let source = tiff::file_source(&path);
-    let Ok((vol, header)) = read else {
-        return;
-    };
-    assert_eq!(tiff::probe(&path).unwrap(), header);
-    if let Some(source) = source.unwrap() {
-        boxes::same_as_whole(&source, &vol);
+    let decoded = tiff::read_decoded(&path);
+    let source = tiff::file_source(&path).unwrap();
+    match (&decoded, tiff::read(&path)) {
+        // Where the tiff crate decodes the stack, an uncompressed one read
+        // from its page directories is the same.
+        (Ok((vol, header)), Ok((fast, fast_header))) => {
+            assert_eq!(&fast, vol);
+            assert_eq!(&fast_header, header);
+            assert_eq!(&tiff::probe(&path).unwrap(), header);
+            if let Some(source) = &source {
+                boxes::same_as_whole(source, vol);
+            }
+        }
+        (Ok(_), Err(e)) => panic!("decoded, but read fails: {e}"),
+        // The page directories alone may accept an uncompressed stack the
+        // tiff crate refuses; never the other way round.
+        (Err(_), _) => {}
     }
 });

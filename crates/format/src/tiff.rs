@@ -297,10 +297,12 @@ fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
 /// Only when the file cannot be opened.
 pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
     std::fs::File::open(path)?;
-    Ok(plain_stack(path).ok().flatten())
+    Ok(plain_stack(path).ok().flatten().map(|(_, source)| source))
 }
 
-fn plain_stack(path: &Path) -> Result<Option<crate::FileSource>> {
+/// The header and box reader of an uncompressed stack (see [`file_source`]),
+/// found from the page directories alone.
+fn plain_stack(path: &Path) -> Result<Option<(TiffHeader, crate::FileSource)>> {
     let mut magic = [0u8; 2];
     std::fs::File::open(path)?.read_exact(&mut magic)?;
     let stored_endian = match &magic {
@@ -313,6 +315,7 @@ fn plain_stack(path: &Path) -> Result<Option<crate::FileSource>> {
     let mut offsets = Vec::new();
     let mut first: Option<(u32, u32, ColorType, VoxelType, bool)> = None;
     let mut spacing = [None; 3];
+    let mut skipped = 0usize;
     loop {
         // The first value of a tag (SampleFormat has one per sample).
         let tag = |d: &mut Decoder<BufReader<std::fs::File>>, t: Tag, default: u32| {
@@ -327,7 +330,9 @@ fn plain_stack(path: &Path) -> Result<Option<crate::FileSource>> {
             })
         };
         let subfile = tag(&mut d, Tag::NewSubfileType, 0)?;
-        if subfile & 1 == 0 || first.is_none() {
+        if subfile & 1 == 1 && first.is_some() {
+            skipped += 1;
+        } else {
             let (w, h) = d.dimensions().map_err(tiff_error)?;
             let color = d.colortype().map_err(tiff_error)?;
             let sample_format = tag(&mut d, Tag::SampleFormat, 1)?;
@@ -408,7 +413,17 @@ fn plain_stack(path: &Path) -> Result<Option<crate::FileSource>> {
         opaque_rgb: rgb,
         ..Metadata::default()
     };
-    Ok(Some(source.with_geometry(spacing, None, metadata)))
+    let header = TiffHeader {
+        dims,
+        voxel,
+        spacing,
+        rgb,
+        skipped_pages: skipped,
+    };
+    Ok(Some((
+        header,
+        source.with_geometry(spacing, None, metadata),
+    )))
 }
 
 /// The voxel type of pages of `color` with `SampleFormat` `format` (1
@@ -430,12 +445,18 @@ fn plain_voxel(color: ColorType, format: u32) -> Option<(VoxelType, bool)> {
     })
 }
 
-/// Reads the pages of a TIFF file without keeping them: the header facts,
-/// with every page checked to decode.
+/// The header facts of a TIFF file, with every page checked to decode
+/// (decoded without keeping it; an uncompressed stack from its page
+/// directories alone).
 ///
 /// # Errors
 /// Malformed or unsupported TIFF, pages of different sizes or types.
 pub fn probe(path: &Path) -> Result<TiffHeader> {
+    // An uncompressed stack needs no decoding: its page directories say
+    // everything, and that its pages lie inside the file is checked.
+    if let Ok(Some((header, _))) = plain_stack(path) {
+        return Ok(header);
+    }
     Ok(scan(path, false)?.0)
 }
 
@@ -444,6 +465,22 @@ pub fn probe(path: &Path) -> Result<TiffHeader> {
 /// # Errors
 /// As [`probe`].
 pub fn read(path: &Path) -> Result<(Volume, TiffHeader)> {
+    // An uncompressed stack is read as `encode` and `serve` read it, so
+    // that every command sees the same voxels.
+    if let Ok(Some((header, source))) = plain_stack(path) {
+        let vol = source.read_region(&header.dims.full_box())?;
+        return Ok((vol, header));
+    }
+    read_decoded(path)
+}
+
+/// Reads a TIFF stack by decoding every page with the `tiff` crate (what
+/// [`read`] does for all but uncompressed stacks; the fuzz target compares
+/// the two).
+///
+/// # Errors
+/// As [`probe`].
+pub fn read_decoded(path: &Path) -> Result<(Volume, TiffHeader)> {
     let (h, data) = scan(path, true)?;
     let vol = Volume::new(h.dims, h.voxel, data)?
         .with_spacing(h.spacing)
