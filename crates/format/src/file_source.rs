@@ -36,6 +36,11 @@ impl Stored {
     }
 }
 
+/// The largest span of a slice read at once (bytes), and how many times
+/// the box's own bytes it may be.
+const SPAN_BYTES: usize = 4 << 20;
+const SPAN_WASTE: usize = 8;
+
 /// Where the z slices of a [`FileSource`] start.
 #[derive(Debug)]
 enum SliceStarts {
@@ -162,6 +167,22 @@ impl FileSource {
         &self.path
     }
 
+    /// Stored bytes to canonical bytes.
+    fn convert(&self, src: &[u8], dst: &mut [u8]) {
+        match self.stored {
+            Stored::Little => dst.copy_from_slice(src),
+            Stored::Big => {
+                dst.copy_from_slice(src);
+                swap_components(dst, self.voxel.component_bytes());
+            }
+            Stored::Rgb24 => {
+                for (o, i) in dst.chunks_exact_mut(4).zip(src.chunks_exact(3)) {
+                    o.copy_from_slice(&[i[0], i[1], i[2], 255]);
+                }
+            }
+        }
+    }
+
     /// Bytes read from the file so far (all boxes together).
     pub fn bytes_read(&self) -> u64 {
         self.bytes_read.load(Ordering::Relaxed)
@@ -181,35 +202,39 @@ impl FileSource {
         let stored_bpv = self.stored.bytes_per_voxel(self.voxel);
         let bpv = self.voxel.bytes_per_voxel();
         let mut out = vec![0u8; out_dims.voxel_count().unwrap_or(0) * bpv];
-        // Whole rows of a slice are contiguous in the file: one read per
-        // slice then, else one per row.
-        let rows_per_read = if w == full[0] { h.max(1) } else { 1 };
-        let run = w * rows_per_read * stored_bpv;
-        let mut buf = vec![0u8; run];
+        // The rows of the box in one slice lie in one span of the file:
+        // read it at once where it is not much more than the rows (fewer
+        // reads: a narrow box would take one per row), else row by row.
+        let row_stride = full[0] * stored_bpv;
+        let row_len = w * stored_bpv;
+        let span = (h - 1) * row_stride + row_len;
+        let one_span = span <= SPAN_BYTES && span <= SPAN_WASTE * h * row_len;
+        let mut buf = vec![0u8; if one_span { span } else { row_len }];
+        let out_row = w * bpv;
         let mut dst = 0usize;
         for z in roi.min[2]..roi.max[2] {
-            for y in (roi.min[1]..roi.max[1]).step_by(rows_per_read) {
-                let (slice_start, row) = match &self.slices {
-                    SliceStarts::At(offsets) => (offsets[z], y),
-                    SliceStarts::From(offset) => (*offset, z * full[1] + y),
-                };
-                let offset = slice_start + ((row * full[0] + roi.min[0]) * stored_bpv) as u64;
-                read_exact_at(&self.file, &mut buf, offset)?;
-                self.bytes_read.fetch_add(run as u64, Ordering::Relaxed);
-                let out_run = &mut out[dst..dst + w * rows_per_read * bpv];
-                match self.stored {
-                    Stored::Little => out_run.copy_from_slice(&buf),
-                    Stored::Big => {
-                        out_run.copy_from_slice(&buf);
-                        swap_components(out_run, self.voxel.component_bytes());
-                    }
-                    Stored::Rgb24 => {
-                        for (o, i) in out_run.chunks_exact_mut(4).zip(buf.chunks_exact(3)) {
-                            o.copy_from_slice(&[i[0], i[1], i[2], 255]);
-                        }
-                    }
+            let (slice_start, first_row) = match &self.slices {
+                SliceStarts::At(offsets) => (offsets[z], 0),
+                SliceStarts::From(offset) => (*offset, z * full[1]),
+            };
+            let row_offset = |y: usize| {
+                slice_start + (((first_row + y) * full[0] + roi.min[0]) * stored_bpv) as u64
+            };
+            if one_span {
+                read_exact_at(&self.file, &mut buf, row_offset(roi.min[1]))?;
+                self.bytes_read.fetch_add(span as u64, Ordering::Relaxed);
+                for r in 0..h {
+                    let src = &buf[r * row_stride..r * row_stride + row_len];
+                    self.convert(src, &mut out[dst..dst + out_row]);
+                    dst += out_row;
                 }
-                dst += out_run.len();
+            } else {
+                for y in roi.min[1]..roi.max[1] {
+                    read_exact_at(&self.file, &mut buf, row_offset(y))?;
+                    self.bytes_read.fetch_add(row_len as u64, Ordering::Relaxed);
+                    self.convert(&buf, &mut out[dst..dst + out_row]);
+                    dst += out_row;
+                }
             }
         }
         debug_assert_eq!(dst, out.len());

@@ -323,3 +323,35 @@ fn big_endian_tiff_pages_are_swapped() {
     let whole = read_path_with(&p, None).unwrap();
     assert_eq!(whole.voxel_bytes(2, 1, 1), &(11007u16).to_le_bytes());
 }
+
+/// A box a few times narrower than the volume is read one span per slice
+/// (its rows and the gaps between them); a much narrower one row by row.
+#[test]
+fn narrow_boxes_read_spans_or_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("v.raw");
+    let d = Dims::new(64, 40, 3);
+    std::fs::write(&path, pattern(d.byte_len(VoxelType::U16).unwrap(), 5)).unwrap();
+    let spec = RawSpec {
+        dims: d,
+        voxel: VoxelType::U16,
+        endian: Endian::Big,
+        offset: 0,
+    };
+    let whole = read_path_with(&path, Some(&spec)).unwrap();
+    let source = volstream_format::raw::file_source(&path, &spec).unwrap();
+    let half = Box3::new([16, 5, 0], [48, 25, 3]);
+    assert_eq!(
+        source.read_region(&half).unwrap(),
+        whole.crop(&half).unwrap()
+    );
+    let span = (19 * 64 + 32) * 2;
+    assert_eq!(source.bytes_read(), 3 * span);
+    let source = volstream_format::raw::file_source(&path, &spec).unwrap();
+    let thin = Box3::new([10, 0, 1], [12, 40, 2]);
+    assert_eq!(
+        source.read_region(&thin).unwrap(),
+        whole.crop(&thin).unwrap()
+    );
+    assert_eq!(source.bytes_read(), 40 * 2 * 2);
+}
