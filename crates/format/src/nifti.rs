@@ -25,6 +25,7 @@
 use crate::error::{invalid, FormatError, Result};
 use std::io::{Read, Write};
 use std::path::Path;
+use volstream_volume::vec3::length;
 use volstream_volume::{
     Affine, Dims, Metadata, NiftiXforms, Orientation, Scaling, Space, Volume, VoxelType,
 };
@@ -334,7 +335,7 @@ fn check(r: RawHeader, big_endian: bool) -> Result<NiftiHeader> {
         let mut directions = [[0.0; 3]; 3];
         for (a, d) in directions.iter_mut().enumerate() {
             let col = [m[0][a], m[1][a], m[2][a]];
-            let n = norm(col);
+            let n = length(col);
             if n <= 0.0 {
                 return None;
             }
@@ -369,10 +370,6 @@ fn check(r: RawHeader, big_endian: bool) -> Result<NiftiHeader> {
         big_endian,
         planar_components: if vector5 { 5 } else { 1 },
     })
-}
-
-fn norm(v: [f64; 3]) -> f64 {
-    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
 /// The qform affine from quaternion `(b, c, d)`, `qoffset` and `pixdim`
@@ -429,7 +426,7 @@ pub fn affine_to_quatern(m: &Affine) -> ([f64; 3], f64, [f64; 3]) {
     let mut zooms = [1.0; 3];
     for a in 0..3 {
         let col = [m[0][a], m[1][a], m[2][a]];
-        let n = norm(col);
+        let n = length(col);
         if n > 0.0 && n.is_finite() {
             zooms[a] = n;
             cols[a] = col.map(|v| v / n);

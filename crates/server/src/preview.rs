@@ -33,6 +33,7 @@
 use std::str::FromStr;
 use volstream_codec::{Histogram, Manifest};
 use volstream_store::Store;
+use volstream_volume::vec3::{add, cross, dot, normalized, scale, sub, Vec3};
 use volstream_volume::{Dims, Image2D, Orientation, Space, Volume, VoxelType};
 
 /// Changes whenever the picture for the same store and parameters would
@@ -50,32 +51,7 @@ const TAN_HALF_FOV: f64 = 0.267_949_192_431_122_7;
 /// The client's default camera distance (units of the largest side).
 const DEFAULT_DISTANCE: f64 = 2.8;
 
-type V3 = [f64; 3];
-
-fn dot(a: V3, b: V3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: V3, b: V3) -> V3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn scale(a: V3, k: f64) -> V3 {
-    [a[0] * k, a[1] * k, a[2] * k]
-}
-fn add(a: V3, b: V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-fn sub(a: V3, b: V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-/// `a / |a|`, or `a` when it is zero (as the client's `norm`).
-fn norm(a: V3) -> V3 {
-    let l = dot(a, a).sqrt();
-    scale(a, if l > 0.0 { 1.0 / l } else { 1.0 })
-}
+type V3 = Vec3;
 
 /// Why there is no preview.
 #[derive(Debug, thiserror::Error)]
@@ -150,8 +126,8 @@ impl Camera {
     /// The orbit camera `DEFAULT_DISTANCE` from the centre along `from`,
     /// looking at the centre with `up` up (three.js `Matrix4.lookAt`).
     fn looking_from(from: V3, up: V3) -> Camera {
-        let back = norm(from);
-        let right = norm(cross(up, back));
+        let back = normalized(from);
+        let right = normalized(cross(up, back));
         let up = cross(back, right);
         Camera {
             eye: scale(back, DEFAULT_DISTANCE),
@@ -240,9 +216,11 @@ fn coarse_dims(dims: Dims, levels: u32) -> Result<Dims, PreviewError> {
 /// The voxel axes in RAS, orthonormalised from axis x, keeping the
 /// handedness (`voxelToRas` of `web/src/base/orientation.ts`).
 fn voxel_to_ras(o: &Orientation) -> [V3; 3] {
-    let d = o.directions.map(|v| norm(o.space.convert(Space::Ras, v)));
+    let d = o
+        .directions
+        .map(|v| normalized(o.space.convert(Space::Ras, v)));
     let x = d[0];
-    let y = norm(sub(d[1], scale(x, dot(d[1], x))));
+    let y = normalized(sub(d[1], scale(x, dot(d[1], x))));
     let hand = if dot(d[0], cross(d[1], d[2])) < 0.0 {
         -1.0
     } else {
@@ -597,7 +575,7 @@ impl<'a> Rays<'a> {
                 ),
                 scale(cam.back, -1.0),
             );
-            let d = norm(self.scene.to_model(ray));
+            let d = normalized(self.scene.to_model(ray));
             let Some((t0, t1)) = hit_box(self.origin, d) else {
                 continue;
             };

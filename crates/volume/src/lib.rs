@@ -18,6 +18,7 @@
 pub mod meta;
 mod roi;
 mod source;
+pub mod vec3;
 mod voxel;
 
 pub use meta::{Affine, Metadata, NiftiXforms, Orientation, Scaling, Space};

@@ -50,6 +50,7 @@ use dicom_transfer_syntax_registry::TransferSyntaxRegistry;
 use sha2::Digest;
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use volstream_volume::vec3::{cross, dot, length};
 use volstream_volume::{Dims, Metadata, Orientation, Scaling, Space, Volume, VoxelType};
 
 /// Bytes of a file read for its header before falling back to all of it.
@@ -696,22 +697,6 @@ fn prefix_error(name: &str, e: FormatError) -> FormatError {
     }
 }
 
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
-
 fn fmt3(p: [f64; 3]) -> String {
     format!("({:.4}, {:.4}, {:.4})", p[0], p[1], p[2])
 }
@@ -768,13 +753,13 @@ pub fn assemble(images: &[Image]) -> Result<Stack> {
     }
     let iop = first.orientation.unwrap_or([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
     let (r, c) = ([iop[0], iop[1], iop[2]], [iop[3], iop[4], iop[5]]);
-    if (norm(r) - 1.0).abs() > 1e-3 || (norm(c) - 1.0).abs() > 1e-3 || dot(r, c).abs() > 1e-3 {
+    if (length(r) - 1.0).abs() > 1e-3 || (length(c) - 1.0).abs() > 1e-3 || dot(r, c).abs() > 1e-3 {
         return Err(invalid(format!(
             "DICOM ImageOrientationPatient of {} is {iop:?}: not two orthogonal unit vectors",
             first.label
         )));
     }
-    let (r, c) = (r.map(|v| v / norm(r)), c.map(|v| v / norm(c)));
+    let (r, c) = (r.map(|v| v / length(r)), c.map(|v| v / length(c)));
     let n = cross(r, c);
     let with_pos = images.iter().filter(|i| i.position.is_some()).count();
     if with_pos != 0 && with_pos != images.len() {
@@ -848,7 +833,7 @@ pub fn assemble(images: &[Image]) -> Result<Stack> {
         for (z, &i) in order.iter().enumerate() {
             let p = images[i].position.unwrap_or_default();
             let want: [f64; 3] = std::array::from_fn(|k| p0[k] + v[k] * z as f64);
-            let off = norm(std::array::from_fn(|k| p[k] - want[k]));
+            let off = length(std::array::from_fn(|k| p[k] - want[k]));
             if off > tol.max(1e-2) {
                 return Err(invalid(format!(
                     "DICOM slice positions do not lie on one line: {} is at {}, {:.4} mm off the line through {} and {}",
@@ -860,7 +845,7 @@ pub fn assemble(images: &[Image]) -> Result<Stack> {
                 )));
             }
         }
-        let len = norm(v);
+        let len = length(v);
         (v.map(|x| x / len), len)
     } else {
         (n, first.slice_step.unwrap_or(1.0))
