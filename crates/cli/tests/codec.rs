@@ -301,3 +301,46 @@ fn orientation_reaches_the_manifest_and_decodes() {
         );
     }
 }
+
+/// A `.nii` (read box by box with positioned reads) and the same volume as
+/// `.nii.gz` and as raw (read whole / box by box) encode to the same store
+/// and extract the same box, through the real binary.
+#[test]
+fn box_by_box_inputs_encode_like_whole_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let gz = sample("ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let nii = dir.path().join("head.nii");
+    ok(&["convert", s(&gz), s(&nii)]);
+    let raw = dir.path().join("head.raw");
+    ok(&["convert", s(&gz), s(&raw)]);
+    let raw_args = ["--dims", "64,64,93", "--type", "i16"];
+    let encode = |input: &Path, name: &str, extra: &[&str]| {
+        let store = dir.path().join(name);
+        let mut args = vec!["encode", s(input), "-o", s(&store)];
+        args.extend_from_slice(extra);
+        ok(&args);
+        std::fs::read(store.join("packets.bin")).unwrap()
+    };
+    let from_gz = encode(&gz, "gz.store", &[]);
+    assert_eq!(encode(&nii, "nii.store", &[]), from_gz);
+    assert_eq!(encode(&raw, "raw.store", &raw_args), from_gz);
+    let manifest = |name: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(dir.path().join(name).join("manifest.json")).unwrap())
+            .unwrap()
+    };
+    // Same geometry from the .nii as from the .nii.gz (the raw file has none).
+    for field in ["dims", "spacing", "origin", "orientation", "codec_model"] {
+        assert_eq!(
+            manifest("nii.store")[field],
+            manifest("gz.store")[field],
+            "{field}"
+        );
+    }
+    let roi = "5,7,11,40,50,60";
+    let cut = |input: &Path, name: &str| {
+        let out = dir.path().join(name);
+        ok(&["extract", s(input), "--roi", roi, "-o", s(&out)]);
+        std::fs::read(&out).unwrap()
+    };
+    assert_eq!(cut(&nii, "a.nii"), cut(&gz, "b.nii"));
+}
