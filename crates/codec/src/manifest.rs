@@ -287,6 +287,27 @@ impl From<Manifest> for ManifestJson {
     }
 }
 
+/// The packet index of geometry `g` whose packets, in the canonical order,
+/// have `lengths`: keys from the geometry, offsets back to back from 0.
+fn index_from_lengths(g: &Geometry, lengths: &[u32]) -> Vec<PacketEntry> {
+    let mut offset = 0u64;
+    g.keys()
+        .into_iter()
+        .zip(lengths)
+        .map(|(k, &length)| {
+            let e = PacketEntry {
+                level: k.level,
+                kind: k.kind,
+                brick: k.brick,
+                offset,
+                length,
+            };
+            offset += u64::from(length);
+            e
+        })
+        .collect()
+}
+
 impl TryFrom<ManifestJson> for Manifest {
     type Error = ManifestError;
 
@@ -305,23 +326,7 @@ impl TryFrom<ManifestJson> for Manifest {
                 ),
             });
         }
-        let mut offset = 0u64;
-        let packets = g
-            .keys()
-            .into_iter()
-            .zip(&j.packet_lengths)
-            .map(|(k, &length)| {
-                let e = PacketEntry {
-                    level: k.level,
-                    kind: k.kind,
-                    brick: k.brick,
-                    offset,
-                    length,
-                };
-                offset += u64::from(length);
-                e
-            })
-            .collect();
+        let packets = index_from_lengths(&g, &j.packet_lengths);
         Ok(Manifest {
             format: j.format,
             version: j.version,
@@ -701,28 +706,10 @@ mod tests {
         assert!(m.validate().is_err());
     }
 
-    /// The JSON index is lengths only; reading rebuilds keys and offsets,
-    /// and a count that does not match the geometry is refused before the
-    /// keys are listed (a hostile geometry cannot make it allocate).
     /// A manifest of geometry `g` (u8) whose packets have `lengths`.
     fn manifest_of(g: &Geometry, lengths: &[u32]) -> Manifest {
-        let mut offset = 0;
-        let packets: Vec<PacketEntry> = g
-            .keys()
-            .iter()
-            .zip(lengths)
-            .map(|(k, &length)| {
-                let e = PacketEntry {
-                    level: k.level,
-                    kind: k.kind,
-                    brick: k.brick,
-                    offset,
-                    length,
-                };
-                offset += u64::from(length);
-                e
-            })
-            .collect();
+        let packets = index_from_lengths(g, lengths);
+        let compressed_bytes = lengths.iter().map(|&l| u64::from(l)).sum();
         Manifest {
             format: FORMAT_NAME.into(),
             version: MANIFEST_VERSION,
@@ -746,7 +733,7 @@ mod tests {
             },
             bytes_per_level: vec![0; g.levels as usize + 1],
             original_bytes: g.dims.voxel_count().unwrap() as u64,
-            compressed_bytes: offset,
+            compressed_bytes,
             packets,
             checksum: String::new(),
         }
@@ -805,6 +792,9 @@ mod tests {
         assert_eq!(Manifest::from_json(changed.as_bytes()).unwrap(), m);
     }
 
+    /// The JSON index is lengths only; reading rebuilds keys and offsets,
+    /// and a count that does not match the geometry is refused before the
+    /// keys are listed (a hostile geometry cannot make it allocate).
     #[test]
     fn the_index_round_trips_as_lengths() {
         let g = Geometry::with_components(Dims::new(20, 9, 9), 1, Some(2), 4).unwrap();
