@@ -28,6 +28,19 @@ pub(crate) enum Stored {
 }
 
 impl Stored {
+    /// How a file stores voxels of `voxel`: as three RGB bytes (`rgb24`),
+    /// big-endian components (`big_endian`, where a component has more
+    /// than one byte), or already canonical.
+    pub(crate) fn of(voxel: VoxelType, big_endian: bool, rgb24: bool) -> Stored {
+        if rgb24 {
+            Stored::Rgb24
+        } else if big_endian && voxel.component_bytes() > 1 {
+            Stored::Big
+        } else {
+            Stored::Little
+        }
+    }
+
     fn bytes_per_voxel(self, voxel: VoxelType) -> usize {
         match self {
             Stored::Rgb24 => 3,

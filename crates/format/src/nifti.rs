@@ -672,13 +672,7 @@ pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
     if h.planar_components > 1 {
         return Ok(None);
     }
-    let stored = if h.datatype == 128 {
-        crate::file_source::Stored::Rgb24
-    } else if h.big_endian && h.voxel.component_bytes() > 1 {
-        crate::file_source::Stored::Big
-    } else {
-        crate::file_source::Stored::Little
-    };
+    let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128);
     let source = crate::FileSource::open(path, h.vox_offset, h.dims, h.voxel, stored)?;
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }

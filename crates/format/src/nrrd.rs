@@ -681,13 +681,8 @@ pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
     file.seek(std::io::SeekFrom::Start(start))?;
     let skipped = skip_lines(&mut std::io::BufReader::new(file), &h)?;
     let offset = start + skipped + h.byte_skip.max(0) as u64;
-    let stored = if h.stored_components == 3 && h.voxel == VoxelType::Rgba8 {
-        crate::file_source::Stored::Rgb24
-    } else if h.big_endian && h.voxel.component_bytes() > 1 {
-        crate::file_source::Stored::Big
-    } else {
-        crate::file_source::Stored::Little
-    };
+    let rgb24 = h.stored_components == 3 && h.voxel == VoxelType::Rgba8;
+    let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, rgb24);
     let source = crate::FileSource::open(&file_path, offset, h.dims, h.voxel, stored)?;
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }

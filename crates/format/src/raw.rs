@@ -98,11 +98,7 @@ pub fn read(path: &Path, spec: &RawSpec) -> Result<Volume> {
 /// [`crate::FormatError::Invalid`] when the length does not match.
 pub fn file_source(path: &Path, spec: &RawSpec) -> Result<crate::FileSource> {
     check_len(spec, std::fs::metadata(path)?.len())?;
-    let stored = if spec.endian == Endian::Big && spec.voxel.component_bytes() > 1 {
-        crate::file_source::Stored::Big
-    } else {
-        crate::file_source::Stored::Little
-    };
+    let stored = crate::file_source::Stored::of(spec.voxel, spec.endian == Endian::Big, false);
     crate::FileSource::open(path, spec.offset, spec.dims, spec.voxel, stored)
 }
 

@@ -158,22 +158,29 @@ fn page_spacing<R: Read + Seek>(d: &mut Decoder<R>) -> Result<[Option<f64>; 3]> 
 }
 
 fn voxel_of(color: ColorType, sample: &DecodingResult) -> Result<(VoxelType, bool)> {
-    Ok(match (color, sample) {
-        (ColorType::Gray(8), DecodingResult::U8(_)) => (VoxelType::U8, false),
-        (ColorType::Gray(8), DecodingResult::I8(_)) => (VoxelType::I8, false),
-        (ColorType::Gray(16), DecodingResult::U16(_)) => (VoxelType::U16, false),
-        (ColorType::Gray(16), DecodingResult::I16(_)) => (VoxelType::I16, false),
-        (ColorType::Gray(32), DecodingResult::U32(_)) => (VoxelType::U32, false),
-        (ColorType::Gray(32), DecodingResult::I32(_)) => (VoxelType::I32, false),
-        (ColorType::Gray(32), DecodingResult::F32(_)) => (VoxelType::F32, false),
-        (ColorType::Gray(64), DecodingResult::F64(_)) => (VoxelType::F64, false),
-        (ColorType::RGB(8), DecodingResult::U8(_)) => (VoxelType::Rgba8, true),
-        (ColorType::RGBA(8), DecodingResult::U8(_)) => (VoxelType::Rgba8, false),
-        (c, _) => {
-            return Err(FormatError::Unsupported(format!(
-                "TIFF pages of colour type {c:?} are not read: supported are 8/16/32-bit grey, 64-bit float grey, 8-bit RGB and RGBA"
-            )))
-        }
+    // The decoded sample type says what the SampleFormat tag said (and has
+    // the colour type's width); 16-bit floats and 64-bit integers are not
+    // read (format 0 matches nothing).
+    let (format, bits) = match sample {
+        DecodingResult::U8(_) => (1, 8),
+        DecodingResult::U16(_) => (1, 16),
+        DecodingResult::U32(_) => (1, 32),
+        DecodingResult::I8(_) => (2, 8),
+        DecodingResult::I16(_) => (2, 16),
+        DecodingResult::I32(_) => (2, 32),
+        DecodingResult::F32(_) => (3, 32),
+        DecodingResult::F64(_) => (3, 64),
+        _ => (0, 0),
+    };
+    let width = match color {
+        ColorType::Gray(b) | ColorType::RGB(b) | ColorType::RGBA(b) => b,
+        _ => 0,
+    };
+    let format = if bits == width { format } else { 0 };
+    plain_voxel(color, format).ok_or_else(|| {
+        FormatError::Unsupported(format!(
+            "TIFF pages of colour type {color:?} are not read: supported are 8/16/32-bit grey, 64-bit float grey, 8-bit RGB and RGBA"
+        ))
     })
 }
 
@@ -296,21 +303,23 @@ fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
 /// # Errors
 /// Only when the file cannot be opened.
 pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
-    std::fs::File::open(path)?;
+    // Only an unreadable file is an error here; anything else falls back.
+    std::fs::metadata(path)?;
     Ok(plain_stack(path).ok().flatten().map(|(_, source)| source))
 }
 
 /// The header and box reader of an uncompressed stack (see [`file_source`]),
 /// found from the page directories alone.
 fn plain_stack(path: &Path) -> Result<Option<(TiffHeader, crate::FileSource)>> {
+    let mut file = std::fs::File::open(path)?;
     let mut magic = [0u8; 2];
-    std::fs::File::open(path)?.read_exact(&mut magic)?;
-    let stored_endian = match &magic {
-        b"II" => crate::file_source::Stored::Little,
-        b"MM" => crate::file_source::Stored::Big,
+    file.read_exact(&mut magic)?;
+    let big_endian = match &magic {
+        b"II" => false,
+        b"MM" => true,
         _ => return Ok(None),
     };
-    let file = std::fs::File::open(path)?;
+    file.rewind()?;
     let mut d = Decoder::new(BufReader::new(file)).map_err(tiff_error)?;
     let mut offsets = Vec::new();
     let mut first: Option<(u32, u32, ColorType, VoxelType, bool)> = None;
@@ -399,13 +408,7 @@ fn plain_stack(path: &Path) -> Result<Option<(TiffHeader, crate::FileSource)>> {
     }
     let (w, h, _, voxel, rgb) =
         first.ok_or_else(|| invalid("TIFF file has no full-resolution page"))?;
-    let stored = if rgb {
-        crate::file_source::Stored::Rgb24
-    } else if voxel.component_bytes() > 1 {
-        stored_endian
-    } else {
-        crate::file_source::Stored::Little
-    };
+    let stored = crate::file_source::Stored::of(voxel, big_endian, rgb);
     let dims = Dims::new(w as usize, h as usize, offsets.len());
     let spacing = full_spacing(spacing);
     let source = crate::FileSource::open_slices(path, offsets, dims, voxel, stored)?;
@@ -427,8 +430,8 @@ fn plain_stack(path: &Path) -> Result<Option<(TiffHeader, crate::FileSource)>> {
 }
 
 /// The voxel type of pages of `color` with `SampleFormat` `format` (1
-/// unsigned, 2 signed, 3 float), as [`voxel_of`] gives for decoded pages,
-/// and whether the pages are RGB; `None` for anything else.
+/// unsigned, 2 signed, 3 float), and whether the pages are RGB; `None` for
+/// anything else (for decoded pages, [`voxel_of`]).
 fn plain_voxel(color: ColorType, format: u32) -> Option<(VoxelType, bool)> {
     Some(match (color, format) {
         (ColorType::Gray(8), 1) => (VoxelType::U8, false),
