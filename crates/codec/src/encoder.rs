@@ -506,18 +506,11 @@ fn coded_bytes(samples: &[&FitSample], model: &CtxModel) -> usize {
 
 /// About the bytes the weights take in the manifest's JSON.
 fn model_json_bytes(model: &CtxModel) -> usize {
-    let digits = |v: i64| v.unsigned_abs().max(1).ilog10() as usize + 1 + usize::from(v < 0);
-    let pred: usize = model
-        .pred_flat()
-        .iter()
-        .map(|&w| digits(i64::from(w)) + 1)
-        .sum();
-    let mag: usize = model
-        .mag_flat()
-        .iter()
-        .map(|&w| digits(i64::from(w)) + 1)
-        .sum();
-    pred + mag + r#","codec_model":{"pred":[],"mag":[]}"#.len()
+    // Each number: its digits, a minus sign where negative, and a comma.
+    let written = |v: i64| v.unsigned_abs().max(1).ilog10() as usize + 2 + usize::from(v < 0);
+    let pred = model.pred_flat().into_iter().map(i64::from);
+    let mag = model.mag_flat().into_iter().map(i64::from);
+    pred.chain(mag).map(written).sum::<usize>() + r#","codec_model":{"pred":[],"mag":[]}"#.len()
 }
 
 /// Rounds of reweighted least squares: each weights the samples by the
