@@ -1,12 +1,14 @@
 //! Fuzzes the NIfTI-1 header parser and reader; a volume that reads must
-//! read the same box by box and round-trip through the writer.
+//! read the same box by box, the same gzipped and spilled to a temporary
+//! file, and round-trip through the writer.
 #![no_main]
 
 #[path = "common/boxes.rs"]
 mod boxes;
 
 use libfuzzer_sys::fuzz_target;
-use volstream_format::nifti;
+use std::io::Write;
+use volstream_format::{nifti, Spill};
 
 fuzz_target!(|data: &[u8]| {
     if nifti::parse_header(data).is_err() {
@@ -21,6 +23,12 @@ fuzz_target!(|data: &[u8]| {
     };
     if let Some(source) = nifti::file_source(&path).unwrap() {
         boxes::same_as_whole(&source, &vol);
+        let gz = dir.join("in.nii.gz");
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        enc.write_all(data).unwrap();
+        std::fs::write(&gz, enc.finish().unwrap()).unwrap();
+        let spilled = nifti::spilled_source(&gz, &Spill::new(0, &dir)).unwrap();
+        boxes::same_as_whole(&spilled.expect("a .nii.gz spills"), &vol);
     }
     let out = dir.join("out.nii");
     nifti::write(&vol, &out).unwrap();

@@ -1,14 +1,15 @@
 //! Fuzzes the NRRD header parser and reader (attached data, every
 //! encoding); a volume that reads must round-trip through both writers
 //! (attached gzip and detached raw) with its voxels and geometry intact,
-//! and read the same box by box (raw encoding).
+//! and read the same box by box (raw encoding, and gzip spilled to a
+//! temporary file).
 #![no_main]
 
 #[path = "common/boxes.rs"]
 mod boxes;
 
 use libfuzzer_sys::fuzz_target;
-use volstream_format::nrrd;
+use volstream_format::{nrrd, Spill};
 
 fuzz_target!(|data: &[u8]| {
     let Ok(h) = nrrd::parse_header(data) else {
@@ -28,6 +29,10 @@ fuzz_target!(|data: &[u8]| {
     };
     if let Some(source) = nrrd::file_source(&path).unwrap() {
         boxes::same_as_whole(&source, &vol);
+    }
+    if h.encoding == nrrd::Encoding::Gzip {
+        let spilled = nrrd::spilled_source(&path, &Spill::new(0, &dir)).unwrap();
+        boxes::same_as_whole(&spilled.expect("gzip data spills"), &vol);
     }
     for name in ["out.nrrd", "out.nhdr"] {
         let out = dir.join(name);

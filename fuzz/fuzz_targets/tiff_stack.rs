@@ -1,14 +1,15 @@
 //! Fuzzes the TIFF stack reader (the `tiff` crate's IFDs and decoders
 //! behind volstream's page checks and spacing parsing) and the box-by-box
 //! reader of uncompressed stacks: where the `tiff` crate decodes a stack,
-//! `read`, `probe` and box-by-box reads agree with it.
+//! `read`, `probe`, box-by-box reads and the pages spilled to a temporary
+//! file agree with it.
 #![no_main]
 
 #[path = "common/boxes.rs"]
 mod boxes;
 
 use libfuzzer_sys::fuzz_target;
-use volstream_format::tiff;
+use volstream_format::{tiff, Decoded, Spill};
 
 fuzz_target!(|data: &[u8]| {
     if data.len() < 8 || !(data.starts_with(b"II") || data.starts_with(b"MM")) {
@@ -29,6 +30,10 @@ fuzz_target!(|data: &[u8]| {
             assert_eq!(&tiff::probe(&path).unwrap(), header);
             if let Some(source) = &source {
                 boxes::same_as_whole(source, vol);
+            }
+            match tiff::decoded_source(&path, &Spill::new(0, &dir)).unwrap() {
+                Decoded::Spilled(spilled) => boxes::same_as_whole(&spilled, vol),
+                Decoded::Memory(_) => panic!("threshold 0, not spilled"),
             }
         }
         (Ok(_), Err(e)) => panic!("decoded, but read fails: {e}"),

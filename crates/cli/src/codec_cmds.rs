@@ -36,7 +36,7 @@ pub fn encode(
     raw: &RawArgs,
 ) -> Result<(), Failure> {
     let spec = raw_spec(raw)?;
-    let source = volstream_format::open_source(input, spec.as_ref()).at(input)?;
+    let source = crate::commands::open_input(input, spec.as_ref())?;
     let options = EncodeOptions {
         levels,
         brick,

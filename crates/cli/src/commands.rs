@@ -100,7 +100,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             raw,
         } => {
             let spec = raw_spec(&raw)?;
-            let source = format::open_source(&file, spec.as_ref()).at(&file)?;
+            let source = open_input(&file, spec.as_ref())?;
             roi.check_within(source.dims())
                 .map_err(|e| Failure::usage(format!("{}: {e}", file.display())))?;
             let vol = read_box(source.as_ref(), &roi, &file)?;
@@ -113,6 +113,52 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
 
 pub(crate) fn raw_spec(raw: &RawArgs) -> Result<Option<RawSpec>, Failure> {
     raw.spec().map_err(Failure::usage)
+}
+
+/// The environment variable of the spill threshold (see [`format::Spill`]).
+const SPILL_ABOVE_VAR: &str = "VOLSTREAM_SPILL_ABOVE";
+
+/// The spill policy: volumes that cannot be read in place and have more
+/// than `VOLSTREAM_SPILL_ABOVE` bytes of voxels (default 1 GiB) are
+/// decoded into a temporary file in the system's temporary folder (`TMPDIR`
+/// on Unix) instead of memory.
+pub(crate) fn spill_from_env() -> Result<format::Spill, Failure> {
+    let mut spill = format::Spill::default();
+    if let Some(value) = std::env::var_os(SPILL_ABOVE_VAR) {
+        let text = value.to_string_lossy();
+        spill.above = parse_size(&text).ok_or_else(|| {
+            Failure::usage(format!(
+                "{SPILL_ABOVE_VAR}={text}: not a size (bytes, or a number with K, M or G)"
+            ))
+        })?;
+    }
+    Ok(spill)
+}
+
+/// `N`, `NK`, `NM` or `NG` (binary multiples; `KiB`, `MB` ... read alike).
+fn parse_size(text: &str) -> Option<u64> {
+    let t = text.trim().to_ascii_uppercase();
+    let t = t
+        .strip_suffix("IB")
+        .or_else(|| t.strip_suffix('B'))
+        .unwrap_or(&t);
+    let (digits, shift) = match t.chars().last()? {
+        'K' => (&t[..t.len() - 1], 10),
+        'M' => (&t[..t.len() - 1], 20),
+        'G' => (&t[..t.len() - 1], 30),
+        _ => (t, 0),
+    };
+    digits.trim().parse::<u64>().ok()?.checked_mul(1 << shift)
+}
+
+/// Opens an input volume for box-by-box reading, with the spill policy of
+/// the environment.
+pub(crate) fn open_input(
+    file: &Path,
+    spec: Option<&RawSpec>,
+) -> Result<Box<dyn VoxelSource + Send>, Failure> {
+    let spill = spill_from_env()?;
+    format::open_source_with(file, spec, &spill).at(file)
 }
 
 fn read_box(source: &(dyn VoxelSource + Send), roi: &Box3, path: &Path) -> Result<Volume, Failure> {
@@ -206,7 +252,7 @@ fn slice(
     raw: &RawArgs,
 ) -> Result<(), Failure> {
     let spec = raw_spec(raw)?;
-    let source = format::open_source(file, spec.as_ref()).at(file)?;
+    let source = open_input(file, spec.as_ref())?;
     let dims = source.dims();
     let extent = dims.get(axis);
     if index >= extent {
@@ -432,5 +478,23 @@ impl Spinner {
 impl Drop for Spinner {
     fn drop(&mut self) {
         self.0.finish_and_clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_size;
+
+    #[test]
+    fn sizes_read_with_binary_suffixes() {
+        assert_eq!(parse_size("0"), Some(0));
+        assert_eq!(parse_size("4096"), Some(4096));
+        assert_eq!(parse_size("256M"), Some(256 << 20));
+        assert_eq!(parse_size("2g"), Some(2 << 30));
+        assert_eq!(parse_size(" 3 KiB "), Some(3 << 10));
+        assert_eq!(parse_size("1MB"), Some(1 << 20));
+        for bad in ["", "x", "1.5G", "-1", "G", "99999999999999999999G"] {
+            assert_eq!(parse_size(bad), None, "{bad}");
+        }
     }
 }

@@ -62,6 +62,7 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
             ..volstream_server::Limits::default()
         },
         encode: volstream_store::EncodeOptions::default(),
+        spill: crate::commands::spill_from_env()?,
     };
     let server =
         volstream_server::Server::new(config).map_err(|e| Failure::usage(e.to_string()))?;

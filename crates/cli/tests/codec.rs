@@ -344,3 +344,58 @@ fn box_by_box_inputs_encode_like_whole_ones() {
     };
     assert_eq!(cut(&nii, "a.nii"), cut(&gz, "b.nii"));
 }
+
+/// With `VOLSTREAM_SPILL_ABOVE=0` a `.nii.gz` is decompressed into an
+/// unnamed temporary file in `TMPDIR` and read box by box: the same store
+/// and the same extracted box as read into memory, nothing left in
+/// `TMPDIR`; a threshold that is not a size is refused by name.
+#[test]
+fn spilled_inputs_encode_like_whole_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let spill_dir = dir.path().join("tmp");
+    std::fs::create_dir(&spill_dir).unwrap();
+    let gz = sample("ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let with_spill = |args: &[&str], above: &str| {
+        Command::new(env!("CARGO_BIN_EXE_volstream"))
+            .args(args)
+            .env("VOLSTREAM_SPILL_ABOVE", above)
+            .env("TMPDIR", &spill_dir)
+            .output()
+            .unwrap()
+    };
+    let whole = dir.path().join("whole.store");
+    ok(&["encode", s(&gz), "-o", s(&whole)]);
+    let spilled = dir.path().join("spilled.store");
+    let out = with_spill(&["encode", s(&gz), "-o", s(&spilled)], "0");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for file in ["packets.bin", "manifest.json"] {
+        assert_eq!(
+            std::fs::read(spilled.join(file)).unwrap(),
+            std::fs::read(whole.join(file)).unwrap(),
+            "{file}"
+        );
+    }
+    let roi = "3,9,2,50,60,70";
+    let a = dir.path().join("a.nii");
+    let b = dir.path().join("b.nii");
+    ok(&["extract", s(&gz), "--roi", roi, "-o", s(&a)]);
+    let out = with_spill(&["extract", s(&gz), "--roi", roi, "-o", s(&b)], "0K");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert_eq!(std::fs::read_dir(&spill_dir).unwrap().count(), 0);
+    let out = with_spill(&["encode", s(&gz), "-o", s(&dir.path().join("x"))], "lots");
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("VOLSTREAM_SPILL_ABOVE=lots: not a size"),
+        "{err}"
+    );
+}

@@ -5,10 +5,19 @@
 //! block at a time with positioned reads instead of loading it whole, so a
 //! volume larger than memory still encodes (as VOL V2 files do through
 //! [`crate::V2Reader`]).
+//!
+//! A volume stored otherwise (gzip-compressed NIfTI and NRRD, compressed
+//! TIFF pages, a DICOM series) is read into memory when it is small and,
+//! above [`Spill::above`] bytes of voxels, *spilled*: decoded once, in
+//! order, into an anonymous temporary file (unlinked from the start, so
+//! nothing is left behind whatever happens) that a [`FileSource`] then
+//! reads box by box. Memory stays bounded by a slice or a buffer whatever
+//! the volume's size; the temporary file takes the volume's bytes of disk.
 
 use crate::error::{invalid, Result};
 use crate::util::{read_exact_at, swap_components};
 use std::fs::File;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use volstream_volume::{
@@ -47,6 +56,220 @@ impl Stored {
             _ => voxel.bytes_per_voxel(),
         }
     }
+}
+
+/// When and where a volume that cannot be read in place is spilled to a
+/// temporary file (module docs).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Spill {
+    /// Volumes of more than this many bytes of voxels are spilled; smaller
+    /// ones are read into memory (faster, and their memory is small).
+    pub above: u64,
+    /// The folder of the temporary files (the system's temporary folder by
+    /// default; point it at a disk with room where that is a RAM disk).
+    pub dir: PathBuf,
+}
+
+impl Spill {
+    /// The default threshold: 1 GiB of voxels.
+    pub const DEFAULT_ABOVE: u64 = 1 << 30;
+
+    /// Spills volumes of more than `above` bytes into `dir`.
+    pub fn new(above: u64, dir: impl Into<PathBuf>) -> Spill {
+        Spill {
+            above,
+            dir: dir.into(),
+        }
+    }
+
+    /// Never spills: every volume that cannot be read in place is read
+    /// into memory.
+    pub fn never() -> Spill {
+        Spill::new(u64::MAX, std::env::temp_dir())
+    }
+
+    /// Whether a volume of `bytes` bytes of voxels is spilled.
+    pub fn wants(&self, bytes: u64) -> bool {
+        bytes > self.above
+    }
+
+    /// A new anonymous temporary file in [`Spill::dir`].
+    pub(crate) fn file(&self) -> Result<File> {
+        tempfile::tempfile_in(&self.dir).map_err(|e| {
+            crate::FormatError::Io(std::io::Error::new(
+                e.kind(),
+                format!(
+                    "cannot create a temporary file in {} for the decoded voxels: {e}",
+                    self.dir.display()
+                ),
+            ))
+        })
+    }
+}
+
+impl Default for Spill {
+    /// [`Spill::DEFAULT_ABOVE`] in the system's temporary folder.
+    fn default() -> Self {
+        Spill::new(Spill::DEFAULT_ABOVE, std::env::temp_dir())
+    }
+}
+
+/// A volume that its reader could not read in place, decoded: into
+/// memory, or spilled to a temporary file.
+#[derive(Debug)]
+pub enum Decoded {
+    /// At most [`Spill::above`] bytes: in memory.
+    Memory(Volume),
+    /// More: in a spill file, read box by box.
+    Spilled(FileSource),
+}
+
+impl Decoded {
+    /// The volume as a box reader, whichever it is.
+    pub fn into_source(self) -> Box<dyn VoxelSource + Send> {
+        match self {
+            Decoded::Memory(v) => Box::new(v),
+            Decoded::Spilled(s) => Box::new(s),
+        }
+    }
+}
+
+/// Copies exactly `len` bytes of `r` to the end of `file`; a stream that
+/// ends sooner is an error naming `what` and the bytes found. `read_error`
+/// turns the reader's errors (a corrupt gzip stream) into this crate's.
+pub(crate) fn spill_stream(
+    file: &mut File,
+    r: &mut dyn Read,
+    len: u64,
+    what: &str,
+    read_error: impl Fn(std::io::Error) -> crate::FormatError,
+) -> Result<()> {
+    let mut buf = vec![0u8; 1 << 20];
+    let mut out = std::io::BufWriter::with_capacity(1 << 20, &mut *file);
+    let mut copied = 0u64;
+    while copied < len {
+        let want = buf
+            .len()
+            .min((len - copied).try_into().unwrap_or(usize::MAX));
+        let n = match r.read(&mut buf[..want]) {
+            Ok(0) => {
+                return Err(invalid(format!(
+                    "truncated {what}: {len} bytes of voxels expected, the data ends after {copied}"
+                )))
+            }
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(read_error(e)),
+        };
+        out.write_all(&buf[..n]).map_err(spill_write_error)?;
+        copied += n as u64;
+    }
+    out.flush().map_err(spill_write_error)?;
+    Ok(())
+}
+
+/// Bytes gathered in order (decoded pages of unknown number): in memory
+/// until they pass [`Spill::above`], then moved to a spill file and
+/// appended there.
+pub(crate) struct SpillBuffer<'a> {
+    spill: &'a Spill,
+    mem: Vec<u8>,
+    file: Option<std::io::BufWriter<File>>,
+    len: u64,
+}
+
+/// Where a [`SpillBuffer`]'s bytes ended up.
+pub(crate) enum Gathered {
+    /// Under the threshold: in memory.
+    Memory(Vec<u8>),
+    /// In a spill file, from its start.
+    File(File),
+}
+
+impl Gathered {
+    /// The volume these canonical bytes hold (`dims` of `voxel`, read from
+    /// `path`), in memory or spilled.
+    pub(crate) fn into_decoded(
+        self,
+        path: &Path,
+        dims: Dims,
+        voxel: VoxelType,
+        spacing: Option<[f64; 3]>,
+        metadata: Metadata,
+    ) -> Result<Decoded> {
+        Ok(match self {
+            Gathered::Memory(data) => Decoded::Memory(
+                Volume::new(dims, voxel, data)?
+                    .with_spacing(spacing)
+                    .with_metadata(metadata),
+            ),
+            Gathered::File(file) => Decoded::Spilled(
+                FileSource::spilled(path, file, dims, voxel, Stored::Little)?
+                    .with_geometry(spacing, None, metadata),
+            ),
+        })
+    }
+}
+
+/// Runs `scan` with a buffer that never spills: the bytes it gathers, in
+/// memory.
+pub(crate) fn gather_in_memory<H>(
+    scan: impl FnOnce(&mut SpillBuffer) -> Result<H>,
+) -> Result<(H, Vec<u8>)> {
+    let never = Spill::never();
+    let mut out = SpillBuffer::new(&never);
+    let h = scan(&mut out)?;
+    match out.finish()? {
+        Gathered::Memory(data) => Ok((h, data)),
+        Gathered::File(_) => unreachable!("Spill::never keeps every byte in memory"),
+    }
+}
+
+impl<'a> SpillBuffer<'a> {
+    pub(crate) fn new(spill: &'a Spill) -> SpillBuffer<'a> {
+        SpillBuffer {
+            spill,
+            mem: Vec::new(),
+            file: None,
+            len: 0,
+        }
+    }
+
+    /// Appends `bytes`.
+    pub(crate) fn push(&mut self, bytes: &[u8]) -> Result<()> {
+        let len = self.len + bytes.len() as u64;
+        if self.file.is_none() && self.spill.wants(len) {
+            let mut w = std::io::BufWriter::with_capacity(1 << 20, self.spill.file()?);
+            w.write_all(&self.mem).map_err(spill_write_error)?;
+            self.mem = Vec::new();
+            self.file = Some(w);
+        }
+        match &mut self.file {
+            Some(w) => w.write_all(bytes).map_err(spill_write_error)?,
+            None => self.mem.extend_from_slice(bytes),
+        }
+        self.len = len;
+        Ok(())
+    }
+
+    /// The bytes gathered.
+    pub(crate) fn finish(self) -> Result<Gathered> {
+        Ok(match self.file {
+            None => Gathered::Memory(self.mem),
+            Some(w) => Gathered::File(
+                w.into_inner()
+                    .map_err(|e| spill_write_error(e.into_error()))?,
+            ),
+        })
+    }
+}
+
+/// A failed write of a spill file (typically a full disk), said as such.
+pub(crate) fn spill_write_error(e: std::io::Error) -> crate::FormatError {
+    crate::FormatError::Io(std::io::Error::new(
+        e.kind(),
+        format!("cannot write the temporary copy of the voxels: {e}"),
+    ))
 }
 
 /// The largest span of a slice read at once (bytes), and how many times
@@ -159,6 +382,29 @@ impl FileSource {
             )));
         }
         let slices = SliceStarts::At(slice_offsets);
+        Ok(FileSource::new(path, file, slices, dims, voxel, stored))
+    }
+
+    /// A source over a spill file (see [`Spill`]) holding `dims` voxels of
+    /// `voxel` stored as `stored` from its start; errors name `path`, the
+    /// volume's own file.
+    pub(crate) fn spilled(
+        path: &Path,
+        file: File,
+        dims: Dims,
+        voxel: VoxelType,
+        stored: Stored,
+    ) -> Result<FileSource> {
+        let len = file.metadata()?.len();
+        let need = dims
+            .voxel_count()
+            .and_then(|n| (n as u64).checked_mul(stored.bytes_per_voxel(voxel) as u64));
+        if need != Some(len) {
+            return Err(invalid(format!(
+                "the decoded voxels are {len} bytes, {dims} voxels of {voxel} need {need:?}"
+            )));
+        }
+        let slices = SliceStarts::From(0);
         Ok(FileSource::new(path, file, slices, dims, voxel, stored))
     }
 

@@ -12,6 +12,7 @@
 //! [`crate::tiff`]. An image folder has no spacing.
 
 use crate::error::{invalid, FormatError, Result};
+use crate::file_source::{gather_in_memory, Decoded, Spill, SpillBuffer};
 use crate::util::{last_number, natural_cmp};
 use std::path::{Path, PathBuf};
 use volstream_volume::{Dims, Metadata, Volume, VoxelType};
@@ -162,9 +163,10 @@ fn read_image(path: &Path) -> Result<(u32, u32, VoxelType, bool, Vec<u8>)> {
     }
 }
 
-fn scan(dir: &Path, keep: bool) -> Result<(FolderHeader, Vec<u8>)> {
+/// Decodes every image of a folder; with `out`, their canonical bytes are
+/// appended there.
+fn scan(dir: &Path, mut out: Option<&mut SpillBuffer>) -> Result<FolderHeader> {
     let files = image_files(dir)?;
-    let mut out = Vec::new();
     let mut first: Option<(u32, u32, VoxelType, bool, String)> = None;
     for p in &files {
         let (w, h, voxel, rgb, data) = read_image(p)?;
@@ -178,20 +180,27 @@ fn scan(dir: &Path, keep: bool) -> Result<(FolderHeader, Vec<u8>)> {
             Some(_) => {}
             None => first = Some((w, h, voxel, rgb, name_of(p))),
         }
-        if keep {
-            out.extend_from_slice(&data);
+        if let Some(out) = out.as_deref_mut() {
+            out.push(&data)?;
         }
     }
     let (w, h, voxel, rgb, _) = first.ok_or_else(|| invalid("image folder is empty"))?;
-    Ok((
-        FolderHeader {
-            dims: Dims::new(w as usize, h as usize, files.len()),
-            voxel,
-            files,
-            rgb,
-        },
-        out,
-    ))
+    Ok(FolderHeader {
+        dims: Dims::new(w as usize, h as usize, files.len()),
+        voxel,
+        files,
+        rgb,
+    })
+}
+
+impl FolderHeader {
+    /// The metadata a folder's images carry (whether they are opaque RGB).
+    fn metadata(&self) -> Metadata {
+        Metadata {
+            opaque_rgb: self.rgb,
+            ..Metadata::default()
+        }
+    }
 }
 
 /// Checks every image of a folder (decoding without keeping).
@@ -199,7 +208,7 @@ fn scan(dir: &Path, keep: bool) -> Result<(FolderHeader, Vec<u8>)> {
 /// # Errors
 /// As [`image_files`], plus images that do not decode or do not match.
 pub fn probe(dir: &Path) -> Result<FolderHeader> {
-    Ok(scan(dir, false)?.0)
+    scan(dir, None)
 }
 
 /// Reads a folder of images as a volume.
@@ -207,12 +216,22 @@ pub fn probe(dir: &Path) -> Result<FolderHeader> {
 /// # Errors
 /// As [`probe`].
 pub fn read(dir: &Path) -> Result<(Volume, FolderHeader)> {
-    let (h, data) = scan(dir, true)?;
-    let vol = Volume::new(h.dims, h.voxel, data)?.with_metadata(Metadata {
-        opaque_rgb: h.rgb,
-        ..Metadata::default()
-    });
+    let (h, data) = gather_in_memory(|out| scan(dir, Some(out)))?;
+    let vol = Volume::new(h.dims, h.voxel, data)?.with_metadata(h.metadata());
     Ok((vol, h))
+}
+
+/// A folder of images decoded image by image: into memory, or, once they
+/// pass `spill.above` bytes, into a temporary file read box by box (see
+/// [`Spill`]), so that memory stays bounded by an image.
+///
+/// # Errors
+/// As [`read`]; also a temporary file that cannot be written.
+pub fn decoded_source(dir: &Path, spill: &Spill) -> Result<Decoded> {
+    let mut out = SpillBuffer::new(spill);
+    let h = scan(dir, Some(&mut out))?;
+    out.finish()?
+        .into_decoded(dir, h.dims, h.voxel, None, h.metadata())
 }
 
 #[cfg(test)]

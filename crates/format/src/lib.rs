@@ -39,7 +39,7 @@ mod util;
 pub mod vol;
 
 pub use error::{FormatError, Result};
-pub use file_source::FileSource;
+pub use file_source::{Decoded, FileSource, Spill};
 pub use raw::{Endian, RawSpec};
 pub use util::natural_cmp;
 pub use vol::{V2Reader, VolFlavor, VolHeader};
@@ -371,13 +371,30 @@ pub fn read_path_with(path: &Path, raw: Option<&RawSpec>) -> Result<Volume> {
 /// Opens a volume for box-by-box reading. Files whose voxels lie
 /// uncompressed are read a box at a time with positioned reads, never
 /// whole: VOL V2 (chunk by chunk), raw files, uncompressed NIfTI (`.nii`),
-/// raw-encoded NRRD and uncompressed TIFF stacks ([`FileSource`]). The
-/// other formats (compressed, text, slice series, VOL V1 with x slowest)
+/// raw-encoded NRRD and uncompressed TIFF stacks ([`FileSource`]).
+/// Gzip-compressed NIfTI and NRRD, TIFF stacks of compressed pages and
+/// DICOM series are decoded into memory, or, above [`Spill::DEFAULT_ABOVE`]
+/// bytes of voxels, into a temporary file read box by box
+/// ([`open_source_with`] chooses the threshold and the folder); so are
+/// image folders, image by image. The other formats (text NRRD, VOL V1)
 /// are read into memory.
 ///
 /// # Errors
 /// I/O errors or an invalid file.
 pub fn open_source(path: &Path, raw: Option<&RawSpec>) -> Result<Box<dyn VoxelSource + Send>> {
+    open_source_with(path, raw, &Spill::default())
+}
+
+/// [`open_source`] with the given [`Spill`] policy for volumes that cannot
+/// be read in place.
+///
+/// # Errors
+/// As [`open_source`]; also a temporary file that cannot be written.
+pub fn open_source_with(
+    path: &Path,
+    raw: Option<&RawSpec>,
+    spill: &Spill,
+) -> Result<Box<dyn VoxelSource + Send>> {
     match detect(path, raw)? {
         FileFormat::Vol => {
             if let VolHeader::V2(_) = vol::probe(path)? {
@@ -392,9 +409,15 @@ pub fn open_source(path: &Path, raw: Option<&RawSpec>) -> Result<Box<dyn VoxelSo
             if let Some(source) = nifti::file_source(path)? {
                 return Ok(Box::new(source));
             }
+            if let Some(source) = nifti::spilled_source(path, spill)? {
+                return Ok(Box::new(source));
+            }
         }
         FileFormat::Nrrd => {
             if let Some(source) = nrrd::file_source(path)? {
+                return Ok(Box::new(source));
+            }
+            if let Some(source) = nrrd::spilled_source(path, spill)? {
                 return Ok(Box::new(source));
             }
         }
@@ -402,8 +425,10 @@ pub fn open_source(path: &Path, raw: Option<&RawSpec>) -> Result<Box<dyn VoxelSo
             if let Some(source) = tiff::file_source(path)? {
                 return Ok(Box::new(source));
             }
+            return Ok(tiff::decoded_source(path, spill)?.into_source());
         }
-        _ => {}
+        FileFormat::Dicom => return Ok(dicom::open(path, spill)?.into_source()),
+        FileFormat::ImageFolder => return Ok(folder::decoded_source(path, spill)?.into_source()),
     }
     Ok(Box::new(read_path_with(path, raw)?))
 }

@@ -566,6 +566,8 @@ fn read_header_from(r: &mut dyn Read) -> Result<NiftiHeader> {
 pub(crate) fn gz_error(e: std::io::Error) -> FormatError {
     if e.kind() == std::io::ErrorKind::InvalidInput || e.kind() == std::io::ErrorKind::InvalidData {
         invalid(format!("corrupt gzip stream: {e}"))
+    } else if e.kind() == std::io::ErrorKind::UnexpectedEof {
+        invalid(format!("truncated gzip stream: {e}"))
     } else {
         FormatError::Io(e)
     }
@@ -674,6 +676,45 @@ pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
     }
     let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128);
     let source = crate::FileSource::open(path, h.vox_offset, h.dims, h.voxel, stored)?;
+    Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
+}
+
+/// A `.nii.gz` whose voxels are more than `spill.above` bytes, decompressed
+/// once into a temporary file and opened for box-by-box reading (see
+/// [`crate::file_source::Spill`]); `None` for `.nii` (read in place by
+/// [`file_source`]), for smaller volumes and for component planes, which
+/// are read whole.
+///
+/// # Errors
+/// As [`read`]; also a temporary file that cannot be written.
+pub fn spilled_source(
+    path: &Path,
+    spill: &crate::file_source::Spill,
+) -> Result<Option<crate::FileSource>> {
+    if !is_gz(path) {
+        return Ok(None);
+    }
+    let (mut r, _) = open_reader(path)?;
+    let h = read_header_from(&mut r)?;
+    let data_len = h
+        .data_len()
+        .ok_or_else(|| invalid(format!("dimensions {} overflow", h.dims)))?;
+    if h.planar_components > 1 || !spill.wants(data_len) {
+        return Ok(None);
+    }
+    let skip = h.vox_offset - h.header_len() as u64;
+    let skipped =
+        std::io::copy(&mut (&mut r).take(skip), &mut std::io::sink()).map_err(gz_error)?;
+    if skipped != skip {
+        return Err(invalid(format!(
+            "truncated NIfTI file: ends before vox_offset {}",
+            h.vox_offset
+        )));
+    }
+    let mut file = spill.file()?;
+    crate::file_source::spill_stream(&mut file, &mut r, data_len, "NIfTI data", gz_error)?;
+    let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128);
+    let source = crate::FileSource::spilled(path, file, h.dims, h.voxel, stored)?;
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }
 

@@ -687,6 +687,33 @@ pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }
 
+/// A gzip-encoded NRRD whose voxels are more than `spill.above` bytes,
+/// decompressed once into a temporary file and opened for box-by-box
+/// reading (see [`crate::file_source::Spill`]); `None` for raw data (read
+/// in place by [`file_source`]), text encodings and smaller volumes.
+///
+/// # Errors
+/// As [`read`]; also a temporary file that cannot be written.
+pub fn spilled_source(
+    path: &Path,
+    spill: &crate::file_source::Spill,
+) -> Result<Option<crate::FileSource>> {
+    let h = read_header_file(path)?.0;
+    let need = h
+        .data_len()
+        .ok_or_else(|| invalid(format!("NRRD sizes {} overflow", h.dims)))?;
+    if h.encoding != Encoding::Gzip || !spill.wants(need) {
+        return Ok(None);
+    }
+    let mut r = data_reader(path, &h)?;
+    let mut file = spill.file()?;
+    crate::file_source::spill_stream(&mut file, &mut r, need, "NRRD data", crate::nifti::gz_error)?;
+    let rgb24 = h.stored_components == 3 && h.voxel == VoxelType::Rgba8;
+    let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, rgb24);
+    let source = crate::FileSource::spilled(path, file, h.dims, h.voxel, stored)?;
+    Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
+}
+
 fn decode_text(h: &NrrdHeader, mut r: Box<dyn Read>) -> Result<Vec<u8>> {
     let need = h
         .data_len()

@@ -15,6 +15,7 @@
 //! spacing. ImageJ hyperstacks with several channels or frames are refused.
 
 use crate::error::{invalid, FormatError, Result};
+use crate::file_source::{gather_in_memory, Decoded, Spill, SpillBuffer};
 use crate::util::check_limit;
 use std::io::{BufReader, Read, Seek};
 use std::path::Path;
@@ -36,6 +37,16 @@ pub struct TiffHeader {
     pub rgb: bool,
     /// Pages skipped as reduced-resolution copies.
     pub skipped_pages: usize,
+}
+
+impl TiffHeader {
+    /// The metadata a stack carries (whether its pages are opaque RGB).
+    fn metadata(&self) -> Metadata {
+        Metadata {
+            opaque_rgb: self.rgb,
+            ..Metadata::default()
+        }
+    }
 }
 
 pub(crate) fn tiff_error(e: tiff::TiffError) -> FormatError {
@@ -212,10 +223,11 @@ fn full_spacing(s: [Option<f64>; 3]) -> Option<[f64; 3]> {
 }
 
 /// Reads every full-resolution page; `keep` false only checks them.
-fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
+/// Walks every page of a stack, decoding each; with `out`, the pages'
+/// canonical bytes are appended there.
+fn scan(path: &Path, mut out: Option<&mut SpillBuffer>) -> Result<TiffHeader> {
     let file = std::fs::File::open(path)?;
     let mut d = Decoder::new(BufReader::new(file)).map_err(tiff_error)?;
-    let mut out = Vec::new();
     let mut first: Option<(u32, u32, ColorType, VoxelType, bool)> = None;
     let mut spacing = [None; 3];
     let mut pages = 0usize;
@@ -266,8 +278,8 @@ fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
                     bytes.len()
                 )));
             }
-            if keep {
-                out.extend_from_slice(&bytes);
+            if let Some(out) = out.as_deref_mut() {
+                out.push(&bytes)?;
             }
             pages += 1;
         }
@@ -280,16 +292,18 @@ fn scan(path: &Path, keep: bool) -> Result<(TiffHeader, Vec<u8>)> {
     let (w, h, _, voxel, rgb) =
         first.ok_or_else(|| invalid("TIFF file has no full-resolution page"))?;
     let spacing = full_spacing(spacing);
-    Ok((
-        TiffHeader {
-            dims: Dims::new(w as usize, h as usize, pages),
-            voxel,
-            spacing,
-            rgb,
-            skipped_pages: skipped,
-        },
-        out,
-    ))
+    Ok(TiffHeader {
+        dims: Dims::new(w as usize, h as usize, pages),
+        voxel,
+        spacing,
+        rgb,
+        skipped_pages: skipped,
+    })
+}
+
+/// The pages of a stack decoded with the `tiff` crate, in memory.
+fn scan_into_memory(path: &Path) -> Result<(TiffHeader, Vec<u8>)> {
+    gather_in_memory(|out| scan(path, Some(out)))
 }
 
 /// A TIFF stack whose full-resolution pages are all uncompressed, in one
@@ -412,10 +426,6 @@ fn plain_stack(path: &Path) -> Result<Option<(TiffHeader, crate::FileSource)>> {
     let dims = Dims::new(w as usize, h as usize, offsets.len());
     let spacing = full_spacing(spacing);
     let source = crate::FileSource::open_slices(path, offsets, dims, voxel, stored)?;
-    let metadata = Metadata {
-        opaque_rgb: rgb,
-        ..Metadata::default()
-    };
     let header = TiffHeader {
         dims,
         voxel,
@@ -423,10 +433,8 @@ fn plain_stack(path: &Path) -> Result<Option<(TiffHeader, crate::FileSource)>> {
         rgb,
         skipped_pages: skipped,
     };
-    Ok(Some((
-        header,
-        source.with_geometry(spacing, None, metadata),
-    )))
+    let source = source.with_geometry(spacing, None, header.metadata());
+    Ok(Some((header, source)))
 }
 
 /// The voxel type of pages of `color` with `SampleFormat` `format` (1
@@ -460,7 +468,7 @@ pub fn probe(path: &Path) -> Result<TiffHeader> {
     if let Ok(Some((header, _))) = plain_stack(path) {
         return Ok(header);
     }
-    Ok(scan(path, false)?.0)
+    scan(path, None)
 }
 
 /// Reads a TIFF stack.
@@ -484,19 +492,30 @@ pub fn read(path: &Path) -> Result<(Volume, TiffHeader)> {
 /// # Errors
 /// As [`probe`].
 pub fn read_decoded(path: &Path) -> Result<(Volume, TiffHeader)> {
-    let (h, data) = scan(path, true)?;
+    let (h, data) = scan_into_memory(path)?;
     let vol = Volume::new(h.dims, h.voxel, data)?
         .with_spacing(h.spacing)
-        .with_metadata(Metadata {
-            opaque_rgb: h.rgb,
-            ..Metadata::default()
-        });
+        .with_metadata(h.metadata());
     Ok((vol, h))
+}
+
+/// A stack that [`file_source`] does not read in place (compressed pages,
+/// tiles ...), decoded page by page with the `tiff` crate: into memory, or,
+/// once the pages pass `spill.above` bytes, into a temporary file read box
+/// by box (see [`Spill`]), so that memory stays bounded by a page.
+///
+/// # Errors
+/// As [`read_decoded`]; also a temporary file that cannot be written.
+pub fn decoded_source(path: &Path, spill: &Spill) -> Result<Decoded> {
+    let mut out = SpillBuffer::new(spill);
+    let h = scan(path, Some(&mut out))?;
+    out.finish()?
+        .into_decoded(path, h.dims, h.voxel, h.spacing, h.metadata())
 }
 
 /// Reads one single-page TIFF image (for image folders).
 pub(crate) fn read_single(path: &Path) -> Result<(TiffHeader, Vec<u8>)> {
-    let (h, data) = scan(path, true)?;
+    let (h, data) = scan_into_memory(path)?;
     if h.dims.z != 1 {
         return Err(invalid(format!(
             "{}: a TIFF in an image folder must have one page, it has {}",

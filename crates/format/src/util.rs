@@ -45,6 +45,21 @@ pub(crate) fn read_exact_at(
     f.read_exact(buf)
 }
 
+/// Writes all of `buf` at `offset` without moving a shared cursor.
+#[cfg(unix)]
+pub(crate) fn write_all_at(file: &std::fs::File, buf: &[u8], offset: u64) -> std::io::Result<()> {
+    std::os::unix::fs::FileExt::write_all_at(file, buf, offset)
+}
+
+/// Writes all of `buf` at `offset` (elsewhere: a seek, then a write).
+#[cfg(not(unix))]
+pub(crate) fn write_all_at(file: &std::fs::File, buf: &[u8], offset: u64) -> std::io::Result<()> {
+    use std::io::{Seek, SeekFrom, Write};
+    let mut f = file;
+    f.seek(SeekFrom::Start(offset))?;
+    f.write_all(buf)
+}
+
 /// Natural order of file names: runs of digits compare as numbers
 /// (`img2` before `img10`), everything else byte by byte, ties broken by
 /// the plain byte order.

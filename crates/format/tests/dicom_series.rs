@@ -454,3 +454,64 @@ fn fuzz_regressions_fail_cleanly() {
         }
     }
 }
+
+/// A series spilled to a temporary file (threshold 0) reads the same
+/// boxes, geometry and metadata as the series read into memory: shuffled
+/// files, varying rescale (applied per slice), an enhanced multi-frame
+/// file with frames out of order, and a folder of two series by `#N`.
+#[test]
+fn spilled_series_read_the_same_boxes() {
+    use volstream_format::{Decoded, Spill};
+    use volstream_volume::{Box3, VoxelSource};
+    let dir = tempfile::tempdir().unwrap();
+    let spill = Spill::new(0, dir.path());
+    let mut slices = axial("2.25.109");
+    slices[2].rescale = Some((2.0, -1000.0));
+    let shuffled = dir.path().join("shuffled");
+    write_series(&shuffled, &slices, &["e", "b", "d", "a", "c"]);
+    let mut s = Slice::new("2.25.110", 0.0, 1);
+    s.position = None;
+    s.frames = Some(vec![[0.0, 0.0, 4.0], [0.0, 0.0, 0.0], [0.0, 0.0, 2.0]]);
+    s.pixels = (0..18u16).flat_map(|v| (v * 10).to_le_bytes()).collect();
+    let enhanced = dir.path().join("enh.dcm");
+    std::fs::write(&enhanced, s.bytes()).unwrap();
+    let two = dir.path().join("two");
+    write_series(
+        &two,
+        &axial("2.25.7777777703"),
+        &["a1", "a2", "a3", "a4", "a5"],
+    );
+    write_series(
+        &two,
+        &axial("2.25.7777777704"),
+        &["b1", "b2", "b3", "b4", "b5"],
+    );
+    let second = Path::new(&format!("{}#2", two.display())).to_path_buf();
+    for path in [&shuffled, &enhanced, &second] {
+        let whole = read_path(path).unwrap();
+        let Decoded::Spilled(source) = dicom::open(path, &spill).unwrap() else {
+            panic!("{}: not spilled", path.display());
+        };
+        assert_eq!(source.dims(), whole.dims());
+        assert_eq!(source.voxel(), whole.voxel());
+        assert_eq!(source.spacing(), whole.spacing());
+        assert_eq!(source.origin(), whole.origin());
+        let d = whole.dims();
+        for b in [
+            d.full_box(),
+            Box3::new([1, 0, 1], [d.x, 1, d.z]),
+            Box3::new([0, 1, d.z - 1], [2, 2, d.z]),
+        ] {
+            assert_eq!(
+                source.read_box(&b).unwrap(),
+                whole.crop(&b).unwrap(),
+                "{b:?}"
+            );
+        }
+        // Below the threshold the series is decoded into memory.
+        let kept = dicom::open(path, &Spill::default()).unwrap();
+        assert!(matches!(kept, Decoded::Memory(ref v) if *v == whole));
+    }
+    // Only the series' files were written: the spill file has no name.
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3);
+}

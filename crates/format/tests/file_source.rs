@@ -1,12 +1,16 @@
 //! Raw files, uncompressed NIfTI and raw NRRD are read box by box
 //! ([`volstream_format::FileSource`]): every box equals the same box cut
 //! from the whole volume read into memory, metadata included, and only
-//! the box's bytes are read.
+//! the box's bytes are read. Compressed volumes, DICOM series aside (see
+//! `dicom_series.rs`), spill to a temporary file above a threshold and
+//! read the same boxes from it.
 
 use proptest::prelude::*;
 use std::path::Path;
-use volstream_format::{open_source, read_path_with, write_path, Endian, RawSpec};
-use volstream_volume::{Box3, Dims, Metadata, Volume, VoxelType};
+use volstream_format::{
+    open_source, open_source_with, read_path_with, write_path, Decoded, Endian, RawSpec, Spill,
+};
+use volstream_volume::{Box3, Dims, Metadata, Volume, VoxelSource, VoxelType};
 
 fn pattern(n: usize, seed: u64) -> Vec<u8> {
     let mut s = seed | 1;
@@ -25,6 +29,12 @@ fn pattern(n: usize, seed: u64) -> Vec<u8> {
 fn same_boxes(path: &Path, spec: Option<&RawSpec>, boxes: &[Box3]) {
     let whole = read_path_with(path, spec).unwrap();
     let source = open_source(path, spec).unwrap();
+    boxes_equal_the_crop(path, source.as_ref(), &whole, boxes);
+}
+
+/// `source` has the geometry of `whole` and every box of `boxes` equals
+/// its crop.
+fn boxes_equal_the_crop(path: &Path, source: &dyn VoxelSource, whole: &Volume, boxes: &[Box3]) {
     assert_eq!(source.dims(), whole.dims());
     assert_eq!(source.voxel(), whole.voxel());
     assert_eq!(source.spacing(), whole.spacing());
@@ -354,4 +364,122 @@ fn narrow_boxes_read_spans_or_rows() {
         whole.crop(&thin).unwrap()
     );
     assert_eq!(source.bytes_read(), 40 * 2 * 2);
+}
+
+/// Spills every volume (threshold 0) into `dir`.
+fn spill_into(dir: &Path) -> Spill {
+    Spill::new(0, dir)
+}
+
+#[test]
+fn gzip_nifti_and_nrrd_spill_to_an_unlinked_file() {
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let whole = read_path_with(&sample, None).unwrap();
+    let boxes = some_boxes(whole.dims());
+    let dir = tempfile::tempdir().unwrap();
+    let spill_dir = dir.path().join("spill");
+    std::fs::create_dir(&spill_dir).unwrap();
+    let spill = spill_into(&spill_dir);
+    // Below the threshold: read into memory as before.
+    assert!(
+        volstream_format::nifti::spilled_source(&sample, &Spill::default())
+            .unwrap()
+            .is_none()
+    );
+    let source = volstream_format::nifti::spilled_source(&sample, &spill)
+        .unwrap()
+        .expect("spilled");
+    boxes_equal_the_crop(&sample, &source, &whole, &boxes);
+    // The temporary file has no name: nothing to clean up, even after a crash.
+    assert_eq!(std::fs::read_dir(&spill_dir).unwrap().count(), 0);
+    drop(source);
+    let opened = open_source_with(&sample, None, &spill).unwrap();
+    boxes_equal_the_crop(&sample, opened.as_ref(), &whole, &boxes);
+
+    let nrrd = dir.path().join("head.nrrd");
+    write_path(&whole, &nrrd, None).unwrap();
+    let nrrd_whole = read_path_with(&nrrd, None).unwrap();
+    let source = volstream_format::nrrd::spilled_source(&nrrd, &spill)
+        .unwrap()
+        .expect("spilled");
+    boxes_equal_the_crop(&nrrd, &source, &nrrd_whole, &boxes);
+    // Raw NRRD is read in place, never spilled.
+    let nhdr = dir.path().join("head.nhdr");
+    write_path(&whole, &nhdr, None).unwrap();
+    assert!(volstream_format::nrrd::spilled_source(&nhdr, &spill)
+        .unwrap()
+        .is_none());
+}
+
+#[test]
+fn damaged_or_unwritable_spills_fail_with_the_reason() {
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let bytes = std::fs::read(&sample).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let spill = spill_into(dir.path());
+    let cut = dir.path().join("cut.nii.gz");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = volstream_format::nifti::spilled_source(&cut, &spill)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("truncated") || e.contains("gzip"), "{e}");
+    let missing = dir.path().join("no-such-folder");
+    let e = volstream_format::nifti::spilled_source(&sample, &spill_into(&missing))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("cannot create a temporary file") && e.contains("no-such-folder"),
+        "{e}"
+    );
+}
+
+#[test]
+fn compressed_tiff_pages_and_image_folders_spill_page_by_page() {
+    use tiff::encoder::{colortype, Compression};
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h, z) = (29u32, 17u32, 7usize);
+    let d = Dims::new(w as usize, h as usize, z);
+    let n = (w * h) as usize;
+    let pages: Vec<Vec<u16>> = (0..z)
+        .map(|k| (0..n).map(|i| (i / 5 * 3 + k * 101) as u16).collect())
+        .collect();
+    let p = dir.path().join("lzw.tif");
+    tiff_stack::<colortype::Gray16>(&p, w, h, &pages, Compression::Lzw);
+    let whole = read_path_with(&p, None).unwrap();
+    let page_bytes = (n * 2) as u64;
+    // Spilled from the first page, after two and a half pages (the pages
+    // so far move to the file), or never.
+    for above in [0, 2 * page_bytes + page_bytes / 2] {
+        let spill = Spill::new(above, dir.path());
+        match volstream_format::tiff::decoded_source(&p, &spill).unwrap() {
+            Decoded::Spilled(source) => boxes_equal_the_crop(&p, &source, &whole, &some_boxes(d)),
+            Decoded::Memory(_) => panic!("above {above}: not spilled"),
+        }
+    }
+    let kept = volstream_format::tiff::decoded_source(&p, &Spill::never()).unwrap();
+    assert!(matches!(kept, Decoded::Memory(ref v) if *v == whole));
+
+    let folder = dir.path().join("pages");
+    std::fs::create_dir(&folder).unwrap();
+    for (k, page) in pages.iter().enumerate() {
+        let one = std::slice::from_ref(page);
+        tiff_stack::<colortype::Gray16>(
+            &folder.join(format!("img{k}.tif")),
+            w,
+            h,
+            one,
+            Compression::Packbits,
+        );
+    }
+    let folder_whole = read_path_with(&folder, None).unwrap();
+    assert_eq!(folder_whole.data(), whole.data());
+    let spill = Spill::new(page_bytes, dir.path());
+    match volstream_format::folder::decoded_source(&folder, &spill).unwrap() {
+        Decoded::Spilled(source) => {
+            boxes_equal_the_crop(&folder, &source, &folder_whole, &some_boxes(d))
+        }
+        Decoded::Memory(_) => panic!("image folder not spilled"),
+    }
 }

@@ -166,12 +166,12 @@ fn dataset_files(path: &Path) -> Vec<PathBuf> {
 
 /// Encodes every dataset in turn (one at a time: the encoder itself is
 /// parallel). Runs on its own thread until done.
-pub fn run(datasets: Vec<Arc<Dataset>>, options: EncodeOptions) {
+pub fn run(datasets: Vec<Arc<Dataset>>, options: EncodeOptions, spill: volstream_format::Spill) {
     for d in &datasets {
         // A bug in a reader or the codec must not stop the other datasets
         // from being ingested: it fails this one, with a status saying so.
         let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            ingest_one(d, &options);
+            ingest_one(d, &options, &spill);
             cache_preview(d);
         }));
         if outcome.is_err() {
@@ -217,7 +217,7 @@ pub fn load_cached(d: &Dataset) -> bool {
     }
 }
 
-fn ingest_one(d: &Dataset, options: &EncodeOptions) {
+fn ingest_one(d: &Dataset, options: &EncodeOptions, spill: &volstream_format::Spill) {
     // Served from the cache since start-up, or now.
     if d.store.read().map(|s| s.is_some()).unwrap_or(false) || load_cached(d) {
         return;
@@ -236,7 +236,7 @@ fn ingest_one(d: &Dataset, options: &EncodeOptions) {
     tracing::info!(dataset = %d.entry.id, file = %d.entry.name, "ingesting");
     d.set_status(Status::Ingesting { progress: 0.0 });
     let started = std::time::Instant::now();
-    let result = volstream_format::open_source(path, None)
+    let result = volstream_format::open_source_with(path, None, spill)
         .map_err(|e| e.to_string())
         .and_then(|source| {
             let logged = AtomicU64::new(0);
@@ -420,7 +420,11 @@ mod tests {
                 &cache,
                 &EncodeOptions::default(),
             );
-            ingest_one(&d, &EncodeOptions::default());
+            ingest_one(
+                &d,
+                &EncodeOptions::default(),
+                &volstream_format::Spill::default(),
+            );
             assert_eq!(*d.status.read().unwrap(), Status::Ready);
             let from_cache = *d.from_cache.read().unwrap();
             (d, from_cache)

@@ -73,6 +73,9 @@ pub struct Config {
     pub limits: Limits,
     /// Encoder options for ingest.
     pub encode: volstream_store::EncodeOptions,
+    /// Where ingest decodes volumes that cannot be read in place (a large
+    /// `.nii.gz`, DICOM series ...) instead of holding them in memory.
+    pub spill: volstream_format::Spill,
 }
 
 /// Errors that stop the server from starting.
@@ -198,9 +201,10 @@ impl Server {
     pub fn start_ingest(&self) {
         let datasets = self.datasets.clone();
         let options = self.config.encode.clone();
+        let spill = self.config.spill.clone();
         std::thread::Builder::new()
             .name("volstream-ingest".into())
-            .spawn(move || ingest::run(datasets, options))
+            .spawn(move || ingest::run(datasets, options, spill))
             .expect("spawn ingest thread");
     }
 

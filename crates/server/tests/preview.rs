@@ -25,6 +25,7 @@ fn serve(repo: &Path, cache: &Path) -> SocketAddr {
         web: None,
         limits: Limits::default(),
         encode: volstream_store::EncodeOptions::default(),
+        spill: volstream_format::Spill::default(),
     })
     .unwrap();
     let (tx, rx) = std::sync::mpsc::channel();

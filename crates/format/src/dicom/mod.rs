@@ -1164,6 +1164,26 @@ pub fn read_files(files: &[PathBuf]) -> Result<(Volume, DicomHeader)> {
 /// # Errors
 /// As [`read_files`].
 pub fn read_memory(files: &[(String, Vec<u8>)]) -> Result<(Volume, DicomHeader)> {
+    let (files, header) = memory_series(files)?;
+    let vol = decode(&files, &header)?;
+    Ok((vol, header))
+}
+
+/// [`open`] for files held in memory (the fuzz target's entry point to
+/// spilling); errors and the source name the first file.
+///
+/// # Errors
+/// As [`read_memory`]; also a temporary file that cannot be written.
+pub fn open_memory(
+    files: &[(String, Vec<u8>)],
+    spill: &crate::file_source::Spill,
+) -> Result<crate::file_source::Decoded> {
+    let (headers, header) = memory_series(files)?;
+    let name = files.first().map_or("", |(n, _)| n.as_str());
+    decode_spilling(Path::new(name), &headers, &header, spill)
+}
+
+fn memory_series(files: &[(String, Vec<u8>)]) -> Result<(Vec<FileHeader>, DicomHeader)> {
     let mut headers = Vec::new();
     for (name, bytes) in files {
         if let Some(h) = memory_header(name, bytes, headers.len())? {
@@ -1171,27 +1191,54 @@ pub fn read_memory(files: &[(String, Vec<u8>)]) -> Result<(Volume, DicomHeader)>
         }
     }
     let (files, info, count) = one_series(non_empty(headers)?)?;
-    let header = header_of(info, count)?;
-    let vol = decode(&files, &header)?;
-    Ok((vol, header))
+    Ok((files, header_of(info, count)?))
+}
+
+/// The bytes of a series' voxels, checked against the reader limit.
+fn series_bytes(header: &DicomHeader) -> Result<usize> {
+    let stack = &header.stack;
+    let dims = stack.dims;
+    check_limit(
+        (dims.x as u128)
+            * (dims.y as u128)
+            * (dims.z as u128)
+            * (stack.voxel.bytes_per_voxel() as u128),
+        "DICOM series",
+    )
+}
+
+/// Where decoded slices go: the volume's bytes in memory, or a spill file
+/// (written slice by slice at each slice's place, through one slice of
+/// memory).
+enum SliceOut {
+    Memory(Vec<u8>),
+    File { file: std::fs::File, slice: Vec<u8> },
 }
 
 fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
+    let out = SliceOut::Memory(vec![0u8; series_bytes(header)?]);
+    let SliceOut::Memory(out) = decode_into(files, header, out)? else {
+        unreachable!("decode_into returns the output it is given")
+    };
+    let stack = &header.stack;
+    Ok(Volume::new(stack.dims, stack.voxel, out)?
+        .with_spacing(Some(stack.spacing))
+        .with_origin(stack.origin)
+        .with_metadata(header.metadata()))
+}
+
+/// Decodes every image of the series into its z slot of `out`.
+fn decode_into(files: &[FileHeader], header: &DicomHeader, mut out: SliceOut) -> Result<SliceOut> {
     let stack = &header.stack;
     let images: Vec<&Image> = files.iter().flat_map(|f| f.images.iter()).collect();
     let dims = stack.dims;
     let plane = dims.x * dims.y;
     let bpv = stack.voxel.bytes_per_voxel();
-    let total = check_limit(
-        (plane as u128) * (dims.z as u128) * (bpv as u128),
-        "DICOM series",
-    )?;
     // z slot of every image
     let mut slot = vec![0usize; images.len()];
     for (z, &i) in stack.order.iter().enumerate() {
         slot[i] = z;
     }
-    let mut out = vec![0u8; total];
     let mut next = 0usize;
     for f in files {
         let first = next;
@@ -1279,16 +1326,66 @@ fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
         for (k, im) in f.images.iter().enumerate() {
             let src = &data[im.frame as usize * frame_bytes..(im.frame as usize + 1) * frame_bytes];
             let z = slot[first + k];
-            let dst = &mut out[z * plane * bpv..(z + 1) * plane * bpv];
             let rescale = im.rescale.unwrap_or((1.0, 0.0));
-            convert_frame(src, format, planar, stack, rescale, dst);
+            let at = z * plane * bpv;
+            match &mut out {
+                SliceOut::Memory(v) => {
+                    let dst = &mut v[at..at + plane * bpv];
+                    convert_frame(src, format, planar, stack, rescale, dst);
+                }
+                SliceOut::File { file, slice } => {
+                    convert_frame(src, format, planar, stack, rescale, slice);
+                    crate::util::write_all_at(file, slice, at as u64)
+                        .map_err(crate::file_source::spill_write_error)?;
+                }
+            }
         }
     }
-    let meta = header.metadata();
-    Ok(Volume::new(dims, stack.voxel, out)?
-        .with_spacing(Some(stack.spacing))
-        .with_origin(stack.origin)
-        .with_metadata(meta))
+    Ok(out)
+}
+
+/// Opens a DICOM series (see [`probe`] for the paths it takes) for
+/// box-by-box reading: decoded into memory, or, when its voxels are more
+/// than `spill.above` bytes, decoded once, image by image, into a
+/// temporary file read box by box (see [`crate::file_source::Spill`]), so
+/// that memory stays bounded by one file's pixel data.
+///
+/// # Errors
+/// As [`read`]; also a temporary file that cannot be written.
+pub fn open(path: &Path, spill: &crate::file_source::Spill) -> Result<crate::file_source::Decoded> {
+    let (files, info, count) = select(path)?;
+    let header = header_of(info, count)?;
+    decode_spilling(path, &files, &header, spill)
+}
+
+/// The series in memory, or spilled above the threshold (see [`open`]).
+fn decode_spilling(
+    path: &Path,
+    files: &[FileHeader],
+    header: &DicomHeader,
+    spill: &crate::file_source::Spill,
+) -> Result<crate::file_source::Decoded> {
+    use crate::file_source::Decoded;
+    let total = series_bytes(header)?;
+    if !spill.wants(total as u64) {
+        return Ok(Decoded::Memory(decode(files, header)?));
+    }
+    let stack = &header.stack;
+    let file = spill.file()?;
+    file.set_len(total as u64)
+        .map_err(crate::file_source::spill_write_error)?;
+    let slice = vec![0u8; stack.dims.x * stack.dims.y * stack.voxel.bytes_per_voxel()];
+    let SliceOut::File { file, .. } = decode_into(files, header, SliceOut::File { file, slice })?
+    else {
+        unreachable!("decode_into returns the output it is given")
+    };
+    let stored = crate::file_source::Stored::Little;
+    let source = crate::FileSource::spilled(path, file, stack.dims, stack.voxel, stored)?;
+    Ok(Decoded::Spilled(source.with_geometry(
+        Some(stack.spacing),
+        stack.origin,
+        header.metadata(),
+    )))
 }
 
 /// Stored samples of one frame to canonical voxels.
