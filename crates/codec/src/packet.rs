@@ -652,15 +652,29 @@ pub fn encode_packet_with(
     match (policy, ctx) {
         (CodecPolicy::Context, Some(p)) => p,
         (CodecPolicy::Smallest, Some(p)) => {
-            // A quick zstd-1 trial first: only where it comes within 25 %
-            // of codec 2 can codec 1 at the configured level win, and the
-            // slow high zstd levels are spent only there.
-            let quick = encode_packet(key, components, odd_mask, extent, coeffs, 1);
-            let z = if zstd_level > 1 && quick.len() * 4 < p.len() * 5 {
-                encode_packet(key, components, odd_mask, extent, coeffs, zstd_level)
-            } else {
-                quick
+            // Trials of rising cost, each only where codec 1 can still win:
+            // zstd-1 first, zstd-6 where that comes within 25 % of codec
+            // 2, the configured level (above 6) where zstd-6 comes within
+            // 12 %; the smallest codec-1 packet is kept. (On
+            // the volumes of `make bench` the configured level 19 was at
+            // least 0.92 × zstd-1 and 0.94 × zstd-6; zstd-19 costs about
+            // 15 times zstd-6, and was a fifth of the encode time when
+            // every packet within 25 % got it.)
+            let stages: &[(i32, f64)] = match zstd_level {
+                ..=1 => &[],
+                2..=6 => &[(zstd_level, 1.25)],
+                _ => &[(6, 1.25), (zstd_level, 1.12)],
             };
+            let mut z = encode_packet(key, components, odd_mask, extent, coeffs, 1);
+            for &(level, margin) in stages {
+                if z.len() as f64 >= margin * p.len() as f64 {
+                    break;
+                }
+                let better = encode_packet(key, components, odd_mask, extent, coeffs, level);
+                if better.len() < z.len() {
+                    z = better;
+                }
+            }
             if z.len() < p.len() {
                 z
             } else {

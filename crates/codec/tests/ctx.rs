@@ -331,3 +331,58 @@ fn real_volumes_round_trip_with_codec_two() {
         assert!(bytes * 2 < vol.data().len());
     }
 }
+
+/// `Smallest` keeps, per packet, the smaller of codec 2 and codec 1 at the
+/// configured level: on a texture of one random block repeated (exact
+/// repeats that zstd finds and a context model cannot), codec 1 wins and
+/// every packet is at most the zstd-19 packet and the codec-2 packet; on a
+/// smooth ramp codec 2 wins every non-empty packet.
+#[test]
+fn smallest_keeps_the_smaller_codec_per_packet() {
+    let dims = Dims::new(40, 36, 34);
+    let mut s = 0x2545_f491_4f6c_dd1du64;
+    let block: Vec<u16> = (0..8 * 8 * 8)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 40) as u16
+        })
+        .collect();
+    let tiled: Vec<u8> = (0..dims.voxel_count().unwrap())
+        .flat_map(|i| {
+            let (x, y, z) = (i % dims.x, (i / dims.x) % dims.y, i / (dims.x * dims.y));
+            block[((z % 8) * 8 + y % 8) * 8 + x % 8].to_le_bytes()
+        })
+        .collect();
+    let texture = Volume::new(dims, VoxelType::U16, tiled).unwrap();
+    let ramp = make_volume(dims, VoxelType::U16, 7, 0);
+    let packets = |vol: &Volume, codec: CodecPolicy| {
+        let opts = EncodeOptions {
+            brick: 8,
+            codec,
+            fit_model: false,
+            ..EncodeOptions::default()
+        };
+        encode_all(vol, &opts).1
+    };
+    for (vol, codec1_wins) in [(&texture, true), (&ramp, false)] {
+        let smallest = packets(vol, CodecPolicy::Smallest);
+        let zstd = packets(vol, CodecPolicy::Zstd);
+        let context = packets(vol, CodecPolicy::Context);
+        let mut codec1 = 0;
+        for ((a, z), c) in smallest.iter().zip(&zstd).zip(&context) {
+            assert_eq!((a.key, z.key), (c.key, c.key));
+            assert!(
+                a.bytes.len() <= z.bytes.len().min(c.bytes.len()),
+                "{}",
+                a.key
+            );
+            let h = PacketHeader::parse(&a.bytes).unwrap();
+            if h.codec == Codec::ZstdPlanes && h.param != 0 {
+                codec1 += 1;
+            }
+        }
+        assert_eq!(codec1 > 0, codec1_wins, "codec-1 packets: {codec1}");
+    }
+}
