@@ -420,3 +420,70 @@ fn thirty_two_concurrent_fetches_are_exact() {
         );
     }
 }
+
+/// With `VOLSTREAM_SPILL_ABOVE=0` the server's ingest decompresses a
+/// `.nii.gz` into an unnamed temporary file in `TMPDIR` and encodes from
+/// it: the dataset streams the same voxels as `extract` reads, and nothing
+/// is left in `TMPDIR`. A threshold that is not a size stops `serve` with
+/// exit 2 before it binds.
+#[test]
+fn ingest_spills_compressed_inputs_above_the_threshold() {
+    let dir = tempfile::tempdir().unwrap();
+    let repo = dir.path().join("repo");
+    std::fs::create_dir_all(&repo).unwrap();
+    let head = repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    std::fs::copy(&head, repo.join("head.nii.gz")).unwrap();
+    let tmp = dir.path().join("tmp");
+    std::fs::create_dir(&tmp).unwrap();
+    let cache = dir.path().join("cache");
+    let (child, line, url) = common::spawn_serve(&repo, &cache, |cmd| {
+        cmd.env("VOLSTREAM_SPILL_ABOVE", "0")
+            .env("TMPDIR", &tmp)
+            .stderr(Stdio::null());
+    });
+    assert!(url.starts_with("http://127.0.0.1:"), "{line}");
+    let server = Server { child, url };
+    let list = wait_ready(&server, 1);
+    assert_eq!(list[0]["status"], "ready", "{list}");
+    let id = list[0]["id"].as_str().unwrap();
+    let roi = "3,5,7,40,50,60";
+    let fetched = dir.path().join("fetched.raw");
+    ok(&[
+        "fetch",
+        &server.url,
+        "--dataset",
+        id,
+        "--roi",
+        roi,
+        "--level",
+        "0",
+        "-o",
+        s(&fetched),
+    ]);
+    let cut = dir.path().join("cut.raw");
+    ok(&["extract", s(&head), "--roi", roi, "-o", s(&cut)]);
+    assert_eq!(
+        std::fs::read(&fetched).unwrap(),
+        std::fs::read(&cut).unwrap()
+    );
+    assert_eq!(std::fs::read_dir(&tmp).unwrap().count(), 0);
+
+    let out = Command::new(bin())
+        .args([
+            "serve",
+            s(&repo),
+            "--addr",
+            "127.0.0.1:0",
+            "--cache",
+            s(&cache),
+        ])
+        .env("VOLSTREAM_SPILL_ABOVE", "1.5G")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("VOLSTREAM_SPILL_ABOVE=1.5G: not a size"),
+        "{err}"
+    );
+}
