@@ -563,6 +563,20 @@ fn read_header_from(r: &mut dyn Read) -> Result<NiftiHeader> {
     parse_header(&h)
 }
 
+/// Skips what lies between the header and `vox_offset` (extensions) in a
+/// reader just past the header.
+fn skip_to_data(r: &mut dyn Read, h: &NiftiHeader) -> Result<()> {
+    let skip = h.vox_offset - h.header_len() as u64;
+    let skipped = std::io::copy(&mut r.take(skip), &mut std::io::sink()).map_err(gz_error)?;
+    if skipped != skip {
+        return Err(invalid(format!(
+            "truncated NIfTI file: ends before vox_offset {}",
+            h.vox_offset
+        )));
+    }
+    Ok(())
+}
+
 pub(crate) fn gz_error(e: std::io::Error) -> FormatError {
     if e.kind() == std::io::ErrorKind::InvalidInput || e.kind() == std::io::ErrorKind::InvalidData {
         invalid(format!("corrupt gzip stream: {e}"))
@@ -627,16 +641,7 @@ pub fn read(path: &Path) -> Result<(Volume, NiftiHeader)> {
             )));
         }
     }
-    // Skip extensions up to vox_offset.
-    let skip = h.vox_offset - h.header_len() as u64;
-    let skipped =
-        std::io::copy(&mut (&mut r).take(skip), &mut std::io::sink()).map_err(gz_error)?;
-    if skipped != skip {
-        return Err(invalid(format!(
-            "truncated NIfTI file: ends before vox_offset {}",
-            h.vox_offset
-        )));
-    }
+    skip_to_data(&mut r, &h)?;
     // Grows with the data actually present, never sized by the header alone.
     let mut raw = Vec::new();
     (&mut r)
@@ -702,15 +707,7 @@ pub fn spilled_source(
     if h.planar_components > 1 || !spill.wants(data_len) {
         return Ok(None);
     }
-    let skip = h.vox_offset - h.header_len() as u64;
-    let skipped =
-        std::io::copy(&mut (&mut r).take(skip), &mut std::io::sink()).map_err(gz_error)?;
-    if skipped != skip {
-        return Err(invalid(format!(
-            "truncated NIfTI file: ends before vox_offset {}",
-            h.vox_offset
-        )));
-    }
+    skip_to_data(&mut r, &h)?;
     let mut file = spill.file()?;
     crate::file_source::spill_stream(&mut file, &mut r, data_len, "NIfTI data", gz_error)?;
     let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128);
