@@ -144,8 +144,8 @@ pub(crate) fn spill_stream(
     what: &str,
     read_error: impl Fn(std::io::Error) -> crate::FormatError,
 ) -> Result<()> {
+    // Read and written a MiB at a time (no buffered writer needed).
     let mut buf = vec![0u8; 1 << 20];
-    let mut out = std::io::BufWriter::with_capacity(1 << 20, &mut *file);
     let mut copied = 0u64;
     while copied < len {
         let want = buf
@@ -161,10 +161,9 @@ pub(crate) fn spill_stream(
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             Err(e) => return Err(read_error(e)),
         };
-        out.write_all(&buf[..n]).map_err(spill_write_error)?;
+        file.write_all(&buf[..n]).map_err(spill_write_error)?;
         copied += n as u64;
     }
-    out.flush().map_err(spill_write_error)?;
     Ok(())
 }
 
@@ -176,6 +175,45 @@ pub(crate) struct SpillBuffer<'a> {
     mem: Vec<u8>,
     file: Option<std::io::BufWriter<File>>,
     len: u64,
+}
+
+impl<'a> SpillBuffer<'a> {
+    pub(crate) fn new(spill: &'a Spill) -> SpillBuffer<'a> {
+        SpillBuffer {
+            spill,
+            mem: Vec::new(),
+            file: None,
+            len: 0,
+        }
+    }
+
+    /// Appends `bytes`.
+    pub(crate) fn push(&mut self, bytes: &[u8]) -> Result<()> {
+        let len = self.len + bytes.len() as u64;
+        if self.file.is_none() && self.spill.wants(len) {
+            let mut w = std::io::BufWriter::with_capacity(1 << 20, self.spill.file()?);
+            w.write_all(&self.mem).map_err(spill_write_error)?;
+            self.mem = Vec::new();
+            self.file = Some(w);
+        }
+        match &mut self.file {
+            Some(w) => w.write_all(bytes).map_err(spill_write_error)?,
+            None => self.mem.extend_from_slice(bytes),
+        }
+        self.len = len;
+        Ok(())
+    }
+
+    /// The bytes gathered.
+    pub(crate) fn finish(self) -> Result<Gathered> {
+        Ok(match self.file {
+            None => Gathered::Memory(self.mem),
+            Some(w) => Gathered::File(
+                w.into_inner()
+                    .map_err(|e| spill_write_error(e.into_error()))?,
+            ),
+        })
+    }
 }
 
 /// Where a [`SpillBuffer`]'s bytes ended up.
@@ -222,45 +260,6 @@ pub(crate) fn gather_in_memory<H>(
     match out.finish()? {
         Gathered::Memory(data) => Ok((h, data)),
         Gathered::File(_) => unreachable!("Spill::never keeps every byte in memory"),
-    }
-}
-
-impl<'a> SpillBuffer<'a> {
-    pub(crate) fn new(spill: &'a Spill) -> SpillBuffer<'a> {
-        SpillBuffer {
-            spill,
-            mem: Vec::new(),
-            file: None,
-            len: 0,
-        }
-    }
-
-    /// Appends `bytes`.
-    pub(crate) fn push(&mut self, bytes: &[u8]) -> Result<()> {
-        let len = self.len + bytes.len() as u64;
-        if self.file.is_none() && self.spill.wants(len) {
-            let mut w = std::io::BufWriter::with_capacity(1 << 20, self.spill.file()?);
-            w.write_all(&self.mem).map_err(spill_write_error)?;
-            self.mem = Vec::new();
-            self.file = Some(w);
-        }
-        match &mut self.file {
-            Some(w) => w.write_all(bytes).map_err(spill_write_error)?,
-            None => self.mem.extend_from_slice(bytes),
-        }
-        self.len = len;
-        Ok(())
-    }
-
-    /// The bytes gathered.
-    pub(crate) fn finish(self) -> Result<Gathered> {
-        Ok(match self.file {
-            None => Gathered::Memory(self.mem),
-            Some(w) => Gathered::File(
-                w.into_inner()
-                    .map_err(|e| spill_write_error(e.into_error()))?,
-            ),
-        })
     }
 }
 
@@ -395,13 +394,16 @@ impl FileSource {
         voxel: VoxelType,
         stored: Stored,
     ) -> Result<FileSource> {
+        // The readers wrote exactly the voxels their header describes; a
+        // mismatch would be a reader's bug, refused rather than read past.
         let len = file.metadata()?.len();
         let need = dims
             .voxel_count()
-            .and_then(|n| (n as u64).checked_mul(stored.bytes_per_voxel(voxel) as u64));
-        if need != Some(len) {
+            .and_then(|n| (n as u64).checked_mul(stored.bytes_per_voxel(voxel) as u64))
+            .ok_or_else(|| invalid(format!("dimensions {dims} of {voxel} overflow")))?;
+        if need != len {
             return Err(invalid(format!(
-                "the decoded voxels are {len} bytes, {dims} voxels of {voxel} need {need:?}"
+                "the decoded voxels are {len} bytes, {dims} voxels of {voxel} need {need}"
             )));
         }
         let slices = SliceStarts::From(0);
