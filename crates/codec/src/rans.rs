@@ -44,6 +44,10 @@ pub struct Cdf {
 /// `E` of a 16-symbol model.
 const TOP16: u16 = (PROB_SCALE - 16) as u16;
 
+/// The lane numbers of a 16-symbol model, as a table (indexing it keeps the
+/// loops over the lanes vectorisable).
+const LANE: [u16; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15];
+
 /// The adaptation shift after `count` symbols, from the base `rate`:
 /// `rate`, `rate + 1` from the 16th symbol on, `rate + 2` from the 48th.
 #[inline(always)]
@@ -92,11 +96,17 @@ impl Cdf {
     /// without branches: a binary search mispredicts on every other symbol.
     #[inline(always)]
     fn find(&self, slot: u32) -> usize {
-        let mut n = 0u32;
-        for (i, &e) in self.e.iter().enumerate().skip(1) {
-            n += u32::from(u32::from(e) + i as u32 <= slot);
-        }
-        n as usize
+        // Over all 16 lanes (lane 0, `e[0] + 0 = 0 <= slot`, counts one
+        // too many) in 16-bit arithmetic (`e[i] + i < 2^15`, `slot <
+        // 2^15`), so that it compiles to two vector compares and a count.
+        let slot = slot as u16;
+        let n: u16 = self
+            .e
+            .iter()
+            .zip(LANE)
+            .map(|(&e, lane)| u16::from(e + lane <= slot))
+            .sum();
+        usize::from(n) - 1
     }
 
     /// Moves the model towards symbol `s`: with `r` from [`shift`] and
@@ -107,14 +117,28 @@ impl Cdf {
     #[inline(always)]
     pub fn update(&mut self, s: usize) {
         let r = shift(self.rate, self.count);
+        debug_assert!(r <= 15, "adaptation shift {r}");
         self.count = self.count.saturating_add(1);
         let s = s as u16;
         let round = (1u16 << r) - 1;
-        for (i, v) in self.e.iter_mut().enumerate() {
-            let dn = *v - ((*v + round) >> r);
-            let up = *v + ((TOP16 - *v + round) >> r);
-            *v = if i as u16 <= s { dn } else { up };
+        // `x >> r` as the high half of `x · 2^(16 - r)` (exact for 16-bit
+        // `x`; no sum below overflows 16 bits: e <= E < 2^15 and round <
+        // 2^15), and both
+        // moves for every lane with a mask picking one: this compiles to a
+        // few 16-bit vector operations, where a shift by a variable count
+        // and a per-lane branch were done lane by lane.
+        let m = 1u32 << (16 - r);
+        let high = |x: u16| ((u32::from(x) * m) >> 16) as u16;
+        let e = self.e;
+        let mut out = [0u16; 16];
+        for i in 0..16 {
+            let v = e[i];
+            let dn = v - high(v + round);
+            let up = v + high(TOP16 - v + round);
+            let below = 0u16.wrapping_sub(u16::from(LANE[i] <= s));
+            out[i] = (dn & below) | (up & !below);
         }
+        self.e = out;
     }
 }
 
@@ -421,6 +445,65 @@ impl<'a> Decoder<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The definitions of docs/codec.md §5.2, written plainly: what the
+    /// vectorised [`Cdf::find`] and [`Cdf::update`] must compute.
+    fn reference_find(e: &[u16; 16], slot: u32) -> usize {
+        (1..16)
+            .filter(|&i| u32::from(e[i]) + i as u32 <= slot)
+            .count()
+    }
+
+    fn reference_update(e: &mut [u16; 16], s: usize, r: u32) {
+        let up = |v: u32| (v + (1 << r) - 1) >> r;
+        for (i, v) in e.iter_mut().enumerate() {
+            let x = u32::from(*v);
+            *v = if i <= s {
+                x - up(x)
+            } else {
+                x + up(u32::from(TOP16) - x)
+            } as u16;
+        }
+    }
+
+    #[test]
+    fn vectorised_search_and_update_follow_the_definition() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        for rate in [1u8, 4, 6, 9, 13] {
+            let weights: [u32; 16] = std::array::from_fn(|_| (next() % 1000) as u32);
+            let mut m = Cdf::new(&weights, rate);
+            for _ in 0..4000 {
+                let slot = (next() % u64::from(PROB_SCALE)) as u32;
+                assert_eq!(m.find(slot), reference_find(&m.e, slot));
+                let s = (next() % 16) as usize;
+                let mut expect = m.e;
+                reference_update(&mut expect, s, shift(m.rate, m.count));
+                m.update(s);
+                assert_eq!(m.e, expect, "rate {rate}, symbol {s}");
+            }
+            // The extremes: every lane at 0 or at E.
+            for s in 0..16 {
+                for fill in [0, TOP16] {
+                    let mut m = Cdf {
+                        e: [fill; 16],
+                        count: 0,
+                        rate,
+                    };
+                    m.e[0] = 0;
+                    let mut expect = m.e;
+                    reference_update(&mut expect, s, shift(rate, 0));
+                    m.update(s);
+                    assert_eq!(m.e, expect);
+                }
+            }
+        }
+    }
 
     #[test]
     fn models_keep_every_symbol_possible() {
