@@ -192,6 +192,10 @@ impl Default for Models {
 /// One side of the coder: the encoder returns the values it is given, the
 /// decoder ignores them and returns what it reads.
 pub(crate) trait Io {
+    /// Whether the walk codes values it is given (the encoder and the
+    /// statistics passes) rather than reading them (the decoder, which
+    /// skips gathering the coefficients it is about to overwrite).
+    const GIVEN: bool = true;
     fn sym(&mut self, m: &mut Cdf, s: usize) -> usize;
     fn bit(&mut self, m: &mut Bit, b: bool) -> bool;
     fn bits(&mut self, v: u32, n: u32) -> u32;
@@ -240,6 +244,7 @@ impl Io for Encoder {
 }
 
 impl Io for Decoder<'_> {
+    const GIVEN: bool = false;
     #[inline(always)]
     fn sym(&mut self, m: &mut Cdf, _s: usize) -> usize {
         self.get(m)
@@ -775,10 +780,12 @@ pub(crate) fn detail<I: Io>(
                         cbase + lay.base[s] + (z * es[1] + y) * es[0] + x
                     };
                     let mut any = false;
-                    for s in 1..8 {
-                        if exists[s] {
-                            c[s] = coeffs[at(s)];
-                            any |= c[s] != 0;
+                    if I::GIVEN {
+                        for s in 1..8 {
+                            if exists[s] {
+                                c[s] = coeffs[at(s)];
+                                any |= c[s] != 0;
+                            }
                         }
                     }
                     io.note(Table::Zero, nzc * NL + lctx, usize::from(!any));
