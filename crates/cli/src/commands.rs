@@ -151,13 +151,32 @@ fn parse_size(text: &str) -> Option<u64> {
     digits.trim().parse::<u64>().ok()?.checked_mul(1 << shift)
 }
 
+/// What a spill takes, said: the volume, the size of its temporary file
+/// where known, the folder, and the variables that choose them.
+pub(crate) fn spill_message(spill: &format::Spill, input: &Path, bytes: Option<u64>) -> String {
+    let size = match bytes {
+        Some(b) => format!("{:.1} MB", b as f64 / 1e6),
+        None => format!("more than {:.1} MB", spill.above as f64 / 1e6),
+    };
+    format!(
+        "decoding {} into a temporary file of {size} in {} to read it box by box \
+         ({SPILL_ABOVE_VAR} sets the size above which, TMPDIR the folder)",
+        input.display(),
+        spill.dir.display()
+    )
+}
+
 /// Opens an input volume for box-by-box reading, with the spill policy of
-/// the environment.
+/// the environment; a spill is said on stderr.
 pub(crate) fn open_input(
     file: &Path,
     spec: Option<&RawSpec>,
 ) -> Result<Box<dyn VoxelSource + Send>, Failure> {
     let spill = spill_from_env()?;
+    let told = spill.clone();
+    let spill = spill.with_notice(move |input, bytes| {
+        eprintln!("volstream: note: {}", spill_message(&told, input, bytes));
+    });
     format::open_source_with(file, spec, &spill).at(file)
 }
 

@@ -62,7 +62,14 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
             ..volstream_server::Limits::default()
         },
         encode: volstream_store::EncodeOptions::default(),
-        spill: crate::commands::spill_from_env()?,
+        spill: {
+            let spill = crate::commands::spill_from_env()?;
+            let told = spill.clone();
+            spill.with_notice(move |input, bytes| {
+                let message = crate::commands::spill_message(&told, input, bytes);
+                tracing::info!("{message}");
+            })
+        },
     };
     let server =
         volstream_server::Server::new(config).map_err(|e| Failure::usage(e.to_string()))?;

@@ -367,11 +367,18 @@ fn spilled_inputs_encode_like_whole_ones() {
     ok(&["encode", s(&gz), "-o", s(&whole)]);
     let spilled = dir.path().join("spilled.store");
     let out = with_spill(&["encode", s(&gz), "-o", s(&spilled)], "0");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // The temporary file is said, with its size and folder.
     assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        err.contains("note: decoding")
+            && err.contains("into a temporary file of 0.8 MB in")
+            && err.contains(s(&spill_dir)),
+        "{err}"
     );
+    let kept = dir.path().join("kept.store");
+    let out = with_spill(&["encode", s(&gz), "-o", s(&kept)], "2M");
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("temporary file"));
     for file in ["packets.bin", "manifest.json"] {
         assert_eq!(
             std::fs::read(spilled.join(file)).unwrap(),

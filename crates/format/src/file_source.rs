@@ -58,9 +58,15 @@ impl Stored {
     }
 }
 
+/// Told when a volume starts to spill: the volume's own path and, where
+/// its reader knows it beforehand, how many bytes the temporary file will
+/// take (a page-by-page reader spills when it passes the threshold, not
+/// knowing its total).
+pub type SpillNotice = std::sync::Arc<dyn Fn(&Path, Option<u64>) + Send + Sync>;
+
 /// When and where a volume that cannot be read in place is spilled to a
 /// temporary file (module docs).
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone)]
 pub struct Spill {
     /// Volumes of more than this many bytes of voxels are spilled; smaller
     /// ones are read into memory (faster, and their memory is small).
@@ -68,6 +74,19 @@ pub struct Spill {
     /// The folder of the temporary files (the system's temporary folder by
     /// default; point it at a disk with room where that is a RAM disk).
     pub dir: PathBuf,
+    /// Called as each volume starts to spill, so that a program can say
+    /// that it writes a temporary file of that size, and where.
+    pub notice: Option<SpillNotice>,
+}
+
+impl std::fmt::Debug for Spill {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Spill")
+            .field("above", &self.above)
+            .field("dir", &self.dir)
+            .field("notice", &self.notice.is_some())
+            .finish()
+    }
 }
 
 impl Spill {
@@ -79,7 +98,17 @@ impl Spill {
         Spill {
             above,
             dir: dir.into(),
+            notice: None,
         }
+    }
+
+    /// The same policy, telling `notice` as each volume starts to spill.
+    pub fn with_notice(
+        mut self,
+        notice: impl Fn(&Path, Option<u64>) + Send + Sync + 'static,
+    ) -> Spill {
+        self.notice = Some(std::sync::Arc::new(notice));
+        self
     }
 
     /// Never spills: every volume that cannot be read in place is read
@@ -93,8 +122,12 @@ impl Spill {
         bytes > self.above
     }
 
-    /// A new anonymous temporary file in [`Spill::dir`].
-    pub(crate) fn file(&self) -> Result<File> {
+    /// A new anonymous temporary file in [`Spill::dir`] for the voxels of
+    /// `input` (`bytes` of them where known), after telling the notice.
+    pub(crate) fn file(&self, input: &Path, bytes: Option<u64>) -> Result<File> {
+        if let Some(notice) = &self.notice {
+            notice(input, bytes);
+        }
         tempfile::tempfile_in(&self.dir).map_err(|e| {
             crate::FormatError::Io(std::io::Error::new(
                 e.kind(),
@@ -172,15 +205,18 @@ pub(crate) fn spill_stream(
 /// appended there.
 pub(crate) struct SpillBuffer<'a> {
     spill: &'a Spill,
+    input: &'a Path,
     mem: Vec<u8>,
     file: Option<std::io::BufWriter<File>>,
     len: u64,
 }
 
 impl<'a> SpillBuffer<'a> {
-    pub(crate) fn new(spill: &'a Spill) -> SpillBuffer<'a> {
+    /// A buffer for the voxels of `input`.
+    pub(crate) fn new(spill: &'a Spill, input: &'a Path) -> SpillBuffer<'a> {
         SpillBuffer {
             spill,
+            input,
             mem: Vec::new(),
             file: None,
             len: 0,
@@ -191,7 +227,8 @@ impl<'a> SpillBuffer<'a> {
     pub(crate) fn push(&mut self, bytes: &[u8]) -> Result<()> {
         let len = self.len + bytes.len() as u64;
         if self.file.is_none() && self.spill.wants(len) {
-            let mut w = std::io::BufWriter::with_capacity(1 << 20, self.spill.file()?);
+            let file = self.spill.file(self.input, None)?;
+            let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
             w.write_all(&self.mem).map_err(spill_write_error)?;
             self.mem = Vec::new();
             self.file = Some(w);
@@ -255,7 +292,7 @@ pub(crate) fn gather_in_memory<H>(
     scan: impl FnOnce(&mut SpillBuffer) -> Result<H>,
 ) -> Result<(H, Vec<u8>)> {
     let never = Spill::never();
-    let mut out = SpillBuffer::new(&never);
+    let mut out = SpillBuffer::new(&never, Path::new(""));
     let h = scan(&mut out)?;
     match out.finish()? {
         Gathered::Memory(data) => Ok((h, data)),

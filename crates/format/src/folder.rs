@@ -228,7 +228,7 @@ pub fn read(dir: &Path) -> Result<(Volume, FolderHeader)> {
 /// # Errors
 /// As [`read`]; also a temporary file that cannot be written.
 pub fn decoded_source(dir: &Path, spill: &Spill) -> Result<Decoded> {
-    let mut out = SpillBuffer::new(spill);
+    let mut out = SpillBuffer::new(spill, dir);
     let h = scan(dir, Some(&mut out))?;
     out.finish()?
         .into_decoded(dir, h.dims, h.voxel, None, h.metadata())

@@ -39,7 +39,7 @@ mod util;
 pub mod vol;
 
 pub use error::{FormatError, Result};
-pub use file_source::{Decoded, FileSource, Spill};
+pub use file_source::{Decoded, FileSource, Spill, SpillNotice};
 pub use raw::{Endian, RawSpec};
 pub use util::natural_cmp;
 pub use vol::{V2Reader, VolFlavor, VolHeader};

@@ -708,7 +708,7 @@ pub fn spilled_source(
         return Ok(None);
     }
     skip_to_data(&mut r, &h)?;
-    let mut file = spill.file()?;
+    let mut file = spill.file(path, Some(data_len))?;
     crate::file_source::spill_stream(&mut file, &mut r, data_len, "NIfTI data", gz_error)?;
     let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128);
     let source = crate::FileSource::spilled(path, file, h.dims, h.voxel, stored)?;

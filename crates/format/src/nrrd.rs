@@ -706,7 +706,7 @@ pub fn spilled_source(
         return Ok(None);
     }
     let mut r = data_reader(path, &h)?;
-    let mut file = spill.file()?;
+    let mut file = spill.file(path, Some(need))?;
     crate::file_source::spill_stream(&mut file, &mut r, need, "NRRD data", crate::nifti::gz_error)?;
     let rgb24 = h.stored_components == 3 && h.voxel == VoxelType::Rgba8;
     let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, rgb24);

@@ -507,7 +507,7 @@ pub fn read_decoded(path: &Path) -> Result<(Volume, TiffHeader)> {
 /// # Errors
 /// As [`read_decoded`]; also a temporary file that cannot be written.
 pub fn decoded_source(path: &Path, spill: &Spill) -> Result<Decoded> {
-    let mut out = SpillBuffer::new(spill);
+    let mut out = SpillBuffer::new(spill, path);
     let h = scan(path, Some(&mut out))?;
     out.finish()?
         .into_decoded(path, h.dims, h.voxel, h.spacing, h.metadata())

@@ -458,6 +458,21 @@ fn compressed_tiff_pages_and_image_folders_spill_page_by_page() {
             Decoded::Memory(_) => panic!("above {above}: not spilled"),
         }
     }
+    // The notice hears of each spill once: the total where the reader
+    // knows it (NIfTI: the header), none for pages of unknown number.
+    let heard = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let log = heard.clone();
+    let spill = Spill::new(page_bytes, dir.path()).with_notice(move |input, bytes| {
+        log.lock().unwrap().push((input.to_path_buf(), bytes));
+    });
+    volstream_format::tiff::decoded_source(&p, &spill).unwrap();
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    volstream_format::nifti::spilled_source(&sample, &spill).unwrap();
+    assert_eq!(
+        *heard.lock().unwrap(),
+        vec![(p.clone(), None), (sample, Some(64 * 64 * 93 * 2))]
+    );
     let kept = volstream_format::tiff::decoded_source(&p, &Spill::never()).unwrap();
     assert!(matches!(kept, Decoded::Memory(ref v) if *v == whole));
 

@@ -1371,7 +1371,7 @@ fn decode_spilling(
         return Ok(Decoded::Memory(decode(files, header)?));
     }
     let stack = &header.stack;
-    let file = spill.file()?;
+    let file = spill.file(path, Some(total as u64))?;
     file.set_len(total as u64)
         .map_err(crate::file_source::spill_write_error)?;
     let slice = vec![0u8; stack.dims.x * stack.dims.y * stack.voxel.bytes_per_voxel()];
