@@ -153,7 +153,7 @@ fn parse_size(text: &str) -> Option<u64> {
 
 /// What a spill takes, said: the volume, the size of its temporary file
 /// where known, the folder, and the variables that choose them.
-pub(crate) fn spill_message(spill: &format::Spill, input: &Path, bytes: Option<u64>) -> String {
+fn spill_message(spill: &format::Spill, input: &Path, bytes: Option<u64>) -> String {
     let size = match bytes {
         Some(b) => format!("{:.1} MB", b as f64 / 1e6),
         None => format!("more than {:.1} MB", spill.above as f64 / 1e6),
@@ -166,17 +166,23 @@ pub(crate) fn spill_message(spill: &format::Spill, input: &Path, bytes: Option<u
     )
 }
 
+/// The spill policy of the environment ([`spill_from_env`]), giving `tell`
+/// the [`spill_message`] of each spill.
+pub(crate) fn spill_from_env_telling(
+    tell: impl Fn(&str) + Send + Sync + 'static,
+) -> Result<format::Spill, Failure> {
+    let spill = spill_from_env()?;
+    let told = spill.clone();
+    Ok(spill.with_notice(move |input, bytes| tell(&spill_message(&told, input, bytes))))
+}
+
 /// Opens an input volume for box-by-box reading, with the spill policy of
 /// the environment; a spill is said on stderr.
 pub(crate) fn open_input(
     file: &Path,
     spec: Option<&RawSpec>,
 ) -> Result<Box<dyn VoxelSource + Send>, Failure> {
-    let spill = spill_from_env()?;
-    let told = spill.clone();
-    let spill = spill.with_notice(move |input, bytes| {
-        eprintln!("volstream: note: {}", spill_message(&told, input, bytes));
-    });
+    let spill = spill_from_env_telling(|m| eprintln!("volstream: note: {m}"))?;
     format::open_source_with(file, spec, &spill).at(file)
 }
 

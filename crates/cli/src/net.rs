@@ -62,14 +62,7 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
             ..volstream_server::Limits::default()
         },
         encode: volstream_store::EncodeOptions::default(),
-        spill: {
-            let spill = crate::commands::spill_from_env()?;
-            let told = spill.clone();
-            spill.with_notice(move |input, bytes| {
-                let message = crate::commands::spill_message(&told, input, bytes);
-                tracing::info!("{message}");
-            })
-        },
+        spill: crate::commands::spill_from_env_telling(|m| tracing::info!("{m}"))?,
     };
     let server =
         volstream_server::Server::new(config).map_err(|e| Failure::usage(e.to_string()))?;
