@@ -167,6 +167,27 @@ impl Decoded {
     }
 }
 
+/// The most bytes a deflate stream expands to per byte (its longest match,
+/// 258 bytes, costs at least about two bits), with room to spare.
+const GZIP_MAX_RATIO: u64 = 1100;
+
+/// Refuses, before anything is spilled, voxels that a gzip stream of
+/// `compressed` bytes cannot hold: a header promising more than that (a
+/// damaged or hostile file) would otherwise start a temporary file of the
+/// promised size.
+pub(crate) fn check_gzip_holds(compressed: u64, need: u64, what: &str) -> Result<()> {
+    if need
+        > compressed
+            .saturating_mul(GZIP_MAX_RATIO)
+            .saturating_add(1 << 16)
+    {
+        return Err(invalid(format!(
+            "truncated {what}: {need} bytes of voxels cannot come from {compressed} bytes of gzip data"
+        )));
+    }
+    Ok(())
+}
+
 /// Copies exactly `len` bytes of `r` to the end of `file`; a stream that
 /// ends sooner is an error naming `what` and the bytes found. `read_error`
 /// turns the reader's errors (a corrupt gzip stream) into this crate's.

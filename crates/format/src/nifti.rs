@@ -707,6 +707,8 @@ pub fn spilled_source(
     if h.planar_components > 1 || !spill.wants(data_len) {
         return Ok(None);
     }
+    let compressed = std::fs::metadata(path)?.len();
+    crate::file_source::check_gzip_holds(compressed, data_len, "NIfTI data")?;
     skip_to_data(&mut r, &h)?;
     let mut file = spill.file(path, Some(data_len))?;
     crate::file_source::spill_stream(&mut file, &mut r, data_len, "NIfTI data", gz_error)?;

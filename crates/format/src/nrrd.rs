@@ -705,6 +705,9 @@ pub fn spilled_source(
     if h.encoding != Encoding::Gzip || !spill.wants(need) {
         return Ok(None);
     }
+    let (_, data_file, start) = data_file_start(path, &h)?;
+    let compressed = data_file.metadata()?.len().saturating_sub(start);
+    crate::file_source::check_gzip_holds(compressed, need, "NRRD data")?;
     let mut r = data_reader(path, &h)?;
     let mut file = spill.file(path, Some(need))?;
     crate::file_source::spill_stream(&mut file, &mut r, need, "NRRD data", crate::nifti::gz_error)?;

@@ -435,6 +435,38 @@ fn damaged_or_unwritable_spills_fail_with_the_reason() {
     );
 }
 
+/// A `.nii.gz` whose header promises far more voxels than its gzip data
+/// can hold is refused before anything spills (no notice, no file).
+#[test]
+fn a_header_promising_more_than_the_gzip_holds_is_refused_before_spilling() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let small = Volume::new(Dims::new(4, 3, 2), VoxelType::U16, pattern(48, 5)).unwrap();
+    let nii = dir.path().join("small.nii");
+    write_path(&small, &nii, None).unwrap();
+    let mut bytes = std::fs::read(&nii).unwrap();
+    for (k, v) in [(1, 30000i16), (2, 30000), (3, 30000)] {
+        bytes[40 + 2 * k..42 + 2 * k].copy_from_slice(&v.to_le_bytes());
+    }
+    let gz = dir.path().join("liar.nii.gz");
+    let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    enc.write_all(&bytes).unwrap();
+    std::fs::write(&gz, enc.finish().unwrap()).unwrap();
+    let told = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let count = told.clone();
+    let spill = spill_into(dir.path()).with_notice(move |_, _| {
+        count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    });
+    let e = volstream_format::nifti::spilled_source(&gz, &spill)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("cannot come from") && e.contains("bytes of gzip data"),
+        "{e}"
+    );
+    assert_eq!(told.load(std::sync::atomic::Ordering::Relaxed), 0);
+}
+
 #[test]
 fn compressed_tiff_pages_and_image_folders_spill_page_by_page() {
     use tiff::encoder::{colortype, Compression};
