@@ -188,37 +188,53 @@ pub(crate) fn check_gzip_holds(compressed: u64, need: u64, what: &str) -> Result
     Ok(())
 }
 
-/// Copies exactly `len` bytes of `r` to the end of `file`; a stream that
-/// ends sooner is an error naming `what` and the bytes found. `read_error`
-/// turns the reader's errors (a corrupt gzip stream) into this crate's.
+/// Copies exactly `len` bytes of `r` (the voxels of `input`) into a new
+/// spill file; a stream that ends sooner is an error naming `what` and the
+/// bytes found. `read_error` turns the reader's errors (a corrupt gzip
+/// stream) into this crate's. The file is made (and the notice told) once
+/// the first MiB has decoded, so that a stream damaged from the start
+/// fails with its one error and no temporary file.
 pub(crate) fn spill_stream(
-    file: &mut File,
+    spill: &Spill,
+    input: &Path,
     r: &mut dyn Read,
     len: u64,
     what: &str,
     read_error: impl Fn(std::io::Error) -> crate::FormatError,
-) -> Result<()> {
+) -> Result<File> {
     // Read and written a MiB at a time (no buffered writer needed).
     let mut buf = vec![0u8; 1 << 20];
+    let mut file: Option<File> = None;
     let mut copied = 0u64;
     while copied < len {
         let want = buf
             .len()
             .min((len - copied).try_into().unwrap_or(usize::MAX));
-        let n = match r.read(&mut buf[..want]) {
-            Ok(0) => {
-                return Err(invalid(format!(
-                    "truncated {what}: {len} bytes of voxels expected, the data ends after {copied}"
-                )))
+        let mut got = 0;
+        while got < want {
+            match r.read(&mut buf[got..want]) {
+                Ok(0) => {
+                    let found = copied + got as u64;
+                    return Err(invalid(format!(
+                        "truncated {what}: {len} bytes of voxels expected, the data ends after {found}"
+                    )));
+                }
+                Ok(n) => got += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(read_error(e)),
             }
-            Ok(n) => n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-            Err(e) => return Err(read_error(e)),
+        }
+        let out = match &mut file {
+            Some(f) => f,
+            None => file.insert(spill.file(input, Some(len))?),
         };
-        file.write_all(&buf[..n]).map_err(spill_write_error)?;
-        copied += n as u64;
+        out.write_all(&buf[..want]).map_err(spill_write_error)?;
+        copied += want as u64;
     }
-    Ok(())
+    match file {
+        Some(f) => Ok(f),
+        None => spill.file(input, Some(0)),
+    }
 }
 
 /// Bytes gathered in order (decoded pages of unknown number): in memory

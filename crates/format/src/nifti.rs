@@ -710,8 +710,8 @@ pub fn spilled_source(
     let compressed = std::fs::metadata(path)?.len();
     crate::file_source::check_gzip_holds(compressed, data_len, "NIfTI data")?;
     skip_to_data(&mut r, &h)?;
-    let mut file = spill.file(path, Some(data_len))?;
-    crate::file_source::spill_stream(&mut file, &mut r, data_len, "NIfTI data", gz_error)?;
+    let file =
+        crate::file_source::spill_stream(spill, path, &mut r, data_len, "NIfTI data", gz_error)?;
     let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128);
     let source = crate::FileSource::spilled(path, file, h.dims, h.voxel, stored)?;
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))

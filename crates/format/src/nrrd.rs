@@ -709,8 +709,9 @@ pub fn spilled_source(
     let compressed = data_file.metadata()?.len().saturating_sub(start);
     crate::file_source::check_gzip_holds(compressed, need, "NRRD data")?;
     let mut r = data_reader(path, &h)?;
-    let mut file = spill.file(path, Some(need))?;
-    crate::file_source::spill_stream(&mut file, &mut r, need, "NRRD data", crate::nifti::gz_error)?;
+    let what = "NRRD data";
+    let file =
+        crate::file_source::spill_stream(spill, path, &mut r, need, what, crate::nifti::gz_error)?;
     let rgb24 = h.stored_components == 3 && h.voxel == VoxelType::Rgba8;
     let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, rgb24);
     let source = crate::FileSource::spilled(path, file, h.dims, h.voxel, stored)?;

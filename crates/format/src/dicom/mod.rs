@@ -1209,10 +1209,17 @@ fn series_bytes(header: &DicomHeader) -> Result<usize> {
 
 /// Where decoded slices go: the volume's bytes in memory, or a spill file
 /// (written slice by slice at each slice's place, through one slice of
-/// memory).
-enum SliceOut {
+/// memory), made once the first image has decoded, so that a series whose
+/// first file is damaged never starts one.
+enum SliceOut<'a> {
     Memory(Vec<u8>),
-    File { file: std::fs::File, slice: Vec<u8> },
+    File {
+        spill: &'a crate::file_source::Spill,
+        path: &'a Path,
+        total: u64,
+        file: Option<std::fs::File>,
+        slice: Vec<u8>,
+    },
 }
 
 fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
@@ -1228,7 +1235,11 @@ fn decode(files: &[FileHeader], header: &DicomHeader) -> Result<Volume> {
 }
 
 /// Decodes every image of the series into its z slot of `out`.
-fn decode_into(files: &[FileHeader], header: &DicomHeader, mut out: SliceOut) -> Result<SliceOut> {
+fn decode_into<'a>(
+    files: &[FileHeader],
+    header: &DicomHeader,
+    mut out: SliceOut<'a>,
+) -> Result<SliceOut<'a>> {
     let stack = &header.stack;
     let images: Vec<&Image> = files.iter().flat_map(|f| f.images.iter()).collect();
     let dims = stack.dims;
@@ -1333,8 +1344,23 @@ fn decode_into(files: &[FileHeader], header: &DicomHeader, mut out: SliceOut) ->
                     let dst = &mut v[at..at + plane * bpv];
                     convert_frame(src, format, planar, stack, rescale, dst);
                 }
-                SliceOut::File { file, slice } => {
+                SliceOut::File {
+                    spill,
+                    path,
+                    total,
+                    file,
+                    slice,
+                } => {
                     convert_frame(src, format, planar, stack, rescale, slice);
+                    let file = match file {
+                        Some(f) => f,
+                        None => {
+                            let f = spill.file(path, Some(*total))?;
+                            f.set_len(*total)
+                                .map_err(crate::file_source::spill_write_error)?;
+                            file.insert(f)
+                        }
+                    };
                     crate::util::write_all_at(file, slice, at as u64)
                         .map_err(crate::file_source::spill_write_error)?;
                 }
@@ -1371,14 +1397,18 @@ fn decode_spilling(
         return Ok(Decoded::Memory(decode(files, header)?));
     }
     let stack = &header.stack;
-    let file = spill.file(path, Some(total as u64))?;
-    file.set_len(total as u64)
-        .map_err(crate::file_source::spill_write_error)?;
-    let slice = vec![0u8; stack.dims.x * stack.dims.y * stack.voxel.bytes_per_voxel()];
-    let SliceOut::File { file, .. } = decode_into(files, header, SliceOut::File { file, slice })?
-    else {
+    let out = SliceOut::File {
+        spill,
+        path,
+        total: total as u64,
+        file: None,
+        slice: vec![0u8; stack.dims.x * stack.dims.y * stack.voxel.bytes_per_voxel()],
+    };
+    let SliceOut::File { file, .. } = decode_into(files, header, out)? else {
         unreachable!("decode_into returns the output it is given")
     };
+    let file =
+        file.ok_or_else(|| invalid(format!("{}: no DICOM image decoded", path.display())))?;
     let stored = crate::file_source::Stored::Little;
     let source = crate::FileSource::spilled(path, file, stack.dims, stack.voxel, stored)?;
     Ok(Decoded::Spilled(source.with_geometry(
