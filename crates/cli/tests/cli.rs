@@ -307,6 +307,18 @@ fn bad_inputs_fail_cleanly() {
             assert_eq!(err.lines().count(), 1, "{name}: one line: {err}");
             assert!(err.contains(&name), "{name}: names the file: {err}");
         }
+        // With every volume spilled to a temporary file: the same one line,
+        // and nothing left in TMPDIR.
+        let out = Command::new(env!("CARGO_BIN_EXE_volstream"))
+            .args(["extract", s(&path), "--roi", "0,0,0,1,1,1", "-o"])
+            .arg(dir.path().join("x.raw"))
+            .env("VOLSTREAM_SPILL_ABOVE", "0")
+            .env("TMPDIR", dir.path())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{name} spilled: {err}");
+        assert_eq!(err.lines().count(), 1, "{name} spilled: one line: {err}");
         assert!(!dir.path().join("out.nii").exists() && !dir.path().join("o.png").exists());
         assert_eq!(
             std::fs::read_dir(dir.path()).unwrap().count(),
