@@ -122,7 +122,7 @@ const SPILL_ABOVE_VAR: &str = "VOLSTREAM_SPILL_ABOVE";
 /// than `VOLSTREAM_SPILL_ABOVE` bytes of voxels (default 1 GiB) are
 /// decoded into a temporary file in the system's temporary folder (`TMPDIR`
 /// on Unix) instead of memory.
-pub(crate) fn spill_from_env() -> Result<format::Spill, Failure> {
+fn spill_from_env() -> Result<format::Spill, Failure> {
     let mut spill = format::Spill::default();
     if let Some(value) = std::env::var_os(SPILL_ABOVE_VAR) {
         let text = value.to_string_lossy();

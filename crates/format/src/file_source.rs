@@ -50,6 +50,14 @@ impl Stored {
         }
     }
 
+    /// The bytes `dims` voxels of `voxel` take stored this way; an error
+    /// when the product overflows.
+    fn bytes_of(self, dims: Dims, voxel: VoxelType) -> Result<u64> {
+        dims.voxel_count()
+            .and_then(|n| (n as u64).checked_mul(self.bytes_per_voxel(voxel) as u64))
+            .ok_or_else(|| invalid(format!("dimensions {dims} of {voxel} overflow")))
+    }
+
     fn bytes_per_voxel(self, voxel: VoxelType) -> usize {
         match self {
             Stored::Rgb24 => 3,
@@ -408,10 +416,9 @@ impl FileSource {
     ) -> Result<FileSource> {
         let file = File::open(path)?;
         let len = file.metadata()?.len();
-        let need = dims
-            .voxel_count()
-            .and_then(|n| (n as u64).checked_mul(stored.bytes_per_voxel(voxel) as u64))
-            .and_then(|n| n.checked_add(data_offset))
+        let need = stored
+            .bytes_of(dims, voxel)?
+            .checked_add(data_offset)
             .ok_or_else(|| invalid(format!("dimensions {dims} of {voxel} overflow")))?;
         if need > len {
             return Err(invalid(format!(
@@ -441,10 +448,7 @@ impl FileSource {
         }
         let file = File::open(path)?;
         let len = file.metadata()?.len();
-        let slice = Dims::new(dims.x, dims.y, 1)
-            .voxel_count()
-            .and_then(|n| (n as u64).checked_mul(stored.bytes_per_voxel(voxel) as u64))
-            .ok_or_else(|| invalid(format!("dimensions {dims} of {voxel} overflow")))?;
+        let slice = stored.bytes_of(Dims::new(dims.x, dims.y, 1), voxel)?;
         if let Some((z, &o)) = slice_offsets
             .iter()
             .enumerate()
@@ -471,10 +475,7 @@ impl FileSource {
         // The readers wrote exactly the voxels their header describes; a
         // mismatch would be a reader's bug, refused rather than read past.
         let len = file.metadata()?.len();
-        let need = dims
-            .voxel_count()
-            .and_then(|n| (n as u64).checked_mul(stored.bytes_per_voxel(voxel) as u64))
-            .ok_or_else(|| invalid(format!("dimensions {dims} of {voxel} overflow")))?;
+        let need = stored.bytes_of(dims, voxel)?;
         if need != len {
             return Err(invalid(format!(
                 "the decoded voxels are {len} bytes, {dims} voxels of {voxel} need {need}"

@@ -664,6 +664,11 @@ pub fn read(path: &Path) -> Result<(Volume, NiftiHeader)> {
     Ok((vol, h))
 }
 
+/// How a NIfTI file stores its (single-plane) voxels.
+fn stored_as(h: &NiftiHeader) -> crate::file_source::Stored {
+    crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128)
+}
+
 /// An uncompressed `.nii` opened for box-by-box reading (see
 /// [`crate::FileSource`]); `None` for `.nii.gz` and for component planes
 /// (the rgbab64 vector), which are read whole.
@@ -679,7 +684,7 @@ pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
     if h.planar_components > 1 {
         return Ok(None);
     }
-    let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128);
+    let stored = stored_as(&h);
     let source = crate::FileSource::open(path, h.vox_offset, h.dims, h.voxel, stored)?;
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }
@@ -712,7 +717,7 @@ pub fn spilled_source(
     skip_to_data(&mut r, &h)?;
     let file =
         crate::file_source::spill_stream(spill, path, &mut r, data_len, "NIfTI data", gz_error)?;
-    let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, h.datatype == 128);
+    let stored = stored_as(&h);
     let source = crate::FileSource::spilled(path, file, h.dims, h.voxel, stored)?;
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }

@@ -643,7 +643,13 @@ fn skip_lines(r: &mut dyn BufRead, h: &NrrdHeader) -> Result<u64> {
 
 /// A reader positioned at the first data byte (decompressed for gzip).
 fn data_reader(path: &Path, h: &NrrdHeader) -> Result<Box<dyn Read>> {
-    let (_, mut file, start) = data_file_start(path, h)?;
+    let (_, file, start) = data_file_start(path, h)?;
+    reader_at(file, start, h)
+}
+
+/// A reader of the data file `file` positioned at its first data byte,
+/// `start` being where [`data_file_start`] says the data begins.
+fn reader_at(mut file: std::fs::File, start: u64, h: &NrrdHeader) -> Result<Box<dyn Read>> {
     use std::io::Seek;
     file.seek(std::io::SeekFrom::Start(start))?;
     let mut r: Box<dyn BufRead> = Box::new(std::io::BufReader::with_capacity(1 << 16, file));
@@ -665,6 +671,12 @@ fn data_reader(path: &Path, h: &NrrdHeader) -> Result<Box<dyn Read>> {
     Ok(r)
 }
 
+/// How the data of a raw or decompressed NRRD stores its voxels.
+fn stored_as(h: &NrrdHeader) -> crate::file_source::Stored {
+    let rgb24 = h.stored_components == 3 && h.voxel == VoxelType::Rgba8;
+    crate::file_source::Stored::of(h.voxel, h.big_endian, rgb24)
+}
+
 /// A raw-encoded `.nrrd` or `.nhdr` volume opened for box-by-box reading
 /// (see [`crate::FileSource`]); `None` for the other encodings, which are
 /// read whole.
@@ -681,9 +693,7 @@ pub fn file_source(path: &Path) -> Result<Option<crate::FileSource>> {
     file.seek(std::io::SeekFrom::Start(start))?;
     let skipped = skip_lines(&mut std::io::BufReader::new(file), &h)?;
     let offset = start + skipped + h.byte_skip.max(0) as u64;
-    let rgb24 = h.stored_components == 3 && h.voxel == VoxelType::Rgba8;
-    let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, rgb24);
-    let source = crate::FileSource::open(&file_path, offset, h.dims, h.voxel, stored)?;
+    let source = crate::FileSource::open(&file_path, offset, h.dims, h.voxel, stored_as(&h))?;
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }
 
@@ -707,14 +717,12 @@ pub fn spilled_source(
     }
     let (_, data_file, start) = data_file_start(path, &h)?;
     let compressed = data_file.metadata()?.len().saturating_sub(start);
-    crate::file_source::check_gzip_holds(compressed, need, "NRRD data")?;
-    let mut r = data_reader(path, &h)?;
     let what = "NRRD data";
+    crate::file_source::check_gzip_holds(compressed, need, what)?;
+    let mut r = reader_at(data_file, start, &h)?;
     let file =
         crate::file_source::spill_stream(spill, path, &mut r, need, what, crate::nifti::gz_error)?;
-    let rgb24 = h.stored_components == 3 && h.voxel == VoxelType::Rgba8;
-    let stored = crate::file_source::Stored::of(h.voxel, h.big_endian, rgb24);
-    let source = crate::FileSource::spilled(path, file, h.dims, h.voxel, stored)?;
+    let source = crate::FileSource::spilled(path, file, h.dims, h.voxel, stored_as(&h))?;
     Ok(Some(source.with_geometry(h.spacing, h.origin, h.metadata)))
 }
 
