@@ -42,6 +42,7 @@ fn main() {
         let bytes: usize = packets.iter().map(|p| p.bytes.len()).sum();
         let n = vol.data().len();
         let mut best = f64::MAX;
+        let mut best_extract = f64::MAX;
         for _ in 0..reps {
             let t = Instant::now();
             let mut rec = summary.reconstructor();
@@ -50,17 +51,21 @@ fn main() {
             }
             let dec = t.elapsed().as_secs_f64();
             best = best.min(dec);
+            let t = Instant::now();
             let out = pool
                 .install(|| rec.extract(&vol.dims().full_box(), 0))
                 .unwrap();
+            best_extract = best_extract.min(t.elapsed().as_secs_f64());
             assert_eq!(out.data(), vol.data());
         }
         println!(
-            "{:<52} ratio {:>6.3}  encode {:>7.1} MB/s  packet decode {:>7.1} MB/s (1 thread)",
+            "{:<52} ratio {:>6.3}  encode {:>7.1} MB/s  packet decode {:>7.1} MB/s  extract {:>7.1} MB/s  both {:>7.1} MB/s (1 thread)",
             f.file_name().unwrap().to_string_lossy(),
             n as f64 / bytes as f64,
             n as f64 / enc / 1e6,
-            n as f64 / best / 1e6
+            n as f64 / best / 1e6,
+            n as f64 / best_extract / 1e6,
+            n as f64 / (best + best_extract) / 1e6
         );
     }
 }

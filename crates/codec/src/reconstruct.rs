@@ -6,7 +6,7 @@ use crate::manifest::{Manifest, ManifestError};
 use crate::packet::{
     decode_payload_low, Coeffs, DecodedPacket, DetailContext, PacketError, PacketHeader,
 };
-use crate::transform::{half_dims, inverse_cycle};
+use crate::transform::{inv_pair, inv_x};
 use crate::voxels::write_row;
 use crate::CodecError;
 use volstream_volume::{Box3, RoiError, Volume, VolumeError, VoxelType};
@@ -701,57 +701,196 @@ impl Reconstructor {
     ) {
         let od = region.dims();
         let bpv = self.voxel.bytes_per_voxel();
-        let q = tile.dims();
+        let ox = tile.min[0] - region.min[0];
         for c in 0..self.geom.components {
-            self.reconstruct(c, tile, t, scratch);
-            let vals = &scratch.low;
+            self.reconstruct_rows(c, tile, t, scratch, |y, z, row| {
+                let oz = z - slab_z0;
+                let oy = y - region.min[1];
+                let start = ((oz * od.y + oy) * od.x + ox) * bpv;
+                write_row(self.voxel, c, row, &mut out[start..start + row.len() * bpv]);
+            });
+        }
+    }
+
+    /// Leaves in `scratch.low` the level-`t` low band of component `c` on
+    /// `tile` (level-`t` coordinates, x fastest).
+    fn reconstruct(&self, c: usize, tile: &Box3, t: u32, scratch: &mut Scratch) {
+        let q = tile.dims();
+        let mut band = std::mem::take(&mut scratch.spare);
+        refill(&mut band, q.x * q.y * q.z);
+        self.reconstruct_rows(c, tile, t, scratch, |y, z, row| {
+            let at = ((z - tile.min[2]) * q.y + (y - tile.min[1])) * q.x;
+            band[at..at + row.len()].copy_from_slice(row);
+        });
+        scratch.spare = std::mem::replace(&mut scratch.low, band);
+    }
+
+    /// Reconstructs the level-`t` low band of component `c` on `tile`
+    /// (level-`t` coordinates) and hands it to `sink` one x row at a time:
+    /// `sink(y, z, row)` with `row` covering `tile.min[0]..tile.max[0]`.
+    /// All needed packets are present (checked by the caller); missing ones
+    /// read as zeros.
+    ///
+    /// The levels above `t + 1` are inverted into `scratch.low`; the last
+    /// one, seven eighths of the work, goes straight from the packets'
+    /// coefficients to the sink, row by row through buffers that stay in L1.
+    fn reconstruct_rows(
+        &self,
+        c: usize,
+        tile: &Box3,
+        t: u32,
+        scratch: &mut Scratch,
+        mut sink: impl FnMut(usize, usize, &[i32]),
+    ) {
+        let l = self.geom.levels;
+        let region_at = |k: u32| tile.at_level(k - t);
+        let top = region_at(l);
+        refill(&mut scratch.low, volume(top.dims().to_array()));
+        for key in self.geom.bricks_intersecting(PacketKind::Coarse, l, &top) {
+            self.copy_subband(&key, c, 0, &top, &mut scratch.low);
+        }
+        if t == l {
+            let q = top.dims();
             for z in 0..q.z {
                 for y in 0..q.y {
-                    let oz = tile.min[2] + z - slab_z0;
-                    let oy = tile.min[1] + y - region.min[1];
-                    let ox = tile.min[0] - region.min[0];
-                    let start = ((oz * od.y + oy) * od.x + ox) * bpv;
-                    let src = &vals[(z * q.y + y) * q.x..][..q.x];
-                    write_row(self.voxel, c, src, &mut out[start..start + q.x * bpv]);
+                    let row = &scratch.low[(z * q.y + y) * q.x..][..q.x];
+                    sink(top.min[1] + y, top.min[2] + z, row);
+                }
+            }
+            return;
+        }
+        for k in ((t + 2)..=l).rev() {
+            let next = region_at(k - 1);
+            let nd = next.dims();
+            let mut band = std::mem::take(&mut scratch.spare);
+            refill(&mut band, nd.x * nd.y * nd.z);
+            let low = std::mem::take(&mut scratch.low);
+            self.inverse_level(
+                c,
+                k,
+                &region_at(k),
+                &low,
+                &next,
+                &mut scratch.rows,
+                |y, z, row| {
+                    let at = ((z - next.min[2]) * nd.y + (y - next.min[1])) * nd.x;
+                    band[at..at + row.len()].copy_from_slice(row);
+                },
+            );
+            scratch.spare = low;
+            scratch.low = band;
+        }
+        let low = std::mem::take(&mut scratch.low);
+        self.inverse_level(
+            c,
+            t + 1,
+            &region_at(t + 1),
+            &low,
+            tile,
+            &mut scratch.rows,
+            sink,
+        );
+        scratch.low = low;
+    }
+
+    /// One inverse cycle from level `k` to `k - 1` over the level-`k`
+    /// region `r`: `low` is the level-`k` low band laid over `r`, the seven
+    /// detail subbands come from the level-`k` packets, and each output row
+    /// inside `next` (level `k - 1`) goes to `sink(y, z, row)`.
+    #[allow(clippy::too_many_arguments)]
+    fn inverse_level(
+        &self,
+        c: usize,
+        k: u32,
+        r: &Box3,
+        low: &[i32],
+        next: &Box3,
+        rows: &mut RowBuffers,
+        mut sink: impl FnMut(usize, usize, &[i32]),
+    ) {
+        let parent = self.geom.band_dims(k - 1);
+        let h = r.dims();
+        let m = h.x;
+        // Level-(k-1) x range the cycle rebuilds, and the part of it kept.
+        let x0 = 2 * r.min[0];
+        let nx = (2 * r.max[0]).min(parent[0]) - x0;
+        let keep = next.min[0] - x0..next.max[0] - x0;
+        let sources = self.subband_sources(c, k, r);
+        rows.prepare(m, nx);
+        for kz in r.min[2]..r.max[2] {
+            let z1 = 2 * kz + 1 < parent[2];
+            for ky in r.min[1]..r.max[1] {
+                let y1 = 2 * ky + 1 < parent[1];
+                let [o0, o1, o2, o3, o4, o5, o6, o7] = &mut rows.bands;
+                let at = ((kz - r.min[2]) * h.y + (ky - r.min[1])) * m;
+                o0.copy_from_slice(&low[at..at + m]);
+                for (s, o) in [&mut *o1, o2, o3, o4, o5, o6, o7].into_iter().enumerate() {
+                    fill_row(&sources[s], ky, kz, r.min[0], o);
+                }
+                if z1 {
+                    inv_pair(o0, o4);
+                    inv_pair(o1, o5);
+                    inv_pair(o2, o6);
+                    inv_pair(o3, o7);
+                }
+                if y1 {
+                    inv_pair(o0, o2);
+                    inv_pair(o1, o3);
+                    if z1 {
+                        inv_pair(o4, o6);
+                        inv_pair(o5, o7);
+                    }
+                }
+                let out = &mut rows.out;
+                let mut put = |y: usize, z: usize, l: &[i32], hh: &[i32]| {
+                    if next.min[1] <= y && y < next.max[1] && next.min[2] <= z && z < next.max[2] {
+                        inv_x(l, hh, out);
+                        sink(y, z, &out[keep.clone()]);
+                    }
+                };
+                put(2 * ky, 2 * kz, o0, o1);
+                if y1 {
+                    put(2 * ky + 1, 2 * kz, o2, o3);
+                }
+                if z1 {
+                    put(2 * ky, 2 * kz + 1, o4, o5);
+                    if y1 {
+                        put(2 * ky + 1, 2 * kz + 1, o6, o7);
+                    }
                 }
             }
         }
     }
 
-    /// Leaves in `scratch.low` the level-`t` low band of component `c` on
-    /// `tile` (level-`t` coordinates). All needed packets are present
-    /// (checked by the caller).
-    fn reconstruct(&self, c: usize, tile: &Box3, t: u32, scratch: &mut Scratch) {
-        let l = self.geom.levels;
-        let region_at = |k: u32| tile.at_level(k - t);
-        let top = region_at(l);
-        let Scratch { low, bands, out } = scratch;
-        refill(low, volume(top.dims().to_array()));
-        for key in self.geom.bricks_intersecting(PacketKind::Coarse, l, &top) {
-            self.copy_subband(&key, c, 0, &top, low);
-        }
-        for k in ((t + 1)..=l).rev() {
-            let r = region_at(k);
-            let h = r.dims().to_array();
-            let hn = volume(h);
-            let parent = self.geom.band_dims(k - 1);
-            let omin = r.min.map(|v| 2 * v);
-            let omax: [usize; 3] = std::array::from_fn(|a| (2 * r.max[a]).min(parent[a]));
-            let n: [usize; 3] = std::array::from_fn(|a| omax[a] - omin[a]);
-            debug_assert_eq!(half_dims(n), h);
-            refill(bands, 8 * hn);
-            bands[..hn].copy_from_slice(low);
-            for key in self.geom.bricks_intersecting(PacketKind::Detail, k, &r) {
-                for s in 1..8 {
-                    self.copy_subband(&key, c, s, &r, &mut bands[s * hn..(s + 1) * hn]);
+    /// Where detail subbands `1..8` of component `c` of the level-`k`
+    /// packets that meet `r` lie: one entry per subband, listing each
+    /// received packet's part of it.
+    fn subband_sources(&self, c: usize, k: u32, r: &Box3) -> [Vec<SubbandPart<'_>>; 7] {
+        let mut out: [Vec<SubbandPart<'_>>; 7] = Default::default();
+        for key in self.geom.bricks_intersecting(PacketKind::Detail, k, r) {
+            let Some(coeffs) = self.coeffs(&key) else {
+                continue;
+            };
+            let bb = self.geom.brick_box(&key);
+            let e = bb.dims().to_array();
+            let odd = self.geom.odd_mask(&key);
+            let mut base = c * subband_total(key.kind, e, odd);
+            for (s, parts) in (1..8).zip(out.iter_mut()) {
+                let es = subband_extent(e, odd, s);
+                let sub = Box3::new(bb.min, std::array::from_fn(|a| bb.min[a] + es[a]));
+                let meet = sub.intersect(r);
+                if !meet.is_empty() {
+                    parts.push(SubbandPart {
+                        coeffs,
+                        base,
+                        sub,
+                        meet,
+                    });
                 }
+                base += volume(es);
             }
-            // Every sample of `out` is written by the inverse cycle.
-            out.resize(volume(n), 0);
-            inverse_cycle(bands, n, out);
-            let next = region_at(k - 1);
-            crop_into(out, n, omin, &next, low);
         }
+        out
     }
 
     /// Copies subband `s` of component `c` of a received packet, where it
@@ -789,6 +928,63 @@ impl Reconstructor {
     }
 }
 
+/// The part of one detail subband of one packet that an inverse cycle
+/// reads.
+struct SubbandPart<'a> {
+    coeffs: &'a Coeffs,
+    /// Where the subband starts in the packet's coefficients.
+    base: usize,
+    /// The subband's positions (level-`k` coordinates).
+    sub: Box3,
+    /// The part of `sub` inside the region being inverted.
+    meet: Box3,
+}
+
+/// Fills `row` (level-`k` positions `x0 .. x0 + row.len()` of row
+/// `(y, z)`) with one subband's coefficients; zero where no part covers.
+fn fill_row(parts: &[SubbandPart<'_>], y: usize, z: usize, x0: usize, row: &mut [i32]) {
+    let mut covered = 0;
+    for p in parts {
+        let m = &p.meet;
+        if y < m.min[1] || y >= m.max[1] || z < m.min[2] || z >= m.max[2] {
+            continue;
+        }
+        let es = p.sub.dims();
+        let len = m.max[0] - m.min[0];
+        let src = p.base
+            + ((z - p.sub.min[2]) * es.y + (y - p.sub.min[1])) * es.x
+            + (m.min[0] - p.sub.min[0]);
+        let d = m.min[0] - x0;
+        if covered == 0 && len < row.len() {
+            row.fill(0);
+        }
+        p.coeffs.copy_to(src, &mut row[d..d + len]);
+        covered += len;
+    }
+    if covered == 0 {
+        row.fill(0);
+    }
+}
+
+/// The L1-sized rows of one inverse cycle.
+#[derive(Default)]
+struct RowBuffers {
+    /// One row of each of the eight subbands.
+    bands: [Vec<i32>; 8],
+    /// One output row.
+    out: Vec<i32>,
+}
+
+impl RowBuffers {
+    /// Sizes the subband rows to `m` positions and the output row to `n`.
+    fn prepare(&mut self, m: usize, n: usize) {
+        for b in &mut self.bands {
+            b.resize(m, 0);
+        }
+        self.out.resize(n, 0);
+    }
+}
+
 fn volume(n: [usize; 3]) -> usize {
     n[0] * n[1] * n[2]
 }
@@ -796,33 +992,16 @@ fn volume(n: [usize; 3]) -> usize {
 /// Reusable buffers of one tile's reconstruction.
 #[derive(Default)]
 struct Scratch {
-    /// The low band of the current level (in the end, the tile).
+    /// The low band of the current level.
     low: Vec<i32>,
-    /// The eight subbands of one inverse cycle.
-    bands: Vec<i32>,
-    /// The output of one inverse cycle.
-    out: Vec<i32>,
+    /// The buffer the next level's low band is written into.
+    spare: Vec<i32>,
+    /// The rows of one inverse cycle.
+    rows: RowBuffers,
 }
 
 /// Makes `v` hold `n` zeros, reusing its allocation.
 fn refill(v: &mut Vec<i32>, n: usize) {
     v.clear();
     v.resize(n, 0);
-}
-
-/// Puts into `dst` the part `to` of a band `src` laid over `[min, min + n)`;
-/// swaps the buffers when that part is all of it.
-fn crop_into(src: &mut Vec<i32>, n: [usize; 3], min: [usize; 3], to: &Box3, dst: &mut Vec<i32>) {
-    let d = to.dims().to_array();
-    if d == n && to.min == min {
-        std::mem::swap(src, dst);
-        return;
-    }
-    dst.clear();
-    for z in to.min[2]..to.max[2] {
-        for y in to.min[1]..to.max[1] {
-            let s = ((z - min[2]) * n[1] + (y - min[1])) * n[0] + (to.min[0] - min[0]);
-            dst.extend_from_slice(&src[s..s + d[0]]);
-        }
-    }
 }

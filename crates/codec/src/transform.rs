@@ -36,7 +36,7 @@ fn fwd_pair(lo: &mut [i32], hi: &mut [i32]) {
 }
 
 #[inline(always)]
-fn inv_pair(lo: &mut [i32], hi: &mut [i32]) {
+pub(crate) fn inv_pair(lo: &mut [i32], hi: &mut [i32]) {
     for (s, d) in lo.iter_mut().zip(hi.iter_mut()) {
         let a = s.wrapping_sub(*d >> 1);
         *s = a;
@@ -66,7 +66,7 @@ fn fwd_x<T: Copy + Into<i32>>(row: &[T], l: &mut [i32], h: &mut [i32]) {
 
 /// The inverse x step of one row.
 #[inline(always)]
-fn inv_x(l: &[i32], h: &[i32], row: &mut [i32]) {
+pub(crate) fn inv_x(l: &[i32], h: &[i32], row: &mut [i32]) {
     let fx = row.len() / 2;
     for ((p, lo), hi) in row
         .chunks_exact_mut(2)
