@@ -58,6 +58,22 @@ fn main() {
             best_extract = best_extract.min(t.elapsed().as_secs_f64());
             assert_eq!(out.data(), vol.data());
         }
+        // EXTRACT_LOOP=N: N more whole extracts, for a profiler.
+        if let Some(loops) = std::env::var("EXTRACT_LOOP")
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+        {
+            let mut rec = summary.reconstructor();
+            for p in &packets {
+                rec.push_packet(&p.bytes).unwrap();
+            }
+            for _ in 0..loops {
+                let out = pool
+                    .install(|| rec.extract(&vol.dims().full_box(), 0))
+                    .unwrap();
+                std::hint::black_box(out);
+            }
+        }
         println!(
             "{:<52} ratio {:>6.3}  encode {:>7.1} MB/s  packet decode {:>7.1} MB/s  extract {:>7.1} MB/s  both {:>7.1} MB/s (1 thread)",
             f.file_name().unwrap().to_string_lossy(),

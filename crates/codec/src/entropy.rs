@@ -69,10 +69,11 @@ pub fn join_planes(raw: &[u8], count: usize, planes: usize) -> Coeffs {
     debug_assert_eq!(raw.len(), count * planes);
     match planes {
         0 => Coeffs::Zero(count),
-        1 => Coeffs::I16(
+        // A zigzag value below 256 is a coefficient in -128..=127.
+        1 => Coeffs::I8(
             raw[..count]
                 .iter()
-                .map(|&b| unzigzag(b.into()) as i16)
+                .map(|&b| unzigzag(b.into()) as i8)
                 .collect(),
         ),
         2 => {

@@ -346,6 +346,9 @@ impl PacketHeader {
 pub enum Coeffs {
     /// Every coefficient is zero (nothing is stored).
     Zero(usize),
+    /// Coefficients that fit 8 bits: most detail packets of 8-bit data,
+    /// which so take half the memory and half the reading of 16 bits.
+    I8(Vec<i8>),
     /// Coefficients that fit 16 bits (at most two byte planes).
     I16(Vec<i16>),
     /// Full 32-bit coefficients.
@@ -357,6 +360,7 @@ impl Coeffs {
     pub fn len(&self) -> usize {
         match self {
             Coeffs::Zero(n) => *n,
+            Coeffs::I8(v) => v.len(),
             Coeffs::I16(v) => v.len(),
             Coeffs::I32(v) => v.len(),
         }
@@ -369,6 +373,7 @@ impl Coeffs {
     pub fn get(&self, i: usize) -> i32 {
         match self {
             Coeffs::Zero(_) => 0,
+            Coeffs::I8(v) => v.get(i).map_or(0, |&c| c.into()),
             Coeffs::I16(v) => v.get(i).map_or(0, |&c| c.into()),
             Coeffs::I32(v) => v.get(i).copied().unwrap_or(0),
         }
@@ -377,6 +382,7 @@ impl Coeffs {
     pub fn heap_bytes(&self) -> usize {
         match self {
             Coeffs::Zero(_) => 0,
+            Coeffs::I8(v) => v.len(),
             Coeffs::I16(v) => v.len() * 2,
             Coeffs::I32(v) => v.len() * 4,
         }
@@ -386,6 +392,10 @@ impl Coeffs {
         let end = start + dst.len();
         match self {
             Coeffs::Zero(_) => dst.fill(0),
+            Coeffs::I8(v) => dst
+                .iter_mut()
+                .zip(&v[start..end])
+                .for_each(|(d, &s)| *d = s.into()),
             Coeffs::I16(v) => dst
                 .iter_mut()
                 .zip(&v[start..end])
@@ -395,9 +405,14 @@ impl Coeffs {
     }
     /// The narrowest representation of `v`.
     pub fn from_i32(v: Vec<i32>) -> Coeffs {
-        if v.iter().all(|&c| c == 0) {
+        let (lo, hi) = v
+            .iter()
+            .fold((0i32, 0i32), |(lo, hi), &c| (lo.min(c), hi.max(c)));
+        if lo == 0 && hi == 0 {
             Coeffs::Zero(v.len())
-        } else if v.iter().all(|&c| i16::try_from(c).is_ok()) {
+        } else if lo >= i8::MIN.into() && hi <= i8::MAX.into() {
+            Coeffs::I8(v.into_iter().map(|c| c as i8).collect())
+        } else if lo >= i16::MIN.into() && hi <= i16::MAX.into() {
             Coeffs::I16(v.into_iter().map(|c| c as i16).collect())
         } else {
             Coeffs::I32(v)
@@ -780,6 +795,25 @@ mod tests {
             a.coeffs.to_vec(),
             (0..n).map(|i| (i * 7919 % 601) - 300).collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn coefficients_take_the_narrowest_width() {
+        let cases: [(Vec<i32>, usize); 5] = [
+            (vec![0, 0, 0], 0),
+            (vec![-128, 0, 127], 1),
+            (vec![-128, 128], 2),
+            (vec![-32768, 32767], 2),
+            (vec![-32769, 5], 4),
+        ];
+        for (v, width) in cases {
+            let c = Coeffs::from_i32(v.clone());
+            assert_eq!(c.heap_bytes(), width * v.len(), "{v:?}");
+            assert_eq!(c.to_vec(), v);
+            let mut part = vec![7; 1];
+            c.copy_to(1, &mut part);
+            assert_eq!(part[0], v[1]);
+        }
     }
 
     #[test]

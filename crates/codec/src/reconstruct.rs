@@ -101,8 +101,8 @@ enum Slot {
 /// last of them arrives; a packet's arrival decodes any waiting packets it
 /// completes, recursively.
 ///
-/// Memory: the decoded coefficients of the packets received (2 bytes per
-/// coefficient where they fit 16 bits, 4 otherwise, none for all-zero
+/// Memory: the decoded coefficients of the packets received (1 byte per
+/// coefficient where they fit 8 bits, 2 where 16, 4 otherwise, none for all-zero
 /// packets), the bytes of packets waiting for their ancestors, and one slot
 /// per packet of the geometry. Extraction works tile by tile ([`TILE`])
 /// and needs a few MiB of scratch besides its output.
