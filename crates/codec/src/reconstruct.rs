@@ -15,6 +15,9 @@ use volstream_volume::{Box3, RoiError, Volume, VolumeError, VoxelType};
 /// axis: each tile is reconstructed on its own, so the scratch memory of an
 /// extraction is a few tiles, whatever the ROI.
 pub const TILE: usize = 64;
+/// Tiles are this much longer along x: rows of the last inverse cycle go
+/// straight to the output, and longer rows spread its per-row work.
+const TILE_X: usize = 4 * TILE;
 
 /// Errors of reconstruction.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -651,7 +654,7 @@ impl Reconstructor {
                 let y1 = (y0 + TILE).min(region.max[1]);
                 let mut x0 = region.min[0];
                 while x0 < region.max[0] {
-                    let x1 = (x0 + TILE).min(region.max[0]);
+                    let x1 = (x0 + TILE_X).min(region.max[0]);
                     let tile = Box3::new([x0, y0, z0], [x1, y1, z1]);
                     self.write_tile(&tile, level, &region, z0, chunk, &mut scratch);
                     x0 = x1;

@@ -153,6 +153,92 @@ fn voxel_strategy() -> impl Strategy<Value = VoxelType> {
     ]
 }
 
+/// One random ROI decode: parameters of [`check_roi_decode`].
+#[derive(Clone, Copy, Debug)]
+struct RoiCase {
+    dims: Dims,
+    voxel: VoxelType,
+    smooth: bool,
+    seed: u64,
+    brick: u32,
+    block_shift: u32,
+    level_pick: u32,
+    target_pick: u32,
+    roi_pick: [usize; 6],
+    shuffle: u64,
+}
+
+/// Encodes a generated volume, decodes a random ROI at a random level from
+/// its planned packets pushed in a scrambled order, and compares it with
+/// the reference low band; then the whole volume at level 0.
+fn check_roi_decode(case: &RoiCase) -> Result<(), TestCaseError> {
+    let RoiCase {
+        dims,
+        voxel,
+        smooth,
+        seed,
+        brick,
+        block_shift,
+        level_pick,
+        target_pick,
+        roi_pick,
+        shuffle,
+    } = *case;
+    let vol = make_volume(dims, voxel, seed, smooth);
+    let max_levels = volstream_codec::geometry::max_useful_levels(dims);
+    let levels = 1 + level_pick % max_levels;
+    let opts = EncodeOptions {
+        levels: Some(levels),
+        brick,
+        zstd_level: 1,
+        max_block_edge: (brick as usize) << block_shift,
+        ..EncodeOptions::default()
+    };
+    let (s, packets) = encode_all(&vol, &opts);
+    let g = s.geometry;
+    prop_assert_eq!(packets.len(), g.packet_count());
+    let target = target_pick % (levels + 1);
+    let d = dims.to_array();
+    let mut roi = Box3::new([0; 3], [0; 3]);
+    for a in 0..3 {
+        let p = roi_pick[a] % d[a];
+        let q = roi_pick[a + 3] % d[a];
+        roi.min[a] = p.min(q);
+        roi.max[a] = p.max(q) + 1;
+    }
+
+    // Only the planned packets, in a scrambled order.
+    let keys = plan_keys(&g, &roi, target, None).unwrap();
+    let mut order: Vec<usize> = keys.iter().map(|k| g.key_index(k).unwrap()).collect();
+    let mut h = shuffle | 1;
+    for i in (1..order.len()).rev() {
+        h = h
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        order.swap(i, (h >> 33) as usize % (i + 1));
+    }
+    let mut rec = s.reconstructor();
+    prop_assert_eq!(rec.available_level(&roi), None);
+    for &i in &order {
+        rec.push_packet(&packets[i].bytes).unwrap();
+    }
+    let avail = rec.available_level(&roi).unwrap();
+    prop_assert!(avail <= target);
+    let got = rec.extract(&roi, target).unwrap();
+    prop_assert_eq!(got.dims(), roi.at_level(target).dims());
+    prop_assert_eq!(as_i64(&got), expected(&vol, target, &roi));
+
+    // Everything: level 0 of the whole volume is the original.
+    for p in &packets {
+        rec.push_packet(&p.bytes).unwrap();
+    }
+    prop_assert_eq!(rec.available_level(&dims.full_box()), Some(0));
+    let full = rec.extract(&dims.full_box(), 0).unwrap();
+    prop_assert_eq!(full.data(), vol.data());
+    prop_assert_eq!(rec.extract(&roi, 0).unwrap(), vol.crop(&roi).unwrap());
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 40, .. ProptestConfig::default() })]
 
@@ -168,57 +254,25 @@ proptest! {
         roi_pick in any::<[usize; 6]>(),
         shuffle in any::<u64>(),
     ) {
-        let dims = Dims::new(nx, ny, nz);
-        let vol = make_volume(dims, voxel, seed, smooth);
-        let max_levels = volstream_codec::geometry::max_useful_levels(dims);
-        let levels = 1 + level_pick % max_levels;
-        let opts = EncodeOptions {
-            levels: Some(levels),
-            brick,
-            zstd_level: 1,
-            max_block_edge: (brick as usize) << block_shift,
-            ..EncodeOptions::default()
-        };
-        let (s, packets) = encode_all(&vol, &opts);
-        let g = s.geometry;
-        prop_assert_eq!(packets.len(), g.packet_count());
-        let target = target_pick % (levels + 1);
-        let d = dims.to_array();
-        let mut roi = Box3::new([0; 3], [0; 3]);
-        for a in 0..3 {
-            let p = roi_pick[a] % d[a];
-            let q = roi_pick[a + 3] % d[a];
-            roi.min[a] = p.min(q);
-            roi.max[a] = p.max(q) + 1;
-        }
+        let case = RoiCase { dims: Dims::new(nx, ny, nz), voxel, smooth, seed, brick, block_shift, level_pick, target_pick, roi_pick, shuffle };
+        check_roi_decode(&case)?;
+    }
 
-        // Only the planned packets, in a scrambled order.
-        let keys = plan_keys(&g, &roi, target, None).unwrap();
-        let mut order: Vec<usize> = keys.iter().map(|k| g.key_index(k).unwrap()).collect();
-        let mut h = shuffle | 1;
-        for i in (1..order.len()).rev() {
-            h = h.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            order.swap(i, (h >> 33) as usize % (i + 1));
-        }
-        let mut rec = s.reconstructor();
-        prop_assert_eq!(rec.available_level(&roi), None);
-        for &i in &order {
-            rec.push_packet(&packets[i].bytes).unwrap();
-        }
-        let avail = rec.available_level(&roi).unwrap();
-        prop_assert!(avail <= target);
-        let got = rec.extract(&roi, target).unwrap();
-        prop_assert_eq!(got.dims(), roi.at_level(target).dims());
-        prop_assert_eq!(as_i64(&got), expected(&vol, target, &roi));
-
-        // Everything: level 0 of the whole volume is the original.
-        for p in &packets {
-            rec.push_packet(&p.bytes).unwrap();
-        }
-        prop_assert_eq!(rec.available_level(&dims.full_box()), Some(0));
-        let full = rec.extract(&dims.full_box(), 0).unwrap();
-        prop_assert_eq!(full.data(), vol.data());
-        prop_assert_eq!(rec.extract(&roi, 0).unwrap(), vol.crop(&roi).unwrap());
+    /// Volumes wider than an extraction tile along x (reconstruction
+    /// tiles are longer along x than along y and z).
+    #[test]
+    fn wide_roi_decodes_equal_the_reference_low_band(
+        nx in 250usize..700, ny in 1usize..10, nz in 1usize..10,
+        voxel in voxel_strategy(),
+        smooth in any::<bool>(),
+        seed in any::<u64>(),
+        brick in prop_oneof![Just(8u32), Just(32)],
+        level_pick in any::<u32>(), target_pick in any::<u32>(),
+        roi_pick in any::<[usize; 6]>(),
+        shuffle in any::<u64>(),
+    ) {
+        let case = RoiCase { dims: Dims::new(nx, ny, nz), voxel, smooth, seed, brick, block_shift: 1, level_pick, target_pick, roi_pick, shuffle };
+        check_roi_decode(&case)?;
     }
 
     #[test]
