@@ -369,7 +369,7 @@ def bench_codecs(v):
             # choice, `volstream encode --codec zstd`.
             j1 = volstream_inproc(v, 0 if threads == NCORES else 1, "zstd")
             add("volstream codec 1 (--codec zstd)", threads, j1["encode_s"][0], j1["decode_s"][0],
-                j1["compressed_bytes"] + j1["manifest_bytes"])
+                j1["compressed_bytes"] + j1["manifest_bytes"], {"store": j1["store"]})
             for p in ps:
                 add(p["name"], threads, *peer_round(p, v, threads))
         te, td, size = volstream_cli(v)
@@ -390,6 +390,7 @@ def bench_codecs(v):
             }
         out.append(row)
     v["store"] = Path(acc["volstream"]["store"])
+    v["store_zstd"] = Path(acc["volstream codec 1 (--codec zstd)"]["store"])
     return out
 
 
@@ -510,7 +511,8 @@ def bench_node(v):
     job = {
         "runs": RUNS,
         "raw": str(v["u_raw"]),
-        "volstream": {"decoder_js": str(DECODER_JS), "wasm": str(WASM), "store": str(v["store"])},
+        "volstream": {"decoder_js": str(DECODER_JS), "wasm": str(WASM), "store": str(v["store"]),
+                      "store_zstd": str(v["store_zstd"])},
         "htj2k": {"file": str(d / "slices.j2c"), "lengths": [len(c) for c in cs],
                   "slice_bytes": a[0].nbytes},
         "zstd": {"file": str(d / "volume.zst")},
@@ -518,6 +520,7 @@ def bench_node(v):
     (d / "node-job.json").write_text(json.dumps(job))
     r = run_json(["node", BENCH / "node" / "decode.mjs", d / "node-job.json"])
     names = {"volstream_wasm": "volstream WASM (decoder.js)",
+             "volstream_zstd_wasm": "volstream WASM, codec 1 store (--codec zstd)",
              "openjph_wasm": "HTJ2K RPCL, @cornerstonejs/codec-openjph WASM",
              "fzstd": "zstd -19, fzstd (pure JS)"}
     return {"node": r["node"], "rows": [
@@ -1164,14 +1167,23 @@ def render(data):
       "(`decoder.js`: every packet pushed, then `extract` at level 0), OpenJPH's WASM build decoding each "
       "HTJ2K RPCL slice (one decoder reused, output copied out), fzstd decompressing the zstd -19 frame of the "
       "volume. Every output is compared with the original bytes.\n")
-    w("| Volume | Decoder | Compressed bytes | Decode MB/s | volstream/peer |")
-    w("| --- | --- | --- | --- | --- |")
+    w("The codec-1 row decodes the store of `volstream encode --codec zstd` (the fast tier; its packets "
+      "go through the pure-Rust `ruzstd` in WASM). *volstream/peer* divides the default store's speed by "
+      "each peer's, *codec 1/peer* the codec-1 store's.\n")
+    w("| Volume | Decoder | Compressed bytes | Decode MB/s | volstream/peer | codec 1/peer |")
+    w("| --- | --- | --- | --- | --- | --- |")
     for v in data["volumes"]:
         rows = data["node"][v["name"]]["rows"]
-        base = rows[0]["decode_MBps"]["median"]
+        ours = [r for r in rows if r["decoder"].startswith("volstream")]
+        base = ours[0]["decode_MBps"]["median"]
+        fast = ours[1]["decode_MBps"]["median"] if len(ours) > 1 else None
         for r in rows:
+            peer = r["decode_MBps"]["median"]
+            mine = r["decoder"].startswith("volstream")
+            vs = "–" if mine else f_x(base, peer)
+            c1 = "–" if mine or fast is None else f_x(fast, peer)
             w(f"| {v['name']} | {r['decoder']} | {fmt_bytes(r['compressed_bytes'])} | {f_rate(r['decode_MBps'])} | "
-              f"{f_x(base, r['decode_MBps']['median']) if r is not rows[0] else '–'} |")
+              f"{vs} | {c1} |")
     w("")
     # progressive
     w("### Progressive transmission: bytes and time to a first image and to a lossless ROI\n")

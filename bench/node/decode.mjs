@@ -6,7 +6,7 @@
 //   node bench/node/decode.mjs JOB.json
 //
 // Job: {"runs", "raw" (the original voxels, x fastest), "original_bytes",
-//       "volstream": {"decoder_js", "wasm", "store"},
+//       "volstream": {"decoder_js", "wasm", "store", "store_zstd"},
 //       "htj2k": {"file", "lengths": [...], "slice_bytes"},
 //       "zstd": {"file"}}
 // Each decoder's output is compared with the original bytes, every run.
@@ -34,19 +34,29 @@ function same(a, b, what) {
 // alternate between the three.
 const { loadVolstream } = await import(pathToFileURL(job.volstream.decoder_js).href);
 const vs = await loadVolstream(readFileSync(job.volstream.wasm));
-const manifest = readFileSync(join(job.volstream.store, "manifest.json"), "utf8");
-const bin = new Uint8Array(readFileSync(join(job.volstream.store, "packets.bin")));
-
-function volstream() {
-  const t = now();
-  const dec = vs.decoder(manifest);
-  for (const p of dec.packets) dec.pushPacket(bin.subarray(p.offset, p.offset + p.length));
-  const out = dec.extract(null, 0);
-  const dt = now() - t;
-  same(out.data, raw, "volstream wasm");
-  dec.free();
-  return dt;
+function readStore(dir) {
+  return {
+    manifest: readFileSync(join(dir, "manifest.json"), "utf8"),
+    bin: new Uint8Array(readFileSync(join(dir, "packets.bin"))),
+  };
 }
+
+// A whole store through the WASM decoder: every packet pushed, then the
+// volume extracted at level 0.
+function volstreamOf(store, what) {
+  return () => {
+    const t = now();
+    const dec = vs.decoder(store.manifest);
+    for (const p of dec.packets) dec.pushPacket(store.bin.subarray(p.offset, p.offset + p.length));
+    const out = dec.extract(null, 0);
+    const dt = now() - t;
+    same(out.data, raw, what);
+    dec.free();
+    return dt;
+  };
+}
+const store = readStore(job.volstream.store);
+const storeZstd = job.volstream.store_zstd ? readStore(job.volstream.store_zstd) : null;
 
 const ojph = await require("@cornerstonejs/codec-openjph")();
 const all = new Uint8Array(readFileSync(job.htj2k.file));
@@ -88,8 +98,14 @@ function fzstd() {
   return dt;
 }
 
-const decoders = { volstream_wasm: volstream, openjph_wasm: openjph, fzstd };
-const sizes = { volstream_wasm: bin.length, openjph_wasm: all.length, fzstd: zst.length };
+const decoders = { volstream_wasm: volstreamOf(store, "volstream wasm") };
+const sizes = { volstream_wasm: store.bin.length };
+if (storeZstd) {
+  decoders.volstream_zstd_wasm = volstreamOf(storeZstd, "volstream wasm, codec 1");
+  sizes.volstream_zstd_wasm = storeZstd.bin.length;
+}
+Object.assign(decoders, { openjph_wasm: openjph, fzstd });
+Object.assign(sizes, { openjph_wasm: all.length, fzstd: zst.length });
 const res = { node: process.version };
 for (const [k, f] of Object.entries(decoders)) {
   f();

@@ -30,6 +30,11 @@ fn main() {
             codec: policy,
             // FIT=0: the built-in prediction weights (no fit pass).
             fit_model: std::env::var("FIT").as_deref() != Ok("0"),
+            // ZSTD_LEVEL=N: codec 1's zstd level.
+            zstd_level: std::env::var("ZSTD_LEVEL")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(EncodeOptions::default().zstd_level),
             ..EncodeOptions::default()
         };
         let pool = rayon::ThreadPoolBuilder::new()
