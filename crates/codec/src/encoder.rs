@@ -329,12 +329,27 @@ pub fn encode(
         .into());
     }
     let m = leaf_levels(&geom, opts.max_block_edge.min(1024));
-    let model = if opts.fit_model && opts.codec != CodecPolicy::Zstd {
-        fit_model(source, &geom, m, opts)?
+    let fitting = opts.fit_model && opts.codec != CodecPolicy::Zstd;
+    // With a fit pass, the source is read twice: the fit reports the first
+    // half of the work, the encode the second, so that progress moves
+    // from the start and never goes back.
+    let fit_progress = |done: u64, total: u64| progress(done, 2 * total);
+    let encode_progress = |done: u64, total: u64| progress(total + done, 2 * total);
+    let model = if fitting {
+        fit_model(source, &geom, m, opts, &fit_progress)?
     } else {
         CtxModel::default()
     };
-    let ctx = Ctx::new(source, geom, m, opts, model, Pass::Encode(sink), progress);
+    let encode_progress: Progress<'_> = if fitting { &encode_progress } else { progress };
+    let ctx = Ctx::new(
+        source,
+        geom,
+        m,
+        opts,
+        model,
+        Pass::Encode(sink),
+        encode_progress,
+    );
     ctx.run()?;
     let stats = ctx.stats.into_inner().unwrap_or_else(|e| e.into_inner());
     let source_kind = if voxel.components() > 1 {
@@ -416,6 +431,7 @@ fn fit_model(
     geom: &Geometry,
     m: u32,
     opts: &EncodeOptions,
+    progress: Progress<'_>,
 ) -> Result<CtxModel, EncodeError> {
     let cells: usize = (1..=geom.levels)
         .map(|k| volume(geom.band_dims(k)))
@@ -425,7 +441,6 @@ fn fit_model(
     // sets its size.
     let rate = (2.0 * FIT_CELLS as f64 / cells as f64).min(1.0);
     let threshold = (rate * u64::MAX as f64) as u64;
-    let quiet = |_: u64, _: u64| {};
     let ctx = Ctx::new(
         source,
         *geom,
@@ -436,7 +451,7 @@ fn fit_model(
             threshold,
             samples: Mutex::new(FitSamples::default()),
         },
-        &quiet,
+        progress,
     );
     ctx.run()?;
     let Pass::Fit { samples, .. } = ctx.pass else {

@@ -386,3 +386,43 @@ fn smallest_keeps_the_smaller_codec_per_packet() {
         assert_eq!(codec1 > 0, codec1_wins, "codec-1 packets: {codec1}");
     }
 }
+
+/// Progress runs once from 0 to its total and never goes back, with the
+/// fit pass (which reads the source a first time: the first half) and
+/// without it.
+#[test]
+fn progress_moves_forward_through_the_fit_and_the_encode() {
+    let vol = make_volume(Dims::new(70, 66, 40), VoxelType::U16, 3, 0);
+    for fit_model in [true, false] {
+        let opts = EncodeOptions {
+            brick: 8,
+            max_block_edge: 16,
+            fit_model,
+            ..EncodeOptions::default()
+        };
+        let seen = std::sync::Mutex::new(Vec::new());
+        volstream_codec::encode(&vol, &opts, &|_| Ok(()), &|done, total| {
+            seen.lock().unwrap().push((done, total))
+        })
+        .unwrap();
+        let seen = seen.into_inner().unwrap();
+        let total = seen[0].1;
+        let voxels = vol.dims().voxel_count().unwrap() as u64;
+        assert_eq!(total, if fit_model { 2 * voxels } else { voxels });
+        assert!(seen.iter().all(|&(_, t)| t == total), "fit {fit_model}");
+        // Reports come from several threads: sorted, they must climb to
+        // the total, and the halves must not overlap.
+        let mut done: Vec<u64> = seen.iter().map(|&(d, _)| d).collect();
+        done.sort_unstable();
+        done.dedup();
+        assert_eq!(
+            done.len(),
+            seen.len(),
+            "fit {fit_model}: a value reported twice"
+        );
+        assert_eq!(*done.last().unwrap(), total);
+        if fit_model {
+            assert!(done.contains(&voxels), "the fit pass ends at half");
+        }
+    }
+}
