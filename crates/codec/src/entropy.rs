@@ -105,28 +105,51 @@ pub fn join_planes(raw: &[u8], count: usize, planes: usize) -> Coeffs {
 /// (empty when every coefficient is zero).
 #[cfg(feature = "encode")]
 pub fn compress_planes(coeffs: &[i32], level: i32) -> (u8, Vec<u8>) {
+    with_planes(coeffs, |planes, bytes| {
+        (
+            planes,
+            if planes == 0 {
+                Vec::new()
+            } else {
+                zstd_compress(bytes, level)
+            },
+        )
+    })
+}
+
+/// Hands `f` the plane count of `coeffs` and their byte planes (empty when
+/// every coefficient is zero), split once into a buffer reused per thread:
+/// for trying several zstd levels on the same planes.
+#[cfg(feature = "encode")]
+pub fn with_planes<R>(coeffs: &[i32], f: impl FnOnce(u8, &[u8]) -> R) -> R {
     let max = coeffs.iter().map(|&c| zigzag(c)).max().unwrap_or(0);
     let planes = planes_for(max);
     if planes == 0 {
-        return (0, Vec::new());
+        return f(0, &[]);
     }
     PLANES.with(|buf| {
         let mut buf = buf.borrow_mut();
         split_planes(coeffs, planes, &mut buf);
-        let payload = CCTX.with(|c| {
-            let mut c = c.borrow_mut();
-            let (lvl, cctx) = &mut *c;
-            if *lvl != level {
-                // A level the library rejects falls back to the default.
-                if cctx.set_compression_level(level).is_err() {
-                    let _ = cctx.set_compression_level(zstd::DEFAULT_COMPRESSION_LEVEL);
-                }
-                *lvl = level;
+        f(planes, &buf)
+    })
+}
+
+/// One zstd frame of `bytes` at `level` (with its content size), with a
+/// compression context reused per thread.
+#[cfg(feature = "encode")]
+pub fn zstd_compress(bytes: &[u8], level: i32) -> Vec<u8> {
+    CCTX.with(|c| {
+        let mut c = c.borrow_mut();
+        let (lvl, cctx) = &mut *c;
+        if *lvl != level {
+            // A level the library rejects falls back to the default.
+            if cctx.set_compression_level(level).is_err() {
+                let _ = cctx.set_compression_level(zstd::DEFAULT_COMPRESSION_LEVEL);
             }
-            cctx.compress(&buf)
-                .expect("zstd compression into a growable buffer cannot fail")
-        });
-        (planes, payload)
+            *lvl = level;
+        }
+        cctx.compress(bytes)
+            .expect("zstd compression into a growable buffer cannot fail")
     })
 }
 

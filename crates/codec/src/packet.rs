@@ -680,18 +680,37 @@ pub fn encode_packet_with(
                 2..=6 => &[(zstd_level, 1.25)],
                 _ => &[(6, 1.25), (zstd_level, 1.12)],
             };
-            let mut z = encode_packet(key, components, odd_mask, extent, coeffs, 1);
-            for &(level, margin) in stages {
-                if z.len() as f64 >= margin * p.len() as f64 {
-                    break;
+            // The byte planes are split once for all the trials; a
+            // packet's length is its payload's plus a fixed frame.
+            let frame = HEADER_LEN + TRAILER_LEN;
+            let (planes, payload) = crate::entropy::with_planes(coeffs, |planes, bytes| {
+                if planes == 0 {
+                    return (0, Vec::new());
                 }
-                let better = encode_packet(key, components, odd_mask, extent, coeffs, level);
-                if better.len() < z.len() {
-                    z = better;
+                let mut z = crate::entropy::zstd_compress(bytes, 1);
+                for &(level, margin) in stages {
+                    if (z.len() + frame) as f64 >= margin * p.len() as f64 {
+                        break;
+                    }
+                    let better = crate::entropy::zstd_compress(bytes, level);
+                    if better.len() < z.len() {
+                        z = better;
+                    }
                 }
-            }
-            if z.len() < p.len() {
-                z
+                (planes, z)
+            });
+            if payload.len() + frame < p.len() {
+                let n = coeffs.len();
+                assemble(
+                    key,
+                    Codec::ZstdPlanes,
+                    components,
+                    odd_mask,
+                    planes,
+                    extent,
+                    n,
+                    &payload,
+                )
             } else {
                 p
             }
