@@ -442,6 +442,31 @@ impl Reconstructor {
         self.received[counter] += 1;
     }
 
+    /// Drops a received packet, decoded or waiting, and the memory it
+    /// holds: for decoding a volume part by part in bounded memory. A
+    /// later box that needs it needs it pushed again.
+    pub fn forget(&mut self, key: &PacketKey) {
+        let counter = match key.kind {
+            PacketKind::Coarse => self.geom.levels as usize,
+            PacketKind::Detail => key.level as usize - 1,
+        };
+        let Some(slot) = self.slot_mut(key) else {
+            return;
+        };
+        match std::mem::take(slot) {
+            Slot::Empty => {}
+            Slot::Pending(b) => {
+                self.pending -= 1;
+                self.pending_at[key.level as usize - 1] -= 1;
+                self.heap -= b.len();
+            }
+            Slot::Ready(c) => {
+                self.heap -= c.heap_bytes();
+                self.received[counter] -= 1;
+            }
+        }
+    }
+
     /// The detail bricks of level `k-1` whose low band `key` (of level
     /// `k`, or the coarse band) helps give.
     fn children(&self, key: &PacketKey) -> Vec<PacketKey> {

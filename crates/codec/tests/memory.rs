@@ -4,40 +4,12 @@
 //! The only test of this binary, so that the counting allocator sees the
 //! encoder alone.
 
-// A global allocator needs `unsafe impl`; it only forwards to `System`.
-#![allow(unsafe_code)]
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use volstream_codec::{encode, memory_bound, EncodeOptions, Geometry};
 use volstream_volume::{Box3, Dims, SourceError, Volume, VoxelSource, VoxelType};
-
-struct Counting;
-
-static LIVE: AtomicUsize = AtomicUsize::new(0);
-static PEAK: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: every call forwards to `System` with the same arguments, so the
-// allocator contract is `System`'s; the counters are plain atomics.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        // SAFETY: same layout as given, as `GlobalAlloc::alloc` requires.
-        let p = unsafe { System.alloc(layout) };
-        if !p.is_null() {
-            let now = LIVE.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
-            PEAK.fetch_max(now, Ordering::Relaxed);
-        }
-        p
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `alloc` above with this layout.
-        unsafe { System.dealloc(ptr, layout) };
-        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 /// A smooth field with noise, generated per box: never held whole.
 struct Generated {
@@ -104,22 +76,21 @@ fn check_memory(fit_model: bool) {
         .unwrap();
     let packets = AtomicUsize::new(0);
     let bytes = AtomicUsize::new(0);
-    let base = LIVE.load(Ordering::Relaxed);
-    PEAK.store(base, Ordering::Relaxed);
-    let summary = pool.install(|| {
-        encode(
-            &Generated { dims },
-            &opts,
-            &|p| {
-                packets.fetch_add(1, Ordering::Relaxed);
-                bytes.fetch_add(p.bytes.len(), Ordering::Relaxed);
-                Ok(())
-            },
-            &|_, _| {},
-        )
-        .unwrap()
+    let (summary, peak) = counting_alloc::peak_during(|| {
+        pool.install(|| {
+            encode(
+                &Generated { dims },
+                &opts,
+                &|p| {
+                    packets.fetch_add(1, Ordering::Relaxed);
+                    bytes.fetch_add(p.bytes.len(), Ordering::Relaxed);
+                    Ok(())
+                },
+                &|_, _| {},
+            )
+            .unwrap()
+        })
     });
-    let peak = PEAK.load(Ordering::Relaxed) - base;
     println!(
         "fit {fit_model}: source {source_bytes} bytes, bound {bound}, measured peak {peak}, {} packets, {} compressed bytes",
         packets.load(Ordering::Relaxed),

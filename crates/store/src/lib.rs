@@ -648,6 +648,62 @@ impl Store {
         Ok(rec.extract(&roi, level)?)
     }
 
+    /// [`Store::decode`] in slabs: the volume at `level` on `roi` (all of
+    /// it by default), `planes` level-`level` planes at a time along z (the
+    /// last slab may be thinner), each handed to `sink` in order. Each slab
+    /// reads the packets it needs that are not held yet, and after it the
+    /// packets that no later slab needs are dropped, so memory holds the
+    /// packets of about one slab per level (plus the coarse band), not the
+    /// volume's.
+    ///
+    /// # Errors
+    /// As [`Store::decode`], and the first error of `sink`, which stops it.
+    pub fn decode_slabs<E: From<StoreError>>(
+        &self,
+        level: u32,
+        roi: Option<Box3>,
+        planes: usize,
+        mut sink: impl FnMut(Volume) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let roi = roi.unwrap_or_else(|| self.geom.dims.full_box());
+        // Checks the ROI and the level once, before any slab.
+        self.plan(Some(roi), level, None)?;
+        let region = roi.at_level(level);
+        let planes = planes.max(1);
+        let mut rec = self.reconstructor();
+        let mut held: Vec<usize> = Vec::new();
+        let mut z = region.min[2];
+        while z < region.max[2] {
+            let z_end = (z + planes).min(region.max[2]);
+            // The level-0 box whose level-`level` part is planes z..z_end.
+            let mut slab = roi;
+            slab.min[2] = roi.min[2].max(z << level);
+            slab.max[2] = roi.max[2].min(z_end << level);
+            let indices = self.plan(Some(slab), level, None)?;
+            self.load_into(&mut rec, &indices)?;
+            held.extend(indices);
+            held.sort_unstable();
+            held.dedup();
+            sink(rec.extract(&slab, level).map_err(StoreError::from)?)?;
+            // Packets whose bricks end (in level-0 planes) before the next
+            // slab starts are not needed again.
+            let next = slab.max[2];
+            held.retain(|&i| {
+                let key = self.manifest.packets[i].key();
+                let k = key.level;
+                let end = self.geom.brick_box(&key).max[2] << k;
+                if end <= next {
+                    rec.forget(&key);
+                    false
+                } else {
+                    true
+                }
+            });
+            z = z_end;
+        }
+        Ok(())
+    }
+
     /// Checks every packet: its CRC, that its header is the packet the
     /// index says and fits the geometry, and that its payload decodes;
     /// also that `packets.bin` still has the manifest's length. Damaged

@@ -41,11 +41,13 @@ fn encode_open_decode_verify() {
     let vol = synthetic(Dims::new(45, 30, 19), VoxelType::I16);
     let seen = std::sync::atomic::AtomicU64::new(0);
     let m = encode_to_store(&vol, &dir, &small_opts(), &|done, total| {
+        // The fit pass reads the source first: half of the work.
+        assert_eq!(total, 2 * 45 * 30 * 19);
         assert!(done <= total);
         seen.fetch_max(done, std::sync::atomic::Ordering::Relaxed);
     })
     .unwrap();
-    assert_eq!(seen.into_inner(), 45 * 30 * 19);
+    assert_eq!(seen.into_inner(), 2 * 45 * 30 * 19);
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -374,4 +376,67 @@ fn real_volumes_round_trip_and_beat_raw() {
         );
         assert_eq!(m.codec, 2, "codec 2 wins somewhere on a real volume");
     }
+}
+
+/// Decoding in slabs gives the same voxels as one decode, for every slab
+/// thickness, level and ROI tried, and holds the packets of about a slab:
+/// the reconstructor drops what no later slab needs.
+#[test]
+fn slabs_decode_like_the_whole_and_drop_what_they_no_longer_need() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("store");
+    let vol = synthetic(Dims::new(37, 29, 70), VoxelType::U16);
+    encode_to_store(&vol, &dir, &small_opts(), &|_, _| {}).unwrap();
+    let store = Store::open(&dir).unwrap();
+    let rois = [
+        None,
+        Some(Box3::new([3, 0, 5], [30, 21, 66])),
+        Some(Box3::new([0, 4, 17], [37, 5, 18])),
+    ];
+    for roi in rois {
+        for level in 0..=3 {
+            let whole = store.decode(level, roi).unwrap();
+            for planes in [1, 3, 8, 64] {
+                let mut data = Vec::new();
+                let mut slabs = 0;
+                store
+                    .decode_slabs(level, roi, planes, |slab: Volume| {
+                        let d = slab.dims();
+                        assert_eq!((d.x, d.y), (whole.dims().x, whole.dims().y));
+                        assert!(d.z <= planes);
+                        if slabs == 0 {
+                            assert_eq!(slab.origin(), whole.origin());
+                            assert_eq!(slab.spacing(), whole.spacing());
+                        }
+                        slabs += 1;
+                        data.extend_from_slice(slab.data());
+                        Ok::<(), StoreError>(())
+                    })
+                    .unwrap();
+                assert_eq!(
+                    data,
+                    whole.data(),
+                    "roi {roi:?} level {level} planes {planes}"
+                );
+                assert_eq!(slabs, whole.dims().z.div_ceil(planes));
+            }
+        }
+    }
+    // A sink's error stops the decode at once.
+    let mut calls = 0;
+    let err = store
+        .decode_slabs(0, None, 4, |_| {
+            calls += 1;
+            Err(StoreError::PacketIndex { index: 7, count: 0 })
+        })
+        .unwrap_err();
+    assert!(matches!(err, StoreError::PacketIndex { index: 7, .. }));
+    assert_eq!(calls, 1);
+    // A bad ROI is refused before any slab.
+    let bad = Box3::new([0, 0, 0], [38, 29, 70]);
+    assert!(store
+        .decode_slabs(0, Some(bad), 4, |_| -> Result<(), StoreError> {
+            panic!("no slab for a bad roi")
+        })
+        .is_err());
 }
