@@ -1,12 +1,13 @@
 //! `encode`, `decode`, `verify` and `info STORE`.
 
 use crate::args::RawArgs;
-use crate::commands::{prepare_for_output, raw_spec, Progress};
+use crate::commands::{prepare_for_output, prepare_slab, raw_spec, Progress};
 use crate::failure::{Failure, WithPath};
 use serde_json::json;
 use std::path::Path;
+use volstream_format::SlabWriter;
 use volstream_store::{EncodeOptions, Store};
-use volstream_volume::Box3;
+use volstream_volume::{Box3, VoxelType};
 
 /// True when `path` is a store folder.
 pub fn is_store(path: &Path) -> bool {
@@ -82,11 +83,68 @@ pub fn decode(
         r.check_within(m.dims)
             .map_err(|e| Failure::usage(format!("{}: roi: {e}", store_path.display())))?;
     }
+    // Formats that can be written slab by slab are: memory then holds the
+    // packets of about one slab, whatever the volume's size.
+    let out_dims = roi
+        .unwrap_or_else(|| m.dims.full_box())
+        .at_level(level)
+        .dims();
+    let out_voxel = match (window, m.voxel.components()) {
+        (None, _) => m.voxel,
+        (Some(_), 1) => VoxelType::U8,
+        (Some(_), _) => VoxelType::Rgba8,
+    };
+    if let Some(mut writer) = SlabWriter::create(output, out_dims, out_voxel).at(output)? {
+        let plane = out_dims.x * out_dims.y * out_voxel.bytes_per_voxel();
+        let planes = slab_planes(plane);
+        let mut first = true;
+        store
+            .decode_slabs(level, roi, planes, |slab| -> Result<(), SlabFailure> {
+                let slab = prepare_slab(slab, first, store_path, output, window)?;
+                first = false;
+                Ok(writer.write_slab(&slab).at(output)?)
+            })
+            .map_err(|e| match e {
+                SlabFailure::Store(e) => store_failure(store_path, e),
+                SlabFailure::Out(f) => f,
+            })?;
+        return writer.finish().at(output);
+    }
     let vol = store
         .decode(level, roi)
         .map_err(|e| store_failure(store_path, e))?;
     let vol = prepare_for_output(vol, store_path, output, window)?;
     volstream_format::write_path(&vol, output, None).at(output)
+}
+
+/// Planes per slab of a decode written in slabs: about 16 MiB of output,
+/// in multiples of 64 planes where that many fit (a level-1 brick layer of
+/// the default brick, and the reconstruction's tile height).
+fn slab_planes(plane_bytes: usize) -> usize {
+    let planes = ((16 << 20) / plane_bytes.max(1)).max(1);
+    if planes >= 64 {
+        planes / 64 * 64
+    } else {
+        planes
+    }
+}
+
+/// An error of a decode written in slabs: the store's or the output's.
+enum SlabFailure {
+    Store(volstream_store::StoreError),
+    Out(Failure),
+}
+
+impl From<volstream_store::StoreError> for SlabFailure {
+    fn from(e: volstream_store::StoreError) -> Self {
+        SlabFailure::Store(e)
+    }
+}
+
+impl From<Failure> for SlabFailure {
+    fn from(f: Failure) -> Self {
+        SlabFailure::Out(f)
+    }
 }
 
 /// `volstream verify`.

@@ -203,7 +203,18 @@ pub(crate) fn prepare_for_output(
 ) -> Result<Volume, Failure> {
     let target = OutputFormat::for_path(output).at(output)?;
     let vol = convert_for_output(vol, input, output, target, window)?;
-    // VOL and raw files have no field for geometry: say what is not kept.
+    note_dropped_geometry(&vol, input, output, target);
+    Ok(vol)
+}
+
+/// VOL and raw files have no field for geometry: says on stderr what of
+/// `vol`'s is not kept.
+pub(crate) fn note_dropped_geometry(
+    vol: &Volume,
+    input: &Path,
+    output: &Path,
+    target: OutputFormat,
+) {
     if matches!(target, OutputFormat::Vol(_) | OutputFormat::Raw) {
         let mut dropped = Vec::new();
         if vol.spacing().is_some() {
@@ -224,7 +235,24 @@ pub(crate) fn prepare_for_output(
             );
         }
     }
-    Ok(vol)
+}
+
+/// [`prepare_for_output`] for one slab of a volume written in slabs: the
+/// window (the only conversion a streaming format needs), and the note on
+/// dropped geometry once, with the first slab.
+pub(crate) fn prepare_slab(
+    slab: Volume,
+    first: bool,
+    input: &Path,
+    output: &Path,
+    window: Option<(f64, f64)>,
+) -> Result<Volume, Failure> {
+    let target = OutputFormat::for_path(output).at(output)?;
+    let slab = convert_for_output(slab, input, output, target, window)?;
+    if first {
+        note_dropped_geometry(&slab, input, output, target);
+    }
+    Ok(slab)
 }
 
 fn convert_for_output(

@@ -138,6 +138,19 @@ fn encode_decode_verify_round_trip() {
             Some(2),
             "decode of a damaged store fails cleanly"
         );
+        // Written slab by slab, a failed decode leaves no partial output.
+        assert!(!dir.path().join("bad.raw").exists());
+        let stray = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .ends_with(".tmp")
+            })
+            .count();
+        assert_eq!(stray, 0, "byte {at}: a temporary file is left");
     }
     std::fs::write(&packets, &pristine).unwrap();
     // A damaged manifest is refused.

@@ -34,6 +34,7 @@ pub mod nifti;
 pub mod nrrd;
 pub mod png_out;
 pub mod raw;
+pub mod slabs;
 pub mod tiff;
 mod util;
 pub mod vol;
@@ -41,6 +42,7 @@ pub mod vol;
 pub use error::{FormatError, Result};
 pub use file_source::{Decoded, FileSource, Spill, SpillNotice};
 pub use raw::{Endian, RawSpec};
+pub use slabs::SlabWriter;
 pub use util::natural_cmp;
 pub use vol::{V2Reader, VolFlavor, VolHeader};
 

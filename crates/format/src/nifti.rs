@@ -816,8 +816,9 @@ struct Out {
     vec5: bool,
 }
 
-fn header_values(vol: &Volume) -> Result<Out> {
-    let dims = vol.dims();
+/// The header fields of `vol` as if its extents were `dims` (a volume
+/// written slab by slab takes its fields from its first slab).
+fn header_values(vol: &Volume, dims: Dims) -> Result<Out> {
     let (datatype, bitpix, intent, vec5) = datatype_for(vol)?;
     let to_i64 = |n: usize| {
         i64::try_from(n).map_err(|_| FormatError::Usage(format!("extent {n} is too large")))
@@ -864,7 +865,25 @@ fn header_values(vol: &Volume) -> Result<Out> {
 
 /// True when a volume needs NIfTI-2 (an extent beyond 32767).
 pub fn needs_nifti2(vol: &Volume) -> bool {
-    vol.dims().to_array().iter().any(|&n| n > i16::MAX as usize)
+    dims_need_nifti2(vol.dims())
+}
+
+fn dims_need_nifti2(dims: Dims) -> bool {
+    dims.to_array().iter().any(|&n| n > i16::MAX as usize)
+}
+
+/// The header of a NIfTI file of `dims` whose other fields (voxel type,
+/// spacing, placement, scaling) are `vol`'s: NIfTI-1 when every extent
+/// fits 16 bits, NIfTI-2 otherwise.
+///
+/// # Errors
+/// Unsupported voxel types.
+pub(crate) fn header_for(vol: &Volume, dims: Dims) -> Result<Vec<u8>> {
+    Ok(if dims_need_nifti2(dims) {
+        header2(vol, dims)?.to_vec()
+    } else {
+        header1(vol, dims)?.to_vec()
+    })
 }
 
 /// Builds a NIfTI-1 header (little-endian, `vox_offset` 352) for a volume.
@@ -872,7 +891,11 @@ pub fn needs_nifti2(vol: &Volume) -> bool {
 /// # Errors
 /// Unsupported voxel types or extents beyond NIfTI-1's 16-bit dimensions.
 pub fn build_header(vol: &Volume) -> Result<[u8; 352]> {
-    let o = header_values(vol)?;
+    header1(vol, vol.dims())
+}
+
+fn header1(vol: &Volume, dims: Dims) -> Result<[u8; 352]> {
+    let o = header_values(vol, dims)?;
     let mut h = [0u8; 352];
     let mut dim16 = [0i16; 8];
     for (d, &v) in dim16.iter_mut().zip(&o.dim) {
@@ -927,7 +950,11 @@ pub fn build_header(vol: &Volume) -> Result<[u8; 352]> {
 /// # Errors
 /// Unsupported voxel types.
 pub fn build_header2(vol: &Volume) -> Result<[u8; 544]> {
-    let o = header_values(vol)?;
+    header2(vol, vol.dims())
+}
+
+fn header2(vol: &Volume, dims: Dims) -> Result<[u8; 544]> {
+    let o = header_values(vol, dims)?;
     let mut h = [0u8; 544];
     fn put<const N: usize>(h: &mut [u8; 544], at: usize, b: [u8; N]) {
         h[at..at + N].copy_from_slice(&b);
@@ -1011,7 +1038,7 @@ pub fn write_to(vol: &Volume, w: &mut dyn Write) -> Result<()> {
 /// As [`write_to`], plus I/O errors.
 pub fn write(vol: &Volume, path: &Path) -> Result<()> {
     let gz = is_gz(path);
-    header_values(vol)?; // fail before creating anything
+    header_values(vol, vol.dims())?; // fail before creating anything
     crate::vol::write_atomic_with(path, |w| {
         if gz {
             let mut enc = flate2::write::GzEncoder::new(w, flate2::Compression::new(6));

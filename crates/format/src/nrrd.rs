@@ -858,7 +858,19 @@ fn nifti_primary(meta: &Metadata) -> Option<volstream_volume::Affine> {
 /// # Errors
 /// Voxel types NRRD cannot hold (none at present).
 pub fn header_text(vol: &Volume, encoding: Encoding, data_file: Option<&str>) -> Result<String> {
-    let dims = vol.dims();
+    header_text_for(vol, vol.dims(), encoding, data_file)
+}
+
+/// [`header_text`] for a file of `dims` whose other fields are `vol`'s (a
+/// volume written slab by slab takes them from its first slab; an
+/// `rgba8` volume is written as RGB only where `vol`'s alpha is all
+/// opaque, so such a volume is not written in slabs).
+pub(crate) fn header_text_for(
+    vol: &Volume,
+    dims: Dims,
+    encoding: Encoding,
+    data_file: Option<&str>,
+) -> Result<String> {
     let meta = vol.metadata();
     let rgb = vol.voxel() == VoxelType::Rgba8
         && meta.opaque_rgb
