@@ -700,15 +700,13 @@ pub fn encode_packet_with(
                 (planes, z)
             });
             if payload.len() + frame < p.len() {
-                let n = coeffs.len();
-                assemble(
+                zstd_packet(
                     key,
-                    Codec::ZstdPlanes,
                     components,
                     odd_mask,
-                    planes,
                     extent,
-                    n,
+                    coeffs.len(),
+                    planes,
                     &payload,
                 )
             } else {
@@ -775,15 +773,31 @@ pub fn encode_packet(
         "encode_packet: coefficient count for {key}"
     );
     let (planes, payload) = crate::entropy::compress_planes(coeffs, zstd_level);
-    assemble(
+    zstd_packet(
         key,
-        Codec::ZstdPlanes,
         components,
         odd_mask,
-        planes,
         extent,
         coeffs.len(),
+        planes,
         &payload,
+    )
+}
+
+/// A codec-1 packet around a payload of `planes` byte planes.
+#[cfg(feature = "encode")]
+fn zstd_packet(
+    key: PacketKey,
+    components: u8,
+    odd_mask: u8,
+    extent: [u32; 3],
+    count: usize,
+    planes: u8,
+    payload: &[u8],
+) -> Vec<u8> {
+    let codec = Codec::ZstdPlanes;
+    assemble(
+        key, codec, components, odd_mask, planes, extent, count, payload,
     )
 }
 

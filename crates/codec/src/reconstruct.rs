@@ -6,7 +6,7 @@ use crate::manifest::{Manifest, ManifestError};
 use crate::packet::{
     decode_payload_low, Coeffs, DecodedPacket, DetailContext, PacketError, PacketHeader,
 };
-use crate::transform::{inv_pair, inv_x};
+use crate::transform::{inv_x, inverse_zy};
 use crate::voxels::write_row;
 use crate::CodecError;
 use volstream_volume::{Box3, RoiError, Volume, VolumeError, VoxelType};
@@ -855,20 +855,7 @@ impl Reconstructor {
                 for (s, o) in [&mut *o1, o2, o3, o4, o5, o6, o7].into_iter().enumerate() {
                     fill_row(&sources[s], ky, kz, r.min[0], o);
                 }
-                if z1 {
-                    inv_pair(o0, o4);
-                    inv_pair(o1, o5);
-                    inv_pair(o2, o6);
-                    inv_pair(o3, o7);
-                }
-                if y1 {
-                    inv_pair(o0, o2);
-                    inv_pair(o1, o3);
-                    if z1 {
-                        inv_pair(o4, o6);
-                        inv_pair(o5, o7);
-                    }
-                }
+                inverse_zy([&mut *o0, o1, o2, o3, o4, o5, o6, o7], y1, z1);
                 let out = &mut rows.out;
                 let mut put = |y: usize, z: usize, l: &[i32], hh: &[i32]| {
                     if next.min[1] <= y && y < next.max[1] && next.min[2] <= z && z < next.max[2] {

@@ -36,7 +36,7 @@ fn fwd_pair(lo: &mut [i32], hi: &mut [i32]) {
 }
 
 #[inline(always)]
-pub(crate) fn inv_pair(lo: &mut [i32], hi: &mut [i32]) {
+fn inv_pair(lo: &mut [i32], hi: &mut [i32]) {
     for (s, d) in lo.iter_mut().zip(hi.iter_mut()) {
         let a = s.wrapping_sub(*d >> 1);
         *s = a;
@@ -61,6 +61,28 @@ fn fwd_x<T: Copy + Into<i32>>(row: &[T], l: &mut [i32], h: &mut [i32]) {
     if row.len() % 2 == 1 {
         l[fx] = row[2 * fx].into();
         h[fx] = 0;
+    }
+}
+
+/// The inverse z and y steps of one row of cells, in place on its eight
+/// subband rows (index = subband); `y1`, `z1`: the cells have a second
+/// sample along y, z (false on the last cell of an odd extent).
+#[inline(always)]
+pub(crate) fn inverse_zy(o: [&mut [i32]; 8], y1: bool, z1: bool) {
+    let [o0, o1, o2, o3, o4, o5, o6, o7] = o;
+    if z1 {
+        inv_pair(o0, o4);
+        inv_pair(o1, o5);
+        inv_pair(o2, o6);
+        inv_pair(o3, o7);
+    }
+    if y1 {
+        inv_pair(o0, o2);
+        inv_pair(o1, o3);
+        if z1 {
+            inv_pair(o4, o6);
+            inv_pair(o5, o7);
+        }
     }
 }
 
@@ -180,20 +202,7 @@ pub fn inverse_cycle(bands: &mut [i32], n: [usize; 3], out: &mut [i32]) {
             let y1 = 2 * ky + 1 < ny;
             let o = (kz * h[1] + ky) * hx;
             let [o0, o1, o2, o3, o4, o5, o6, o7] = subbands.each_mut().map(|b| &mut b[o..o + hx]);
-            if z1 {
-                inv_pair(o0, o4);
-                inv_pair(o1, o5);
-                inv_pair(o2, o6);
-                inv_pair(o3, o7);
-            }
-            if y1 {
-                inv_pair(o0, o2);
-                inv_pair(o1, o3);
-                if z1 {
-                    inv_pair(o4, o6);
-                    inv_pair(o5, o7);
-                }
-            }
+            inverse_zy([&mut *o0, o1, o2, o3, o4, o5, o6, o7], y1, z1);
             let mut put = |y: usize, z: usize, l: &[i32], hh: &[i32]| {
                 let start = (z * ny + y) * nx;
                 inv_x(l, hh, &mut out[start..start + nx]);

@@ -6,11 +6,11 @@ mod nifti;
 
 mod common;
 
-use common::encode_all;
+use common::{encode_all, pick_roi};
 use proptest::prelude::*;
 use volstream_codec::packet::PacketHeader;
 use volstream_codec::{plan_keys, Codec, CodecPolicy, EncodeOptions, PacketKind, ReconstructError};
-use volstream_volume::{Box3, Dims, Volume, VoxelType};
+use volstream_volume::{Dims, Volume, VoxelType};
 
 fn make_volume(dims: Dims, voxel: VoxelType, seed: u64, style: u8) -> Volume {
     let n = dims.voxel_count().unwrap();
@@ -137,14 +137,7 @@ proptest! {
         // An ROI at a level from its planned packets only, scrambled, equals
         // the codec-1 decode.
         let target = target_pick % (levels + 1);
-        let d = dims.to_array();
-        let mut roi = Box3::new([0; 3], [0; 3]);
-        for a in 0..3 {
-            let p = roi_pick[a] % d[a];
-            let q = roi_pick[a + 3] % d[a];
-            roi.min[a] = p.min(q);
-            roi.max[a] = p.max(q) + 1;
-        }
+        let roi = pick_roi(dims, roi_pick);
         let keys = plan_keys(&g, &roi, target, None).unwrap();
         let idx: Vec<usize> = keys.iter().map(|k| g.key_index(k).unwrap()).collect();
         let mut rec = s.reconstructor();

@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::encode_all;
+use common::{encode_all, pick_roi};
 use proptest::prelude::*;
 use volstream_codec::{
     decode_packet, encode, plan_keys, CodecPolicy, EncodeOptions, Geometry, PacketKind,
@@ -198,14 +198,7 @@ fn check_roi_decode(case: &RoiCase) -> Result<(), TestCaseError> {
     let g = s.geometry;
     prop_assert_eq!(packets.len(), g.packet_count());
     let target = target_pick % (levels + 1);
-    let d = dims.to_array();
-    let mut roi = Box3::new([0; 3], [0; 3]);
-    for a in 0..3 {
-        let p = roi_pick[a] % d[a];
-        let q = roi_pick[a + 3] % d[a];
-        roi.min[a] = p.min(q);
-        roi.max[a] = p.max(q) + 1;
-    }
+    let roi = pick_roi(dims, roi_pick);
 
     // Only the planned packets, in a scrambled order.
     let keys = plan_keys(&g, &roi, target, None).unwrap();
