@@ -6,7 +6,7 @@ use crate::manifest::{Manifest, ManifestError};
 use crate::packet::{
     decode_payload_low, Coeffs, DecodedPacket, DetailContext, PacketError, PacketHeader,
 };
-use crate::transform::{inv_x, inverse_zy};
+use crate::transform::{inv_x, inverse_x_rows, inverse_zy};
 use crate::voxels::write_row;
 use crate::CodecError;
 use volstream_volume::{Box3, RoiError, Volume, VolumeError, VoxelType};
@@ -773,10 +773,7 @@ impl Reconstructor {
         let l = self.geom.levels;
         let region_at = |k: u32| tile.at_level(k - t);
         let top = region_at(l);
-        refill(&mut scratch.low, volume(top.dims().to_array()));
-        for key in self.geom.bricks_intersecting(PacketKind::Coarse, l, &top) {
-            self.copy_subband(&key, c, 0, &top, &mut scratch.low);
-        }
+        self.coarse_band(c, &top, &mut scratch.low);
         if t == l {
             let q = top.dims();
             for z in 0..q.z {
@@ -857,22 +854,23 @@ impl Reconstructor {
                 }
                 inverse_zy([&mut *o0, o1, o2, o3, o4, o5, o6, o7], y1, z1);
                 let out = &mut rows.out;
-                let mut put = |y: usize, z: usize, l: &[i32], hh: &[i32]| {
-                    if next.min[1] <= y && y < next.max[1] && next.min[2] <= z && z < next.max[2] {
-                        inv_x(l, hh, out);
-                        sink(y, z, &out[keep.clone()]);
-                    }
-                };
-                put(2 * ky, 2 * kz, o0, o1);
-                if y1 {
-                    put(2 * ky + 1, 2 * kz, o2, o3);
-                }
-                if z1 {
-                    put(2 * ky, 2 * kz + 1, o4, o5);
-                    if y1 {
-                        put(2 * ky + 1, 2 * kz + 1, o6, o7);
-                    }
-                }
+                inverse_x_rows(
+                    [o0, o1, o2, o3, o4, o5, o6, o7],
+                    ky,
+                    kz,
+                    y1,
+                    z1,
+                    |y, z, l, hh| {
+                        if next.min[1] <= y
+                            && y < next.max[1]
+                            && next.min[2] <= z
+                            && z < next.max[2]
+                        {
+                            inv_x(l, hh, out);
+                            sink(y, z, &out[keep.clone()]);
+                        }
+                    },
+                );
             }
         }
     }
@@ -908,37 +906,32 @@ impl Reconstructor {
         out
     }
 
-    /// Copies subband `s` of component `c` of a received packet, where it
-    /// meets `r`, into `dst` (laid out over `r`).
-    fn copy_subband(&self, key: &PacketKey, c: usize, s: usize, r: &Box3, dst: &mut [i32]) {
-        let Some(coeffs) = self.coeffs(key) else {
-            return;
-        };
-        let bb = self.geom.brick_box(key);
-        let e = bb.dims().to_array();
-        let odd = self.geom.odd_mask(key);
-        let es = subband_extent(e, odd, s);
-        let mut base = c * subband_total(key.kind, e, odd);
-        if key.kind == PacketKind::Detail {
-            base += (1..s)
-                .map(|p| volume(subband_extent(e, odd, p)))
-                .sum::<usize>();
-        }
-        let sub = Box3::new(bb.min, std::array::from_fn(|a| bb.min[a] + es[a]));
-        let i = sub.intersect(r);
-        if i.is_empty() {
-            return;
-        }
-        let h = r.dims().to_array();
-        let len = i.max[0] - i.min[0];
-        for z in i.min[2]..i.max[2] {
-            for y in i.min[1]..i.max[1] {
-                let src = base
-                    + ((z - sub.min[2]) * es[1] + (y - sub.min[1])) * es[0]
-                    + (i.min[0] - sub.min[0]);
-                let d = ((z - r.min[2]) * h[1] + (y - r.min[1])) * h[0] + (i.min[0] - r.min[0]);
-                coeffs.copy_to(src, &mut dst[d..d + len]);
-            }
+    /// The coarse band of component `c` on the level-`L` region `top`,
+    /// laid over it, into `dst` (zero where no packet has been received).
+    fn coarse_band(&self, c: usize, top: &Box3, dst: &mut Vec<i32>) {
+        let l = self.geom.levels;
+        let parts: Vec<SubbandPart<'_>> = self
+            .geom
+            .bricks_intersecting(PacketKind::Coarse, l, top)
+            .into_iter()
+            .filter_map(|key| {
+                let coeffs = self.coeffs(&key)?;
+                let sub = self.geom.brick_box(&key);
+                let base = c * subband_total(key.kind, sub.dims().to_array(), 0);
+                let meet = sub.intersect(top);
+                Some(SubbandPart {
+                    coeffs,
+                    base,
+                    sub,
+                    meet,
+                })
+            })
+            .collect();
+        let q = top.dims();
+        dst.resize(q.x * q.y * q.z, 0);
+        for (i, row) in dst.chunks_exact_mut(q.x.max(1)).enumerate() {
+            let (y, z) = (top.min[1] + i % q.y, top.min[2] + i / q.y);
+            fill_row(&parts, y, z, top.min[0], row);
         }
     }
 }

@@ -86,6 +86,32 @@ pub(crate) fn inverse_zy(o: [&mut [i32]; 8], y1: bool, z1: bool) {
     }
 }
 
+/// Hands `put(y, z, low, high)` the x-band pairs of the (up to) four
+/// output rows of cell row `(ky, kz)` after [`inverse_zy`]: subbands 0 and
+/// 1 give row `(2ky, 2kz)`, 2 and 3 `(2ky+1, 2kz)`, 4 and 5 `(2ky, 2kz+1)`,
+/// 6 and 7 `(2ky+1, 2kz+1)`; rows that do not exist are skipped.
+#[inline(always)]
+pub(crate) fn inverse_x_rows(
+    o: [&mut [i32]; 8],
+    ky: usize,
+    kz: usize,
+    y1: bool,
+    z1: bool,
+    mut put: impl FnMut(usize, usize, &[i32], &[i32]),
+) {
+    let [o0, o1, o2, o3, o4, o5, o6, o7] = o;
+    put(2 * ky, 2 * kz, o0, o1);
+    if y1 {
+        put(2 * ky + 1, 2 * kz, o2, o3);
+    }
+    if z1 {
+        put(2 * ky, 2 * kz + 1, o4, o5);
+        if y1 {
+            put(2 * ky + 1, 2 * kz + 1, o6, o7);
+        }
+    }
+}
+
 /// The inverse x step of one row.
 #[inline(always)]
 pub(crate) fn inv_x(l: &[i32], h: &[i32], row: &mut [i32]) {
@@ -203,20 +229,17 @@ pub fn inverse_cycle(bands: &mut [i32], n: [usize; 3], out: &mut [i32]) {
             let o = (kz * h[1] + ky) * hx;
             let [o0, o1, o2, o3, o4, o5, o6, o7] = subbands.each_mut().map(|b| &mut b[o..o + hx]);
             inverse_zy([&mut *o0, o1, o2, o3, o4, o5, o6, o7], y1, z1);
-            let mut put = |y: usize, z: usize, l: &[i32], hh: &[i32]| {
-                let start = (z * ny + y) * nx;
-                inv_x(l, hh, &mut out[start..start + nx]);
-            };
-            put(2 * ky, 2 * kz, o0, o1);
-            if y1 {
-                put(2 * ky + 1, 2 * kz, o2, o3);
-            }
-            if z1 {
-                put(2 * ky, 2 * kz + 1, o4, o5);
-                if y1 {
-                    put(2 * ky + 1, 2 * kz + 1, o6, o7);
-                }
-            }
+            inverse_x_rows(
+                [o0, o1, o2, o3, o4, o5, o6, o7],
+                ky,
+                kz,
+                y1,
+                z1,
+                |y, z, l, hh| {
+                    let start = (z * ny + y) * nx;
+                    inv_x(l, hh, &mut out[start..start + nx]);
+                },
+            );
         }
     }
 }
