@@ -1006,18 +1006,27 @@ pub fn write(vol: &Volume, path: &Path) -> Result<()> {
     })
 }
 
+/// The raw data file `NAME.raw` beside a detached header `NAME.nhdr`: its
+/// path and the name the header gives it.
+///
+/// # Errors
+/// [`FormatError::Usage`] for a header path without a usable file name.
+pub(crate) fn detached_data_file(path: &Path) -> Result<(PathBuf, String)> {
+    let stem = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .ok_or_else(|| FormatError::Usage(format!("{} has no usable file name", path.display())))?;
+    let name = format!("{stem}.raw");
+    Ok((path.with_file_name(&name), name))
+}
+
 /// Writes a detached `.nhdr` header and its raw data file `NAME.raw`
 /// beside it (data first, each file atomically).
 ///
 /// # Errors
 /// I/O errors or a header path without a file name.
 pub fn write_detached(vol: &Volume, path: &Path) -> Result<()> {
-    let stem = path
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .ok_or_else(|| FormatError::Usage(format!("{} has no usable file name", path.display())))?;
-    let data_name = format!("{stem}.raw");
-    let data_path = path.with_file_name(&data_name);
+    let (data_path, data_name) = detached_data_file(path)?;
     crate::vol::write_atomic_with(&data_path, |w| write_data(vol, w))?;
     let header = header_text(vol, Encoding::Raw, Some(&data_name))?;
     crate::vol::write_atomic(path, header.as_bytes())

@@ -43,6 +43,7 @@ pub struct SlabWriter {
     path: PathBuf,
     format: OutputFormat,
     dims: Dims,
+    voxel: VoxelType,
     /// The temporary file (the data file of a detached NRRD).
     tmp: tempfile::NamedTempFile,
     out: Option<Out>,
@@ -50,27 +51,6 @@ pub struct SlabWriter {
     planes: usize,
     /// The detached NRRD header, known from the first slab.
     nhdr: Option<String>,
-}
-
-fn temp_beside(path: &Path) -> Result<tempfile::NamedTempFile> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    Ok(tempfile::Builder::new()
-        .prefix(".volstream-")
-        .suffix(".tmp")
-        .tempfile_in(dir)?)
-}
-
-/// The data file of a detached NRRD header `path`: `NAME.raw` beside it.
-fn nhdr_data(path: &Path) -> Result<(PathBuf, String)> {
-    let stem = path
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .ok_or_else(|| FormatError::Usage(format!("{} has no usable file name", path.display())))?;
-    let name = format!("{stem}.raw");
-    Ok((path.with_file_name(&name), name))
 }
 
 impl SlabWriter {
@@ -94,14 +74,15 @@ impl SlabWriter {
             return Ok(None);
         }
         let target = match format {
-            OutputFormat::Nrrd { detached: true } => nhdr_data(path)?.0,
+            OutputFormat::Nrrd { detached: true } => crate::nrrd::detached_data_file(path)?.0,
             _ => path.to_path_buf(),
         };
         Ok(Some(SlabWriter {
             path: path.to_path_buf(),
             format,
             dims,
-            tmp: temp_beside(&target)?,
+            tmp: crate::vol::temp_beside(&target)?,
+            voxel,
             out: None,
             planes: 0,
             nhdr: None,
@@ -121,6 +102,14 @@ impl SlabWriter {
                 self.path.display(),
                 self.planes,
                 self.dims
+            )));
+        }
+        if slab.voxel() != self.voxel {
+            return Err(FormatError::Usage(format!(
+                "{}: a slab of {} voxels in a {} volume",
+                self.path.display(),
+                slab.voxel(),
+                self.voxel
             )));
         }
         if self.out.is_none() {
@@ -157,7 +146,7 @@ impl SlabWriter {
                 Out::Gzip(gzip(file))
             }
             OutputFormat::Nrrd { detached: true } => {
-                let (_, name) = nhdr_data(&self.path)?;
+                let (_, name) = crate::nrrd::detached_data_file(&self.path)?;
                 self.nhdr = Some(crate::nrrd::header_text_for(
                     first,
                     self.dims,
@@ -196,7 +185,7 @@ impl SlabWriter {
         file.sync_all()?;
         match self.nhdr.take() {
             Some(header) => {
-                let (data_path, _) = nhdr_data(&self.path)?;
+                let (data_path, _) = crate::nrrd::detached_data_file(&self.path)?;
                 self.tmp
                     .persist(&data_path)
                     .map_err(|e| FormatError::Io(e.error))?;
@@ -325,6 +314,12 @@ mod tests {
         w.write_slab(&slab(&v, 0, 4)).unwrap();
         let err = w.write_slab(&slab(&v, 0, 4)).unwrap_err().to_string();
         assert!(err.contains("does not fit at plane 4"), "{err}");
+        let as_i16 = Volume::new(Dims::new(4, 3, 1), VoxelType::I16, vec![0; 24]).unwrap();
+        let err = w.write_slab(&as_i16).unwrap_err().to_string();
+        assert!(
+            err.contains("a slab of i16 voxels in a u16 volume"),
+            "{err}"
+        );
         let err = w.finish().unwrap_err().to_string();
         assert!(err.contains("4 of 6 planes written"), "{err}");
         let mut w = SlabWriter::create(&path, v.dims(), VoxelType::U16)
