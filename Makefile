@@ -24,6 +24,9 @@ setup-rust:
 	@command -v rustup >/dev/null || { echo "rustup is required (https://rustup.rs)"; exit 1; }
 	rustup component add rustfmt clippy >/dev/null
 	rustup target add wasm32-unknown-unknown >/dev/null
+	@# libzstd is compiled for wasm32 too (the WASM decoder), which needs clang.
+	@command -v clang >/dev/null || { [ -n "$(APT_GET)" ] && echo "installing Debian clang for the WASM build" && \
+	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq clang >/dev/null; }
 
 # Node.js and npm packages for the web client; Debian's Chromium for the
 # browser tests (never a browser downloaded by a test tool).
@@ -85,6 +88,7 @@ test: setup lint rust-test wasm-test web-test e2e
 lint:
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	$(CARGO) clippy -p volstream-wasm --target wasm32-unknown-unknown -- -D warnings
 	cd web && npm run lint
 
 # rust-test needs the cross-check's Python: crates/cli/tests/formats.rs

@@ -1168,7 +1168,7 @@ def render(data):
       "HTJ2K RPCL slice (one decoder reused, output copied out), fzstd decompressing the zstd -19 frame of the "
       "volume. Every output is compared with the original bytes.\n")
     w("The codec-1 row decodes the store of `volstream encode --codec zstd` (the fast tier; its packets "
-      "go through the pure-Rust `ruzstd` in WASM). *volstream/peer* divides the default store's speed by "
+      "go through libzstd compiled for wasm32, as natively). *volstream/peer* divides the default store's speed by "
       "each peer's, *codec 1/peer* the codec-1 store's.\n")
     w("| Volume | Decoder | Compressed bytes | Decode MB/s | volstream/peer | codec 1/peer |")
     w("| --- | --- | --- | --- | --- | --- |")

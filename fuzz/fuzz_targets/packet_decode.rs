@@ -1,5 +1,5 @@
 //! Fuzz target: arbitrary bytes through the packet parser, the payload
-//! decoders (codec 1 with native zstd and pure-Rust ruzstd; codec 2 with a
+//! decoders (codec 1 with libzstd, as natively and in WASM; codec 2 with a
 //! made-up low band and with the true one) and reconstructors.
 //! Errors are expected; panics, hangs and huge allocations are bugs.
 //!
@@ -12,7 +12,7 @@
 use libfuzzer_sys::fuzz_target;
 use std::sync::OnceLock;
 use volstream_codec::packet::{
-    decode_payload, decode_payload_low, decode_payload_pure, PacketHeader,
+    decode_payload, decode_payload_low, PacketHeader,
 };
 use volstream_codec::{
     encode_in_memory, CodecPolicy, CtxModel, DetailContext, EncodeOptions, Geometry, PacketError,
@@ -67,16 +67,10 @@ fn check(data: &[u8]) {
         return;
     };
     let a = decode_payload(&h, data);
-    let b = decode_payload_pure(&h, data);
-    // Where both zstd decoders accept a frame they give the header's
-    // shape. Their bytes agree on every frame a zstd encoder writes, but a
-    // malformed frame behind a valid CRC (which only a forger makes) may be
-    // refused by one and accepted by the other, or accepted by both with
-    // different content (crates/codec/tests/fuzz_regressions/packet_decode):
-    // either way both are safe.
-    if let (Ok(a), Ok(b)) = (&a, &b) {
-        assert_eq!(a.header, b.header);
-        assert_eq!(a.coeffs.len(), b.coeffs.len());
+    // A payload that decodes has the header's shape.
+    if let Ok(a) = &a {
+        assert_eq!(a.header, h);
+        assert_eq!(a.coeffs.len(), h.count as usize);
     }
     if h.needs_low_band() {
         assert!(matches!(a, Err(PacketError::NeedsLowBand { .. })));

@@ -186,14 +186,6 @@ fn benches(c: &mut Criterion) {
                 }
             })
         });
-        g.bench_function("packet_decode_ruzstd", |b| {
-            b.iter(|| {
-                for p in &packets {
-                    let h = volstream_codec::PacketHeader::parse(p).unwrap();
-                    black_box(volstream_codec::packet::decode_payload_pure(&h, p).unwrap());
-                }
-            })
-        });
         // Codec 2, the default where it is smaller: a detail packet decodes
         // after its ancestors, so whole stores in plan order, as
         // `Store::decode` on one core does.

@@ -485,7 +485,8 @@ impl CtxModel {
     }
 
     /// The seven predictions (lane `s - 1`) of a cell of predictor class
-    /// `class` with features `f`.
+    /// `class` with features `f` (for the fit; the walks predict inline).
+    #[cfg(feature = "encode")]
     pub(crate) fn predict(&self, class: usize, f: &[f32; NF]) -> [i32; 8] {
         predict(&self.lanes[class], f)
     }

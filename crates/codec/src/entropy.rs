@@ -4,9 +4,9 @@
 //! `u32`). With `p` = the number of bytes the largest `z` of the packet
 //! needs (0 when all are zero), the payload is one zstd frame of `p * n`
 //! bytes: byte 0 of every `z`, then byte 1 of every `z`, and so on. The
-//! frame must record its content size. Decoding natively uses the zstd C
-//! library (when the `encode` feature brings it); otherwise, and on WASM,
-//! the pure-Rust `ruzstd`.
+//! frame must record its content size. Both directions use the zstd C
+//! library, natively and in the WASM build (compiled for wasm32 by clang),
+//! so that the browser accepts and decodes exactly what the server does.
 
 use crate::packet::Coeffs;
 
@@ -160,6 +160,9 @@ thread_local! {
         zstd::DEFAULT_COMPRESSION_LEVEL,
         zstd::bulk::Compressor::new(zstd::DEFAULT_COMPRESSION_LEVEL).expect("zstd context"),
     ));
+}
+
+thread_local! {
     static DCTX: std::cell::RefCell<zstd::bulk::Decompressor<'static>> =
         std::cell::RefCell::new(zstd::bulk::Decompressor::new().expect("zstd context"));
 }
@@ -243,46 +246,20 @@ fn check_frame(payload: &[u8], expected: usize) -> Result<(), String> {
 }
 
 /// Decompresses a zstd frame that must hold exactly `expected` bytes into
-/// `out` (cleared first, its allocation reused), with the C library when
-/// the crate has it (feature `encode`), else the pure-Rust decoder.
+/// `out` (cleared first, its allocation reused), with a decompression
+/// context reused per thread.
 ///
 /// # Errors
 /// A message when the frame is malformed, declares another size or a window
 /// larger than the data needs.
 pub fn decompress_into(payload: &[u8], expected: usize, out: &mut Vec<u8>) -> Result<(), String> {
-    #[cfg(feature = "encode")]
-    {
-        check_frame(payload, expected)?;
-        out.clear();
-        out.reserve(expected);
-        let n = DCTX
-            .with(|d| d.borrow_mut().decompress_to_buffer(payload, out))
-            .map_err(|e| e.to_string())?;
-        if n != expected || out.len() != expected {
-            return Err(format!("zstd frame decompressed to {n} bytes"));
-        }
-        Ok(())
-    }
-    #[cfg(not(feature = "encode"))]
-    decompress_pure_into(payload, expected, out)
-}
-
-/// As [`decompress_into`], always with the pure-Rust decoder (the one the
-/// WASM build uses), so native tests can check it.
-///
-/// # Errors
-/// As [`decompress_into`].
-pub fn decompress_pure_into(
-    payload: &[u8],
-    expected: usize,
-    out: &mut Vec<u8>,
-) -> Result<(), String> {
     check_frame(payload, expected)?;
     out.clear();
-    out.resize(expected, 0);
-    let mut dec = ruzstd::decoding::FrameDecoder::new();
-    let n = dec.decode_all(payload, out).map_err(|e| e.to_string())?;
-    if n != expected {
+    out.reserve(expected);
+    let n = DCTX
+        .with(|d| d.borrow_mut().decompress_to_buffer(payload, out))
+        .map_err(|e| e.to_string())?;
+    if n != expected || out.len() != expected {
         return Err(format!("zstd frame decompressed to {n} bytes"));
     }
     Ok(())
@@ -295,16 +272,6 @@ pub fn decompress_pure_into(
 pub fn decompress(payload: &[u8], expected: usize) -> Result<Vec<u8>, String> {
     let mut out = Vec::new();
     decompress_into(payload, expected, &mut out)?;
-    Ok(out)
-}
-
-/// [`decompress_pure_into`] into a new buffer.
-///
-/// # Errors
-/// As [`decompress_into`].
-pub fn decompress_pure(payload: &[u8], expected: usize) -> Result<Vec<u8>, String> {
-    let mut out = Vec::new();
-    decompress_pure_into(payload, expected, &mut out)?;
     Ok(out)
 }
 
@@ -352,16 +319,12 @@ mod tests {
     #[test]
     fn frame_headers_are_read() {
         assert!(frame_info(b"nope!!").is_err());
-        #[cfg(feature = "encode")]
-        {
-            let data = vec![7u8; 5000];
-            let c = zstd::bulk::compress(&data, 3).unwrap();
-            let info = frame_info(&c).unwrap();
-            assert_eq!(info.content, Some(5000));
-            assert_eq!(decompress(&c, 5000).unwrap(), data);
-            assert_eq!(decompress_pure(&c, 5000).unwrap(), data);
-            assert!(decompress(&c, 4999).is_err());
-            assert!(decompress_pure(&c, 5001).is_err());
-        }
+        let data = vec![7u8; 5000];
+        let c = zstd::bulk::compress(&data, 3).unwrap();
+        let info = frame_info(&c).unwrap();
+        assert_eq!(info.content, Some(5000));
+        assert_eq!(decompress(&c, 5000).unwrap(), data);
+        assert!(decompress(&c, 4999).is_err());
+        assert!(decompress(&c, 5001).is_err());
     }
 }

@@ -25,9 +25,9 @@
 //! * [`encode`] (feature `encode`): block-by-block encoding from a
 //!   [`volstream_volume::VoxelSource`] in bounded memory.
 //!
-//! Features: `encode` (default) brings the encoder and the zstd C library,
-//! which then also decodes; without it decoding uses the pure-Rust
-//! `ruzstd`. `parallel` (default) runs blocks and tiles on rayon.
+//! Features: `encode` (default) brings the encoder; `parallel` (default)
+//! runs blocks and tiles on rayon. Codec-1 packets go through the zstd C
+//! library in both directions, in the WASM build too.
 
 pub mod ctx;
 #[cfg(feature = "encode")]

@@ -452,7 +452,7 @@ pub fn decode_packet(bytes: &[u8]) -> Result<DecodedPacket, PacketError> {
 /// `planes * count` bytes; [`PacketError::Length`] when `bytes` is not the
 /// packet the header came from.
 pub fn decode_payload(header: &PacketHeader, bytes: &[u8]) -> Result<DecodedPacket, PacketError> {
-    decode_payload_with(header, bytes, None, crate::entropy::decompress_into)
+    decode_payload_low(header, bytes, None)
 }
 
 /// What a codec-2 detail packet ([`PacketHeader::needs_low_band`]) is
@@ -478,30 +478,6 @@ pub fn decode_payload_low(
     header: &PacketHeader,
     bytes: &[u8],
     low: Option<DetailContext<'_>>,
-) -> Result<DecodedPacket, PacketError> {
-    decode_payload_with(header, bytes, low, crate::entropy::decompress_into)
-}
-
-/// As [`decode_payload`] but always with the pure-Rust zstd decoder (the one
-/// the WASM build uses), so native tests can check it.
-///
-/// # Errors
-/// As [`decode_payload`].
-pub fn decode_payload_pure(
-    header: &PacketHeader,
-    bytes: &[u8],
-) -> Result<DecodedPacket, PacketError> {
-    decode_payload_with(header, bytes, None, crate::entropy::decompress_pure_into)
-}
-
-/// A zstd decoder: frame, expected size, output buffer.
-type Decompress = fn(&[u8], usize, &mut Vec<u8>) -> Result<(), String>;
-
-fn decode_payload_with(
-    header: &PacketHeader,
-    bytes: &[u8],
-    low: Option<DetailContext<'_>>,
-    decompress: Decompress,
 ) -> Result<DecodedPacket, PacketError> {
     let count = header.count as usize;
     let planes = header.param as usize;
@@ -541,7 +517,7 @@ fn decode_payload_with(
     }
     let coeffs = PLANES.with(|buf| {
         let mut raw = buf.borrow_mut();
-        decompress(payload, expected, &mut raw).map_err(fail)?;
+        crate::entropy::decompress_into(payload, expected, &mut raw).map_err(fail)?;
         let coeffs = crate::entropy::join_planes(&raw, count, planes);
         // Do not keep a large buffer alive for a small packet's sake.
         if raw.capacity() > 64 << 20 {
@@ -817,12 +793,10 @@ mod tests {
     }
 
     #[test]
-    fn round_trip_both_decoders() {
+    fn round_trip() {
         let p = sample();
         let h = PacketHeader::parse(&p).unwrap();
         let a = decode_payload(&h, &p).unwrap();
-        let b = decode_payload_pure(&h, &p).unwrap();
-        assert_eq!(a, b);
         let n = a.coeffs.len() as i32;
         assert_eq!(
             a.coeffs.to_vec(),

@@ -19,8 +19,8 @@
 //! | `vs_received(handle)`, `vs_coefficient_bytes(handle)` | progress and memory |
 //! | `vs_error_ptr()`, `vs_error_len()` | UTF-8 text of the last error |
 //!
-//! Both packet codecs decode here (codec 1 with the pure-Rust `ruzstd`,
-//! codec 2 with the same code as natively; the Node test checks both bit
+//! Both packet codecs decode here with the same code as natively (codec 1
+//! with libzstd compiled for wasm32 by clang; the Node test checks both bit
 //! for bit). The workspace's `.cargo/config.toml` builds this target with
 //! 128-bit SIMD (`+simd128`), which every current browser and Node >= 16
 //! run.
