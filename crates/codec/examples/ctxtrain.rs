@@ -4,7 +4,9 @@
 //!
 //! `cargo run -p volstream-codec --release --example ctxtrain [-- OUT.rs] [FILE.nii.gz ...]`
 //!
-//! Without OUT.rs it only reports sizes. The constants are statistics of
+//! Without OUT.rs it only reports sizes and prints `INTRA_W`: the
+//! intra-cell weights of parameter-2 packets, fitted on top of the
+//! `PRED_W` in force (so that parameter-1 packets keep their meaning). The constants are statistics of
 //! the volumes given (initial model frequencies, the magnitude-estimate
 //! weights); they make the first symbols of each packet cheaper, and any
 //! volume still codes losslessly whatever they are.
@@ -14,7 +16,7 @@ mod nifti;
 use std::cell::RefCell;
 use std::rc::Rc;
 use volstream_codec::ctx::train::{coarse_stats, detail_stats, Stats};
-use volstream_codec::ctx::{NB, NF, NG, NL, NM, NSIGN, PRED_CLASSES, PRED_EDGE, PRED_W};
+use volstream_codec::ctx::{NB, NF, NG, NL, NM, NSIGN, NX, ORDER, PRED_CLASSES, PRED_EDGE, PRED_W};
 use volstream_codec::transform::forward_cycle;
 use volstream_codec::{Geometry, PacketKind};
 use volstream_volume::VoxelType;
@@ -44,12 +46,40 @@ fn main() {
             .map(|_| (vec![vec![0.0; NF]; NF], vec![0.0; NF]))
             .collect(),
     ));
+    // Intra-cell normal equations per class and subband: the residual of
+    // the 41-feature prediction on the coefficients coded before it.
+    type Nx = ([[f64; NX]; NX], [f64; NX]);
+    let nx: Rc<RefCell<Vec<Nx>>> = Rc::new(RefCell::new(vec![
+        ([[0.0; NX]; NX], [0.0; NX]);
+        7 * PRED_CLASSES
+    ]));
     {
         let ne = ne.clone();
+        let nx = nx.clone();
         stats.cell = Some(Box::new(
             move |f: &[f32; NF], c: &[i32; 8], ex: &[bool; 8], rng: u32| {
                 let mut ne = ne.borrow_mut();
                 let class = usize::from(rng > PRED_EDGE);
+                let mut nx = nx.borrow_mut();
+                for (p, &s) in ORDER.iter().enumerate().skip(1) {
+                    if !ex[s] {
+                        continue;
+                    }
+                    let w = &PRED_W[class][s - 1];
+                    let base: f64 = (0..NF)
+                        .map(|i| f64::from(w[i]) / 256.0 * f64::from(f[i]))
+                        .sum();
+                    let t = f64::from(c[s]) - base;
+                    let wt = 1.0 / t.abs().max(1.0);
+                    let g: Vec<f64> = ORDER[..p].iter().map(|&q| f64::from(c[q])).collect();
+                    let (a, b) = &mut nx[class * 7 + s - 1];
+                    for i in 0..p {
+                        b[i] += wt * g[i] * t;
+                        for j in 0..p {
+                            a[i][j] += wt * g[i] * g[j];
+                        }
+                    }
+                }
                 for s in 1..8 {
                     if !ex[s] {
                         continue;
@@ -191,7 +221,42 @@ fn main() {
         "static cost bytes: tokens {:.0} zero {:.0} sign {:.0} coarse-tokens {:.0}",
         cost[0], cost[1], cost[2], cost[3]
     );
-    let Some(out) = out else { return };
+    stats.cell = None;
+    let nx = Rc::try_unwrap(nx).ok().expect("one owner").into_inner();
+    let mut intra_w = vec![[0i16; NX]; 7 * PRED_CLASSES];
+    for (idx, (a, b)) in nx.iter().enumerate() {
+        let s = idx % 7 + 1;
+        let p = ORDER.iter().position(|&q| q == s).unwrap();
+        if p == 0 {
+            continue;
+        }
+        let mut m = vec![0.0; p * p];
+        for i in 0..p {
+            for j in 0..p {
+                m[i * p + j] = a[i][j];
+            }
+            m[i * p + i] += 1e-3 * (1.0 + a[i][i]) + 1.0;
+        }
+        let x = volstream_codec::fit::solve(m, b[..p].to_vec()).expect("regularised");
+        for j in 0..p {
+            intra_w[idx][j] = (x[j] * 256.0).round().clamp(-32768.0, 32767.0) as i16;
+        }
+    }
+    let mut intra_src = format!(
+        "/// Intra-cell weights of parameter-2 detail packets (see `ctx::INTRA_W`), fitted on top of `PRED_W`.\npub const INTRA_W: [[[i16; {NX}]; 7]; {PRED_CLASSES}] = [\n"
+    );
+    for class in intra_w.chunks(7) {
+        intra_src.push_str("    [\n");
+        for w in class {
+            intra_src.push_str(&format!("        {w:?},\n"));
+        }
+        intra_src.push_str("    ],\n");
+    }
+    intra_src.push_str("];\n");
+    let Some(out) = out else {
+        print!("{intra_src}");
+        return;
+    };
 
     // Magnitude weights per subband: least squares of 4|r| on the features.
     let mut mag_w: Vec<Vec<u32>> = Vec::new();
@@ -306,6 +371,8 @@ fn main() {
         "SIGN_INIT",
         "Initial weights of the detail signs (`[positive, negative]`).",
     );
+    src.push('\n');
+    src.push_str(&intra_src);
     std::fs::write(&out, src).unwrap();
     println!("wrote {out}; MAG_W {mag_w:?}");
 }

@@ -51,6 +51,12 @@ pub const NSIGN: usize = 63 * 3;
 pub const NG: usize = 7;
 /// Coding order of the subbands inside a cell.
 pub const ORDER: [usize; 7] = [4, 2, 6, 1, 3, 5, 7];
+/// Intra-cell prediction terms: subband `ORDER[p]` may be predicted from
+/// the coefficients of `ORDER[0..p]`, coded before it in the cell (packet
+/// parameter 2).
+pub const NX: usize = 6;
+/// The position of each subband in [`ORDER`] (index = subband).
+pub(crate) const ORDER_POS: [usize; 8] = [0, 3, 1, 4, 0, 5, 2, 6];
 /// Adaptation rate of every model.
 pub const RATE: u8 = 6;
 
@@ -60,6 +66,11 @@ pub const RATE: u8 = 6;
 /// in 0..2: x-face `(2i-1, 2j+a, 2k+b)`, y-face `(2i+a, 2j-1, 2k+b)`,
 /// z-face `(2i+a, 2j+b, 2k-1)`), tendencies along x, y, z.
 pub const PRED_W: [[[i16; NF]; 7]; PRED_CLASSES] = tables::PRED_W;
+
+/// The built-in intra-cell weights of parameter-2 detail packets (units of
+/// 1/256; see [`CtxModel`]), fitted on top of [`PRED_W`], which keeps the
+/// meaning it has for parameter-1 packets.
+pub const INTRA_W: [[[i16; NX]; 7]; PRED_CLASSES] = tables::INTRA_W;
 
 /// Predictor classes: weight set 0 for cells whose low-band range is at
 /// most [`PRED_EDGE`], set 1 above (edges).
@@ -415,10 +426,19 @@ pub struct CtxModel {
     lanes: [[[f32; 8]; NF]; PRED_CLASSES],
     /// Magnitude-estimate weights, each at most [`MAG_MAX`].
     mag: [[u32; NM]; 7],
+    /// Intra-cell weights, units of 1/256: `intra[class][s - 1][j]`
+    /// multiplies the coefficient of subband `ORDER[j]`, only for `j` below
+    /// the position of `s` in [`ORDER`] (the others are 0). All zero: the
+    /// packets are parameter 1 and have no intra-cell terms.
+    intra: [[[i16; NX]; 7]; PRED_CLASSES],
+    /// The same as `f32` (exact).
+    intra_f: [[[f32; NX]; 7]; PRED_CLASSES],
 }
 
 /// How many prediction weights a [`CtxModel`] holds.
 pub const MODEL_WEIGHTS: usize = PRED_CLASSES * 7 * NF;
+/// How many intra-cell weights a [`CtxModel`] holds.
+pub const MODEL_INTRA_WEIGHTS: usize = PRED_CLASSES * 7 * NX;
 /// How many magnitude-estimate weights a [`CtxModel`] holds.
 pub const MODEL_MAG_WEIGHTS: usize = 7 * NM;
 /// The largest magnitude-estimate weight: with features of at most 65535
@@ -441,15 +461,63 @@ impl CtxModel {
                 }
             }
         }
-        Some(CtxModel { pred, lanes, mag })
+        Some(CtxModel {
+            pred,
+            lanes,
+            mag,
+            intra: [[[0; NX]; 7]; PRED_CLASSES],
+            intra_f: [[[0.0; NX]; 7]; PRED_CLASSES],
+        })
+    }
+
+    /// The model with intra-cell weights `intra` (units of 1/256, see
+    /// [`CtxModel`]); `None` when a weight is non-zero for a subband coded
+    /// at or after the one it would predict.
+    pub fn with_intra(mut self, intra: [[[i16; NX]; 7]; PRED_CLASSES]) -> Option<CtxModel> {
+        for class in &intra {
+            for (s1, w) in class.iter().enumerate() {
+                if w[ORDER_POS[s1 + 1]..].iter().any(|&v| v != 0) {
+                    return None;
+                }
+            }
+        }
+        self.intra = intra;
+        for (dst, src) in self
+            .intra_f
+            .iter_mut()
+            .flatten()
+            .zip(intra.iter().flatten())
+        {
+            *dst = src.map(|w| f32::from(w) / 256.0);
+        }
+        Some(self)
+    }
+
+    /// Whether the model has intra-cell terms (its detail packets are
+    /// then parameter 2).
+    pub fn has_intra(&self) -> bool {
+        self.intra.iter().flatten().flatten().any(|&w| w != 0)
+    }
+
+    /// The intra-cell weights.
+    pub fn intra(&self) -> &[[[i16; NX]; 7]; PRED_CLASSES] {
+        &self.intra
+    }
+
+    /// The intra-cell weights flattened class by class, subband by
+    /// subband (see [`CtxModel::from_flat`]).
+    pub fn intra_flat(&self) -> Vec<i16> {
+        self.intra.iter().flatten().flatten().copied().collect()
     }
 
     /// A model from its weights flattened (the manifest's `codec_model`):
     /// `pred` class by class, subband by subband, feature by feature;
     /// `mag` subband by subband. `None` unless there are exactly
     /// [`MODEL_WEIGHTS`] and [`MODEL_MAG_WEIGHTS`] and the magnitude
-    /// weights are at most [`MAG_MAX`].
-    pub fn from_flat(pred: &[i16], mag: &[u32]) -> Option<CtxModel> {
+    /// weights are at most [`MAG_MAX`]; `intra`, when given, the
+    /// [`MODEL_INTRA_WEIGHTS`] intra-cell weights (see
+    /// [`CtxModel::with_intra`]).
+    pub fn from_flat(pred: &[i16], mag: &[u32], intra: Option<&[i16]>) -> Option<CtxModel> {
         if pred.len() != MODEL_WEIGHTS || mag.len() != MODEL_MAG_WEIGHTS {
             return None;
         }
@@ -461,7 +529,18 @@ impl CtxModel {
         for (dst, src) in m.iter_mut().zip(mag.chunks_exact(NM)) {
             dst.copy_from_slice(src);
         }
-        CtxModel::new(p, m)
+        let model = CtxModel::new(p, m)?;
+        let Some(intra) = intra else {
+            return Some(model);
+        };
+        if intra.len() != MODEL_INTRA_WEIGHTS {
+            return None;
+        }
+        let mut x = [[[0i16; NX]; 7]; PRED_CLASSES];
+        for (dst, src) in x.iter_mut().flatten().zip(intra.chunks_exact(NX)) {
+            dst.copy_from_slice(src);
+        }
+        model.with_intra(x)
     }
 
     /// The prediction weights flattened (see [`CtxModel::from_flat`]).
@@ -485,22 +564,45 @@ impl CtxModel {
     }
 
     /// The seven predictions (lane `s - 1`) of a cell of predictor class
-    /// `class` with features `f` (for the fit; the walks predict inline).
+    /// `class` with features `f` and the cell's coefficients `c` (index
+    /// = subband; for the fit, which knows them all, while the walks
+    /// predict each subband as they go).
     #[cfg(feature = "encode")]
-    pub(crate) fn predict(&self, class: usize, f: &[f32; NF]) -> [i32; 8] {
-        predict(&self.lanes[class], f)
+    pub(crate) fn predict(&self, class: usize, f: &[f32; NF], c: &[i32; 8]) -> [i32; 8] {
+        let acc = predict_acc(&self.lanes[class], f);
+        std::array::from_fn(|l| {
+            if l < 7 {
+                self.intra_pred(class, l + 1, acc[l], c)
+            } else {
+                0
+            }
+        })
+    }
+
+    /// The prediction of subband `s` from its 41-feature sum `acc`: the
+    /// intra-cell terms added in [`ORDER`], then rounded half away from
+    /// zero (saturating).
+    #[inline(always)]
+    fn intra_pred(&self, class: usize, s: usize, mut acc: f32, c: &[i32; 8]) -> i32 {
+        let w = &self.intra_f[class][s - 1];
+        for j in 0..ORDER_POS[s] {
+            acc += w[j] * c[ORDER[j]] as f32;
+        }
+        round_pred(acc)
     }
 
     /// Whether these are the built-in weights.
     pub fn is_builtin(&self) -> bool {
-        self.pred == PRED_W && self.mag == MAG_W
+        self.pred == PRED_W && self.mag == MAG_W && self.intra == INTRA_W
     }
 }
 
 impl Default for CtxModel {
-    /// The built-in weights [`PRED_W`] and [`MAG_W`].
+    /// The built-in weights [`PRED_W`], [`MAG_W`] and [`INTRA_W`].
     fn default() -> Self {
-        CtxModel::new(PRED_W, MAG_W).expect("built-in weights are in range")
+        CtxModel::new(PRED_W, MAG_W)
+            .and_then(|m| m.with_intra(INTRA_W))
+            .expect("built-in weights are in range")
     }
 }
 
@@ -648,22 +750,24 @@ fn face_features(
         tendency(at(z > 0, i.wrapping_sub(sxy)), lc, at(z + 1 < ez, i + sxy)).wrapping_neg() as f32;
 }
 
-/// The predictions of the seven subbands of a cell (lane `s - 1`):
-/// `sum_i PRED_W[s-1][i] / 256 * f[i]` in `f32`, in feature order, rounded
-/// half away from zero (saturating).
+/// The 41-feature sums of the seven subbands of a cell (lane `s - 1`):
+/// `sum_i PRED_W[s-1][i] / 256 * f[i]` in `f32`, in feature order.
 #[inline(always)]
-fn predict(lanes: &[[f32; 8]; NF], f: &[f32; NF]) -> [i32; 8] {
+fn predict_acc(lanes: &[[f32; 8]; NF], f: &[f32; NF]) -> [f32; 8] {
     let mut acc = [0f32; 8];
     for (w, &fi) in lanes.iter().zip(f.iter()) {
         for l in 0..8 {
             acc[l] += w[l] * fi;
         }
     }
-    let mut out = [0i32; 8];
-    for l in 0..8 {
-        out[l] = (acc[l] + 0.5f32.copysign(acc[l])) as i32;
-    }
-    out
+    acc
+}
+
+/// A prediction sum rounded half away from zero to an integer
+/// (saturating).
+#[inline(always)]
+fn round_pred(acc: f32) -> i32 {
+    (acc + 0.5f32.copysign(acc)) as i32
 }
 
 /// The level-`k-1` samples the face features read: the last plane of the
@@ -717,6 +821,7 @@ pub(crate) fn detail<I: Io>(
     io: &mut I,
     m: &mut Models,
     model: &CtxModel,
+    intra: bool,
     lay: &DetailLayout,
     low: &[&[i32]],
     coeffs: &mut [i32],
@@ -800,7 +905,8 @@ pub(crate) fn detail<I: Io>(
                         debug_assert_eq!(rng, rng_f);
                         face_features(lowc, lay.e, [x, y, z], lc, full, &fine, &mut f);
                         io.note_cell(&f, &c, &exists, rng);
-                        let preds = predict(&model.lanes[usize::from(rng > PRED_EDGE)], &f);
+                        let class = usize::from(rng > PRED_EDGE);
+                        let accs = predict_acc(&model.lanes[class], &f);
                         // Polarity: is the cell brighter or darker than its
                         // six axis neighbours in the low band?
                         let axis_sum = f[4] + f[10] + f[12] + f[13] + f[15] + f[21];
@@ -817,7 +923,13 @@ pub(crate) fn detail<I: Io>(
                             if !exists[s] {
                                 continue;
                             }
-                            let pred = preds[s - 1];
+                            // The coefficients of the subbands before `s`
+                            // are final in `c` here, coding and decoding.
+                            let pred = if intra {
+                                model.intra_pred(class, s, accs[s - 1], &c)
+                            } else {
+                                round_pred(accs[s - 1])
+                            };
                             let crossr = (cross.min(1 << 20) * RECIP[k as usize]) >> 8;
                             let feats = [
                                 u32::from(left.r[s]),
@@ -952,7 +1064,8 @@ pub(crate) fn coarse<I: Io>(
 }
 
 /// Encodes a detail packet's coefficients (payload order) given the low
-/// band of its brick per component.
+/// band of its brick per component; with the model's intra-cell terms
+/// where it has them (the packet is then parameter 2).
 pub fn encode_detail(
     e: [usize; 3],
     odd: u8,
@@ -964,13 +1077,22 @@ pub fn encode_detail(
     let mut enc = Encoder::new();
     let mut m = Models::new();
     let mut c = coeffs.to_vec();
-    detail(&mut enc, &mut m, model, &lay, low, &mut c);
+    detail(
+        &mut enc,
+        &mut m,
+        model,
+        model.has_intra(),
+        &lay,
+        low,
+        &mut c,
+    );
     debug_assert_eq!(c, coeffs);
     enc.finish()
 }
 
 /// Decodes a detail packet's payload into `out` (payload order, zeroed,
-/// `low.len()` components).
+/// `low.len()` components); `intra` for a parameter-2 packet, whose
+/// prediction has the model's intra-cell terms.
 ///
 /// # Errors
 /// A short message when the stream is damaged.
@@ -981,11 +1103,12 @@ pub fn decode_detail(
     payload: &[u8],
     out: &mut [i32],
     model: &CtxModel,
+    intra: bool,
 ) -> Result<(), String> {
     let lay = DetailLayout::new(e, odd);
     let mut dec = Decoder::new(payload).map_err(String::from)?;
     let mut m = Models::new();
-    detail(&mut dec, &mut m, model, &lay, low, out);
+    detail(&mut dec, &mut m, model, intra, &lay, low, out);
     dec.finish().map_err(String::from)
 }
 
@@ -1085,7 +1208,15 @@ pub mod train {
         };
         let mut m = Models::new();
         let mut c = coeffs.to_vec();
-        detail(&mut io, &mut m, &CtxModel::default(), &lay, low, &mut c);
+        detail(
+            &mut io,
+            &mut m,
+            &CtxModel::default(),
+            false,
+            &lay,
+            low,
+            &mut c,
+        );
         io.enc.finish().len()
     }
 
@@ -1204,10 +1335,30 @@ mod tests {
         ] {
             let (low, coeffs) = brick(e, odd, 99);
             let lows: Vec<&[i32]> = low.iter().map(|v| v.as_slice()).collect();
+            // Parameter 2 (the built-in intra-cell terms), parameter 1 (none)
+            // and strong made-up intra-cell weights.
+            let mut strong = [[[0i16; NX]; 7]; PRED_CLASSES];
+            for class in &mut strong {
+                for (s1, w) in class.iter_mut().enumerate() {
+                    let s = s1 + 1;
+                    for (j, v) in w.iter_mut().enumerate().take(ORDER_POS[s]) {
+                        *v = (s as i16 * 37 - j as i16 * 53) % 300;
+                    }
+                }
+            }
+            let plain = CtxModel::new(PRED_W, MAG_W).unwrap();
+            for model in [
+                CtxModel::default(),
+                plain.clone(),
+                plain.with_intra(strong).unwrap(),
+            ] {
+                let bytes = encode_detail(e, odd, &lows, &coeffs, &model);
+                let mut out = vec![0; coeffs.len()];
+                let intra = model.has_intra();
+                decode_detail(e, odd, &lows, &bytes, &mut out, &model, intra).unwrap();
+                assert_eq!(out, coeffs, "{e:?} {odd} intra {intra}");
+            }
             let bytes = encode_detail(e, odd, &lows, &coeffs, &CtxModel::default());
-            let mut out = vec![0; coeffs.len()];
-            decode_detail(e, odd, &lows, &bytes, &mut out, &CtxModel::default()).unwrap();
-            assert_eq!(out, coeffs, "{e:?} {odd}");
             // Another low band decodes to something else or fails, never panics.
             let other: Vec<Vec<i32>> = low
                 .iter()
@@ -1215,7 +1366,15 @@ mod tests {
                 .collect();
             let others: Vec<&[i32]> = other.iter().map(|v| v.as_slice()).collect();
             let mut out2 = vec![0; coeffs.len()];
-            let _ = decode_detail(e, odd, &others, &bytes, &mut out2, &CtxModel::default());
+            let _ = decode_detail(
+                e,
+                odd,
+                &others,
+                &bytes,
+                &mut out2,
+                &CtxModel::default(),
+                true,
+            );
         }
     }
 

@@ -6288,3 +6288,26 @@ pub static SIGN_INIT: [[u16; 2]; 189] = [
     [2127, 1873],
     [1811, 2189],
 ];
+
+/// Intra-cell weights of parameter-2 detail packets (see `ctx::INTRA_W`), fitted on top of `PRED_W`
+/// (`cargo run -p volstream-codec --release --example ctxtrain` prints them).
+pub const INTRA_W: [[[i16; 6]; 7]; 2] = [
+    [
+        [1, 1, 0, 0, 0, 0],
+        [1, 0, 0, 0, 0, 0],
+        [0, 9, 1, 2, 0, 0],
+        [0, 0, 0, 0, 0, 0],
+        [10, 0, 0, 6, 0, 0],
+        [3, 7, 0, 0, 0, 0],
+        [1, 3, 8, 0, 8, 2],
+    ],
+    [
+        [0, 1, 0, 0, 0, 0],
+        [1, 0, 0, 0, 0, 0],
+        [1, 2, 2, 3, 0, 0],
+        [0, 0, 0, 0, 0, 0],
+        [4, 0, 1, 5, 1, 0],
+        [2, 4, 0, 0, 0, 0],
+        [0, 0, 5, 0, 7, 4],
+    ],
+];

@@ -525,7 +525,13 @@ fn model_json_bytes(model: &CtxModel) -> usize {
     let written = |v: i64| v.unsigned_abs().max(1).ilog10() as usize + 2 + usize::from(v < 0);
     let pred = model.pred_flat().into_iter().map(i64::from);
     let mag = model.mag_flat().into_iter().map(i64::from);
-    pred.chain(mag).map(written).sum::<usize>() + r#","codec_model":{"pred":[],"mag":[]}"#.len()
+    let intra = model.has_intra().then(|| model.intra_flat());
+    let intra_bytes = intra.as_ref().map_or(0, |x| {
+        x.iter().map(|&v| written(v.into())).sum::<usize>() + r#","intra":[]"#.len()
+    });
+    pred.chain(mag).map(written).sum::<usize>()
+        + intra_bytes
+        + r#","codec_model":{"pred":[],"mag":[]}"#.len()
 }
 
 /// Rounds of reweighted least squares: each weights the samples by the

@@ -6,7 +6,8 @@
 //! MR series with thick slices, say) predicts its detail coefficients
 //! markedly better with weights of its own. The encoder walks a sample of
 //! detail bricks, gathers the weighted normal equations of the 41-feature
-//! predictor per class and subband and of the 8-feature magnitude
+//! predictor and its intra-cell terms (the coefficients coded before in
+//! the cell) per class and subband and of the 8-feature magnitude
 //! estimate per subband, solves them and writes the weights into the
 //! manifest, where every decoder finds them before it decodes a packet.
 //!
@@ -19,7 +20,16 @@
 //! residual magnitudes of those weights. It is deterministic:
 //! accumulators are merged in brick order.
 
-use crate::ctx::{CtxModel, DetailLayout, Io, Models, MAG_MAX, NF, NM, PRED_CLASSES, PRED_EDGE};
+use crate::ctx::{
+    CtxModel, DetailLayout, Io, Models, MAG_MAX, NF, NM, NX, ORDER, ORDER_POS, PRED_CLASSES,
+    PRED_EDGE,
+};
+
+/// The features of the fit: the 41 of the prediction, then the
+/// coefficients of the subbands in [`ORDER`] but the last. Subband
+/// `ORDER[p]` is predicted from the first `NF + p` of them, so one matrix
+/// per class serves all seven subbands (its leading blocks).
+const NT: usize = NF + NX;
 use crate::rans::{Bit, Cdf};
 
 /// Fewer samples than this in a class and subband keep the weights they
@@ -29,7 +39,7 @@ const MIN_SAMPLES: u64 = 512;
 /// The weighted normal matrix of one predictor class.
 #[derive(Clone)]
 struct Normal {
-    /// Upper triangle (row `i`, columns `i..NF`) of `sum w f fᵀ`.
+    /// Upper triangle (row `i`, columns `i..NT`) of `sum w f fᵀ`.
     a: Vec<f64>,
     /// Cells added.
     n: u64,
@@ -39,7 +49,7 @@ struct Normal {
 #[derive(Clone)]
 struct Rhs {
     /// `sum w f t`.
-    b: [f64; NF],
+    b: [f64; NT],
     /// Coefficients added.
     n: u64,
 }
@@ -76,12 +86,12 @@ impl ModelFit {
         ModelFit {
             normal: vec![
                 Normal {
-                    a: vec![0.0; NF * NF],
+                    a: vec![0.0; NT * NT],
                     n: 0,
                 };
                 PRED_CLASSES
             ],
-            rhs: vec![Rhs { b: [0.0; NF], n: 0 }; PRED_CLASSES * 7],
+            rhs: vec![Rhs { b: [0.0; NT], n: 0 }; PRED_CLASSES * 7],
             mag: vec![MagNormal::default(); 7],
             start,
         }
@@ -101,7 +111,8 @@ impl ModelFit {
         let start = self.start.clone();
         let mut io = FitIo { fit: self };
         let mut c = coeffs.to_vec();
-        crate::ctx::detail(&mut io, &mut models, &start, &lay, low, &mut c);
+        let intra = start.has_intra();
+        crate::ctx::detail(&mut io, &mut models, &start, intra, &lay, low, &mut c);
     }
 
     /// Adds another brick's statistics (merge in a fixed order for a
@@ -138,30 +149,48 @@ impl ModelFit {
     /// weights fit the residuals of the starting prediction weights.
     pub fn solve(&self) -> CtxModel {
         let mut w = *self.start.pred();
+        let mut intra = *self.start.intra();
         // One matrix per class, shared by its seven subbands.
-        let full: Vec<Vec<f64>> = self.normal.iter().map(|n| symmetric(&n.a, NF)).collect();
+        let full: Vec<Vec<f64>> = self.normal.iter().map(|n| symmetric(&n.a, NT)).collect();
         for (idx, r) in self.rhs.iter().enumerate() {
             if r.n < MIN_SAMPLES {
                 continue;
             }
-            let (class, s) = (idx / 7, idx % 7);
-            let w0: [f64; NF] = std::array::from_fn(|i| f64::from(w[class][s][i]) / 256.0);
-            let mut a = full[class].clone();
-            let mut b = r.b;
+            let (class, s1) = (idx / 7, idx % 7);
+            // Subband `s1 + 1` uses the leading `n` features.
+            let n = NF + ORDER_POS[s1 + 1];
+            let w0: Vec<f64> = (0..n)
+                .map(|i| {
+                    let v = if i < NF {
+                        w[class][s1][i]
+                    } else {
+                        intra[class][s1][i - NF]
+                    };
+                    f64::from(v) / 256.0
+                })
+                .collect();
+            let mut a: Vec<f64> = (0..n)
+                .flat_map(|i| full[class][i * NT..i * NT + n].iter().copied())
+                .collect();
+            let mut b = r.b[..n].to_vec();
             // Ridge towards the starting weights.
-            for i in 0..NF {
-                let r = 1e-3 * (1.0 + a[i * NF + i]) + 1.0;
-                a[i * NF + i] += r;
+            for i in 0..n {
+                let r = 1e-3 * (1.0 + a[i * n + i]) + 1.0;
+                a[i * n + i] += r;
                 b[i] += r * w0[i];
             }
-            let Some(sol) = solve(a, b.to_vec()) else {
+            let Some(sol) = solve(a, b) else {
                 continue;
             };
             if sol.iter().any(|v| !v.is_finite()) {
                 continue;
             }
+            let q = |v: f64| (v * 256.0).round().clamp(-32768.0, 32767.0) as i16;
             for i in 0..NF {
-                w[class][s][i] = (sol[i] * 256.0).round().clamp(-32768.0, 32767.0) as i16;
+                w[class][s1][i] = q(sol[i]);
+            }
+            for j in 0..n - NF {
+                intra[class][s1][j] = q(sol[NF + j]);
             }
         }
         let mut mag = *self.start.mag();
@@ -182,7 +211,9 @@ impl ModelFit {
                 }
             }
         }
-        CtxModel::new(w, mag).expect("magnitude weights clamped to range")
+        CtxModel::new(w, mag)
+            .and_then(|m| m.with_intra(intra))
+            .expect("magnitude weights clamped to range, intra-cell weights to earlier subbands")
     }
 }
 
@@ -267,7 +298,7 @@ impl Io for FitIo<'_> {
     }
     fn note_cell(&mut self, f: &[f32; NF], c: &[i32; 8], exists: &[bool; 8], rng: u32) {
         let class = usize::from(rng > PRED_EDGE);
-        let preds = self.fit.start.predict(class, f);
+        let preds = self.fit.start.predict(class, f, c);
         // One weight per cell (the mean residual of the start weights):
         // the seven subbands then share one matrix, seven times cheaper
         // than a weight per coefficient and about as good.
@@ -280,16 +311,23 @@ impl Io for FitIo<'_> {
             }
         }
         let wt = 1.0 / (sum / f64::from(k.max(1))).max(1.0);
-        let fd: [f64; NF] = std::array::from_fn(|i| f64::from(f[i]));
+        // The coefficients of subbands that do not exist are 0 in `c`.
+        let fd: [f64; NT] = std::array::from_fn(|i| {
+            if i < NF {
+                f64::from(f[i])
+            } else {
+                f64::from(c[ORDER[i - NF]])
+            }
+        });
         let n = &mut self.fit.normal[class];
         n.n += 1;
-        for i in 0..NF {
+        for i in 0..NT {
             let fi = fd[i] * wt;
             if fi == 0.0 {
                 continue;
             }
-            let row = &mut n.a[i * NF..(i + 1) * NF];
-            for j in i..NF {
+            let row = &mut n.a[i * NT..(i + 1) * NT];
+            for j in i..NT {
                 row[j] += fi * fd[j];
             }
         }

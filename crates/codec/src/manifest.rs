@@ -5,7 +5,7 @@
 //! [`Manifest::validate`] checks that a manifest (perhaps from a damaged
 //! or foreign file) is self-consistent before anything trusts it.
 
-use crate::ctx::{CtxModel, MAG_MAX, MODEL_MAG_WEIGHTS, MODEL_WEIGHTS};
+use crate::ctx::{CtxModel, MAG_MAX, MODEL_INTRA_WEIGHTS, MODEL_MAG_WEIGHTS, MODEL_WEIGHTS};
 use crate::geometry::{Geometry, PacketKey, PacketKind};
 use crate::packet::{Codec, HEADER_LEN, TRAILER_LEN};
 use volstream_volume::{Dims, VoxelType};
@@ -127,6 +127,11 @@ pub struct CodecModel {
     /// The magnitude-estimate weights, subband by subband
     /// ([`MODEL_MAG_WEIGHTS`] numbers, each at most [`MAG_MAX`]).
     pub mag: Vec<u32>,
+    /// The intra-cell weights of parameter-2 packets, units of 1/256, class
+    /// by class, subband by subband ([`MODEL_INTRA_WEIGHTS`] numbers; zero
+    /// for subbands coded at or after the one predicted). Absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intra: Option<Vec<i16>>,
 }
 
 impl CodecModel {
@@ -136,6 +141,7 @@ impl CodecModel {
         (!model.is_builtin()).then(|| CodecModel {
             pred: model.pred_flat(),
             mag: model.mag_flat(),
+            intra: model.has_intra().then(|| model.intra_flat()),
         })
     }
 }
@@ -536,6 +542,24 @@ impl Manifest {
                     format!("magnitude weight {w} is above {MAG_MAX}"),
                 );
             }
+            if let Some(x) = &m.intra {
+                if x.len() != MODEL_INTRA_WEIGHTS {
+                    return field(
+                        "codec_model",
+                        format!(
+                            "{} intra-cell weights, expected {MODEL_INTRA_WEIGHTS}",
+                            x.len()
+                        ),
+                    );
+                }
+                if CtxModel::from_flat(&m.pred, &m.mag, Some(x)).is_none() {
+                    return field(
+                        "codec_model",
+                        "an intra-cell weight for a subband not coded before the one it predicts"
+                            .to_string(),
+                    );
+                }
+            }
         }
         let expected_bytes = self.dims.byte_len(self.voxel).map(|b| b as u64);
         if expected_bytes != Some(self.original_bytes) {
@@ -629,7 +653,7 @@ impl Manifest {
     pub fn ctx_model(&self) -> CtxModel {
         self.codec_model
             .as_ref()
-            .and_then(|m| CtxModel::from_flat(&m.pred, &m.mag))
+            .and_then(|m| CtxModel::from_flat(&m.pred, &m.mag, m.intra.as_deref()))
             .unwrap_or_default()
     }
 

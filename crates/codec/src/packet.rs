@@ -11,7 +11,7 @@
 //! | 7 | 1 | components, 1 to 5 |
 //! | 8 | 1 | level |
 //! | 9 | 1 | odd mask (bit `a`: the last position along axis `a` has no high coefficient) |
-//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; codec 2: 0 or 1; 0 means every coefficient is 0) |
+//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; codec 2: 0, 1, or 2 for a detail packet with intra-cell prediction; 0 means every coefficient is 0) |
 //! | 11 | 1 | reserved, 0 |
 //! | 12 | 12 | brick coordinates x, y, z (`u32` each) |
 //! | 24 | 12 | brick extent x, y, z in positions (`u32` each) |
@@ -90,7 +90,7 @@ impl Codec {
     pub const fn max_param(self) -> u8 {
         match self {
             Codec::ZstdPlanes => 4,
-            Codec::Context => 1,
+            Codec::Context => 2,
         }
     }
 }
@@ -255,7 +255,10 @@ impl PacketHeader {
             return Err(field("odd mask", 9, odd_mask.into()));
         }
         let param = bytes[10];
-        if param > codec.max_param() {
+        // Intra-cell prediction (codec 2, parameter 2) is for details only.
+        if param > codec.max_param()
+            || (codec == Codec::Context && kind == PacketKind::Coarse && param > 1)
+        {
             return Err(field("codec parameter", 10, param.into()));
         }
         if bytes[11] != 0 {
@@ -572,7 +575,8 @@ fn decode_context(
                 });
             }
             let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
-            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out, model)
+            let intra = header.param == 2;
+            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out, model, intra)
                 .map_err(fail)?;
         }
     }
@@ -614,6 +618,7 @@ pub fn encode_packet_with(
     if coeffs.iter().all(|&c| c == 0) || policy == CodecPolicy::Zstd {
         return encode_packet(key, components, odd_mask, extent, coeffs, zstd_level);
     }
+    let intra = key.kind == PacketKind::Detail && model.has_intra();
     let payload = match key.kind {
         PacketKind::Coarse => crate::ctx::encode_coarse(e, components as usize, coeffs),
         PacketKind::Detail => {
@@ -634,7 +639,7 @@ pub fn encode_packet_with(
             Codec::Context,
             components,
             odd_mask,
-            1,
+            if intra { 2 } else { 1 },
             extent,
             coeffs.len(),
             &payload,
@@ -919,5 +924,65 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn parameter_one_packets_keep_their_meaning() {
+        // A store written before intra-cell prediction: parameter-1 detail
+        // packets, decoded with today's model (which has intra-cell
+        // weights) exactly as before.
+        let key = PacketKey {
+            kind: PacketKind::Detail,
+            level: 2,
+            brick: [1, 0, 3],
+        };
+        let n = subband_total(PacketKind::Detail, [3, 2, 2], 0b001);
+        let coeffs: Vec<i32> = (0..n as i32).map(|i| (i * 7919 % 601) - 300).collect();
+        let low = vec![(0..12).map(|i| i * 3).collect::<Vec<i32>>()];
+        let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
+        let plain = CtxModel::new(crate::ctx::PRED_W, crate::ctx::MAG_W).unwrap();
+        let today = CtxModel::default();
+        assert!(today.has_intra() && !plain.has_intra());
+        let encode = |model: &CtxModel| {
+            let p = encode_packet_with(
+                key,
+                1,
+                0b001,
+                [3, 2, 2],
+                &coeffs,
+                Some(&lows),
+                model,
+                CodecPolicy::Context,
+                3,
+            );
+            let h = PacketHeader::parse(&p).unwrap();
+            (p, h)
+        };
+        let (old, h_old) = encode(&plain);
+        let (new, h_new) = encode(&today);
+        assert_eq!((h_old.param, h_new.param), (1, 2));
+        for (p, h) in [(&old, &h_old), (&new, &h_new)] {
+            let ctx = Some(DetailContext {
+                low: &low,
+                model: &today,
+            });
+            assert_eq!(
+                decode_payload_low(h, p, ctx).unwrap().coeffs.to_vec(),
+                coeffs
+            );
+        }
+        // Parameter 2 is for detail packets only.
+        let (mut coarse, _, _) = sample_ctx(PacketKind::Coarse);
+        coarse[10] = 2;
+        let body = coarse.len() - TRAILER_LEN;
+        let crc = crc32c::crc32c(&coarse[..body]);
+        coarse[body..].copy_from_slice(&crc.to_le_bytes());
+        assert!(matches!(
+            PacketHeader::parse(&coarse),
+            Err(PacketError::Field {
+                field: "codec parameter",
+                ..
+            })
+        ));
     }
 }

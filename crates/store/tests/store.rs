@@ -152,6 +152,25 @@ fn fitted_weights_travel_in_the_manifest() {
     bad.codec_model.as_mut().unwrap().mag[3] = volstream_codec::ctx::MAG_MAX + 1;
     let err = bad.validate().unwrap_err().to_string();
     assert!(err.contains("magnitude weight"), "{err}");
+    // The fitted intra-cell weights (parameter-2 packets): 84 numbers,
+    // none for a subband coded at or after the one it predicts.
+    let intra = model.intra.as_ref().expect("fitted intra-cell weights");
+    assert_eq!(intra.len(), volstream_codec::ctx::MODEL_INTRA_WEIGHTS);
+    let mut bad = m.clone();
+    bad.codec_model
+        .as_mut()
+        .unwrap()
+        .intra
+        .as_mut()
+        .unwrap()
+        .pop();
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("intra-cell weights"), "{err}");
+    let mut bad = m.clone();
+    // Subband 4 is coded first in a cell: nothing comes before it.
+    bad.codec_model.as_mut().unwrap().intra.as_mut().unwrap()[3 * volstream_codec::ctx::NX] = 5;
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(err.contains("not coded before"), "{err}");
     let mut bad = m2.clone();
     bad.codec = 1;
     bad.codec_name = "zstd-planes".into();
