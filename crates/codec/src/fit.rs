@@ -404,4 +404,51 @@ mod tests {
         };
         assert!(cost(&fitted) < cost(&CtxModel::default()));
     }
+
+    #[test]
+    fn learns_a_planted_intra_cell_term() {
+        // Subband 5 (x-high, z-high) twice subband 1 (x-high) of the same
+        // cell, which is coded before it: the fit should find that
+        // intra-cell weight and code the bricks smaller for it.
+        let e = [8, 8, 8];
+        let lay = DetailLayout::new(e, 0);
+        let n = 512;
+        let mut fit = ModelFit::default();
+        let mut bricks = Vec::new();
+        for seed in 0..4u32 {
+            let hash = |i: usize, k: u32| {
+                (i as u32 ^ k)
+                    .wrapping_mul(2_654_435_761)
+                    .wrapping_add(seed)
+                    >> 26
+            };
+            let low: Vec<i32> = (0..n).map(|i| 100 + hash(i, 7) as i32).collect();
+            let mut coeffs = vec![0i32; lay.per_comp];
+            for i in 0..n {
+                let x1 = hash(i, 1) as i32 - 32;
+                coeffs[i] = x1;
+                coeffs[4 * n + i] = 2 * x1 + (hash(i, 5) & 1) as i32;
+            }
+            fit.add_detail(e, 0, &[&low], &coeffs);
+            bricks.push((low, coeffs));
+        }
+        let fitted = fit.solve();
+        assert!(fitted.has_intra());
+        // Subband 1 is at position 3 of the coding order.
+        let w = fitted.intra()[1][4][3].max(fitted.intra()[0][4][3]);
+        assert!((448..=576).contains(&w), "intra weight {w}");
+        let plain = CtxModel::new(*fitted.pred(), *fitted.mag()).unwrap();
+        let cost = |m: &CtxModel| -> usize {
+            bricks
+                .iter()
+                .map(|(low, c)| crate::ctx::encode_detail(e, 0, &[low], c, m).len())
+                .sum()
+        };
+        assert!(
+            cost(&fitted) < cost(&plain) * 9 / 10,
+            "{} {}",
+            cost(&fitted),
+            cost(&plain)
+        );
+    }
 }
