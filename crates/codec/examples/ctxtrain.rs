@@ -4,9 +4,10 @@
 //!
 //! `cargo run -p volstream-codec --release --example ctxtrain [-- OUT.rs] [FILE.nii.gz ...]`
 //!
-//! Without OUT.rs it only reports sizes and prints `INTRA_W`: the
-//! intra-cell weights of parameter-2 packets, fitted on top of the
-//! `PRED_W` in force (so that parameter-1 packets keep their meaning). The constants are statistics of
+//! Without OUT.rs it only reports sizes and prints `EXT_W`: the extended
+//! prediction weights of parameter-2 packets (wide face features and
+//! intra-cell terms), fitted on top of the `PRED_W` in force (so that
+//! parameter-1 packets keep their meaning). The constants are statistics of
 //! the volumes given (initial model frequencies, the magnitude-estimate
 //! weights); they make the first symbols of each packet cheaper, and any
 //! volume still codes losslessly whatever they are.
@@ -16,7 +17,9 @@ mod nifti;
 use std::cell::RefCell;
 use std::rc::Rc;
 use volstream_codec::ctx::train::{coarse_stats, detail_stats, Stats};
-use volstream_codec::ctx::{NB, NF, NG, NL, NM, NSIGN, NX, ORDER, PRED_CLASSES, PRED_EDGE, PRED_W};
+use volstream_codec::ctx::{
+    NB, NE, NF, NG, NL, NM, NSIGN, NW, ORDER, PRED_CLASSES, PRED_EDGE, PRED_W,
+};
 use volstream_codec::transform::forward_cycle;
 use volstream_codec::{Geometry, PacketKind};
 use volstream_volume::VoxelType;
@@ -46,22 +49,23 @@ fn main() {
             .map(|_| (vec![vec![0.0; NF]; NF], vec![0.0; NF]))
             .collect(),
     ));
-    // Intra-cell normal equations per class and subband: the residual of
-    // the 41-feature prediction on the coefficients coded before it.
-    type Nx = ([[f64; NX]; NX], [f64; NX]);
+    // Extended normal equations per class and subband: the residual of
+    // the 41-feature prediction on the wide face features and the
+    // coefficients coded before it.
+    type Nx = ([[f64; NE]; NE], [f64; NE]);
     let nx: Rc<RefCell<Vec<Nx>>> = Rc::new(RefCell::new(vec![
-        ([[0.0; NX]; NX], [0.0; NX]);
+        ([[0.0; NE]; NE], [0.0; NE]);
         7 * PRED_CLASSES
     ]));
     {
         let ne = ne.clone();
         let nx = nx.clone();
         stats.cell = Some(Box::new(
-            move |f: &[f32; NF], c: &[i32; 8], ex: &[bool; 8], rng: u32| {
+            move |f: &[f32; NF], wide: &[f32; NW], c: &[i32; 8], ex: &[bool; 8], rng: u32| {
                 let mut ne = ne.borrow_mut();
                 let class = usize::from(rng > PRED_EDGE);
                 let mut nx = nx.borrow_mut();
-                for (p, &s) in ORDER.iter().enumerate().skip(1) {
+                for (p, &s) in ORDER.iter().enumerate() {
                     if !ex[s] {
                         continue;
                     }
@@ -71,11 +75,15 @@ fn main() {
                         .sum();
                     let t = f64::from(c[s]) - base;
                     let wt = 1.0 / t.abs().max(1.0);
-                    let g: Vec<f64> = ORDER[..p].iter().map(|&q| f64::from(c[q])).collect();
+                    let g: Vec<f64> = wide
+                        .iter()
+                        .map(|&v| f64::from(v))
+                        .chain(ORDER[..p].iter().map(|&q| f64::from(c[q])))
+                        .collect();
                     let (a, b) = &mut nx[class * 7 + s - 1];
-                    for i in 0..p {
+                    for i in 0..g.len() {
                         b[i] += wt * g[i] * t;
-                        for j in 0..p {
+                        for j in 0..g.len() {
                             a[i][j] += wt * g[i] * g[j];
                         }
                     }
@@ -223,13 +231,10 @@ fn main() {
     );
     stats.cell = None;
     let nx = Rc::try_unwrap(nx).ok().expect("one owner").into_inner();
-    let mut intra_w = vec![[0i16; NX]; 7 * PRED_CLASSES];
+    let mut ext_w = vec![[0i16; NE]; 7 * PRED_CLASSES];
     for (idx, (a, b)) in nx.iter().enumerate() {
         let s = idx % 7 + 1;
-        let p = ORDER.iter().position(|&q| q == s).unwrap();
-        if p == 0 {
-            continue;
-        }
+        let p = NW + ORDER.iter().position(|&q| q == s).unwrap();
         let mut m = vec![0.0; p * p];
         for i in 0..p {
             for j in 0..p {
@@ -239,22 +244,22 @@ fn main() {
         }
         let x = volstream_codec::fit::solve(m, b[..p].to_vec()).expect("regularised");
         for j in 0..p {
-            intra_w[idx][j] = (x[j] * 256.0).round().clamp(-32768.0, 32767.0) as i16;
+            ext_w[idx][j] = (x[j] * 256.0).round().clamp(-32768.0, 32767.0) as i16;
         }
     }
-    let mut intra_src = format!(
-        "/// Intra-cell weights of parameter-2 detail packets (see `ctx::INTRA_W`), fitted on top of `PRED_W`.\npub const INTRA_W: [[[i16; {NX}]; 7]; {PRED_CLASSES}] = [\n"
+    let mut ext_src = format!(
+        "/// Extended prediction weights of parameter-2 detail packets (see `ctx::EXT_W`), fitted on top of `PRED_W`\n/// (`cargo run -p volstream-codec --release --example ctxtrain` prints them).\npub const EXT_W: [[[i16; {NE}]; 7]; {PRED_CLASSES}] = [\n"
     );
-    for class in intra_w.chunks(7) {
-        intra_src.push_str("    [\n");
+    for class in ext_w.chunks(7) {
+        ext_src.push_str("    [\n");
         for w in class {
-            intra_src.push_str(&format!("        {w:?},\n"));
+            ext_src.push_str(&format!("        {w:?},\n"));
         }
-        intra_src.push_str("    ],\n");
+        ext_src.push_str("    ],\n");
     }
-    intra_src.push_str("];\n");
+    ext_src.push_str("];\n");
     let Some(out) = out else {
-        print!("{intra_src}");
+        print!("{ext_src}");
         return;
     };
 
@@ -372,7 +377,7 @@ fn main() {
         "Initial weights of the detail signs (`[positive, negative]`).",
     );
     src.push('\n');
-    src.push_str(&intra_src);
+    src.push_str(&ext_src);
     std::fs::write(&out, src).unwrap();
     println!("wrote {out}; MAG_W {mag_w:?}");
 }

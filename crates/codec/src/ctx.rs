@@ -55,6 +55,13 @@ pub const ORDER: [usize; 7] = [4, 2, 6, 1, 3, 5, 7];
 /// the coefficients of `ORDER[0..p]`, coded before it in the cell (packet
 /// parameter 2).
 pub const NX: usize = 6;
+/// Wide face features of parameter-2 packets: decoded samples of the
+/// upper-left, upper-right, left and upper cells beyond the faces
+/// ([`wide_features`]).
+pub const NW: usize = 14;
+/// The extended prediction weights of a subband in parameter-2 packets:
+/// the [`NW`] wide face features, then the [`NX`] intra-cell terms.
+pub const NE: usize = NW + NX;
 /// The position of each subband in [`ORDER`] (index = subband).
 pub(crate) const ORDER_POS: [usize; 8] = [0, 3, 1, 4, 0, 5, 2, 6];
 /// Adaptation rate of every model.
@@ -67,10 +74,10 @@ pub const RATE: u8 = 6;
 /// z-face `(2i+a, 2j+b, 2k-1)`), tendencies along x, y, z.
 pub const PRED_W: [[[i16; NF]; 7]; PRED_CLASSES] = tables::PRED_W;
 
-/// The built-in intra-cell weights of parameter-2 detail packets (units of
-/// 1/256; see [`CtxModel`]), fitted on top of [`PRED_W`], which keeps the
-/// meaning it has for parameter-1 packets.
-pub const INTRA_W: [[[i16; NX]; 7]; PRED_CLASSES] = tables::INTRA_W;
+/// The built-in extended prediction weights of parameter-2 detail packets
+/// (units of 1/256; see [`CtxModel`]), fitted on top of [`PRED_W`], which
+/// keeps the meaning it has for parameter-1 packets.
+pub const EXT_W: [[[i16; NE]; 7]; PRED_CLASSES] = tables::EXT_W;
 
 /// Predictor classes: weight set 0 for cells whose low-band range is at
 /// most [`PRED_EDGE`], set 1 above (edges).
@@ -219,7 +226,15 @@ pub(crate) trait Io {
     /// Statistics hook of [`train`]: the prediction features and the
     /// coefficients of a non-zero cell.
     #[inline(always)]
-    fn note_cell(&mut self, _f: &[f32; NF], _c: &[i32; 8], _exists: &[bool; 8], _rng: u32) {}
+    fn note_cell(
+        &mut self,
+        _f: &[f32; NF],
+        _wide: &[f32; NW],
+        _c: &[i32; 8],
+        _exists: &[bool; 8],
+        _rng: u32,
+    ) {
+    }
 }
 
 /// Which model family a statistic is about.
@@ -426,19 +441,22 @@ pub struct CtxModel {
     lanes: [[[f32; 8]; NF]; PRED_CLASSES],
     /// Magnitude-estimate weights, each at most [`MAG_MAX`].
     mag: [[u32; NM]; 7],
-    /// Intra-cell weights, units of 1/256: `intra[class][s - 1][j]`
-    /// multiplies the coefficient of subband `ORDER[j]`, only for `j` below
-    /// the position of `s` in [`ORDER`] (the others are 0). All zero: the
-    /// packets are parameter 1 and have no intra-cell terms.
-    intra: [[[i16; NX]; 7]; PRED_CLASSES],
-    /// The same as `f32` (exact).
+    /// Extended prediction weights of parameter-2 packets, units of 1/256:
+    /// `ext[class][s - 1][i]` multiplies wide face feature `i` for `i <
+    /// NW`, and for `i = NW + j` the coefficient of subband `ORDER[j]`,
+    /// only for `j` below the position of `s` in [`ORDER`] (the others are
+    /// 0). All zero: the packets are parameter 1, without these terms.
+    ext: [[[i16; NE]; 7]; PRED_CLASSES],
+    /// The wide face weights as `f32` (exact), lane `s - 1`.
+    wide_lanes: [[[f32; 8]; NW]; PRED_CLASSES],
+    /// The intra-cell weights as `f32` (exact).
     intra_f: [[[f32; NX]; 7]; PRED_CLASSES],
 }
 
 /// How many prediction weights a [`CtxModel`] holds.
 pub const MODEL_WEIGHTS: usize = PRED_CLASSES * 7 * NF;
-/// How many intra-cell weights a [`CtxModel`] holds.
-pub const MODEL_INTRA_WEIGHTS: usize = PRED_CLASSES * 7 * NX;
+/// How many extended prediction weights a [`CtxModel`] holds.
+pub const MODEL_EXT_WEIGHTS: usize = PRED_CLASSES * 7 * NE;
 /// How many magnitude-estimate weights a [`CtxModel`] holds.
 pub const MODEL_MAG_WEIGHTS: usize = 7 * NM;
 /// The largest magnitude-estimate weight: with features of at most 65535
@@ -465,59 +483,62 @@ impl CtxModel {
             pred,
             lanes,
             mag,
-            intra: [[[0; NX]; 7]; PRED_CLASSES],
+            ext: [[[0; NE]; 7]; PRED_CLASSES],
+            wide_lanes: [[[0.0; 8]; NW]; PRED_CLASSES],
             intra_f: [[[0.0; NX]; 7]; PRED_CLASSES],
         })
     }
 
-    /// The model with intra-cell weights `intra` (units of 1/256, see
-    /// [`CtxModel`]); `None` when a weight is non-zero for a subband coded
-    /// at or after the one it would predict.
-    pub fn with_intra(mut self, intra: [[[i16; NX]; 7]; PRED_CLASSES]) -> Option<CtxModel> {
-        for class in &intra {
+    /// The model with extended prediction weights `ext` (units of 1/256,
+    /// see [`CtxModel`]); `None` when an intra-cell weight is non-zero for
+    /// a subband coded at or after the one it would predict.
+    pub fn with_ext(mut self, ext: [[[i16; NE]; 7]; PRED_CLASSES]) -> Option<CtxModel> {
+        for class in &ext {
             for (s1, w) in class.iter().enumerate() {
-                if w[ORDER_POS[s1 + 1]..].iter().any(|&v| v != 0) {
+                if w[NW + ORDER_POS[s1 + 1]..].iter().any(|&v| v != 0) {
                     return None;
                 }
             }
         }
-        self.intra = intra;
-        for (dst, src) in self
-            .intra_f
-            .iter_mut()
-            .flatten()
-            .zip(intra.iter().flatten())
-        {
-            *dst = src.map(|w| f32::from(w) / 256.0);
+        self.ext = ext;
+        for (c, class) in ext.iter().enumerate() {
+            for (s1, w) in class.iter().enumerate() {
+                for (lane, &v) in self.wide_lanes[c].iter_mut().zip(&w[..NW]) {
+                    lane[s1] = f32::from(v) / 256.0;
+                }
+                for (dst, &v) in self.intra_f[c][s1].iter_mut().zip(&w[NW..]) {
+                    *dst = f32::from(v) / 256.0;
+                }
+            }
         }
         Some(self)
     }
 
-    /// Whether the model has intra-cell terms (its detail packets are
-    /// then parameter 2).
-    pub fn has_intra(&self) -> bool {
-        self.intra.iter().flatten().flatten().any(|&w| w != 0)
+    /// Whether the model has extended prediction terms (its detail packets
+    /// are then parameter 2).
+    pub fn has_ext(&self) -> bool {
+        self.ext.iter().flatten().flatten().any(|&w| w != 0)
     }
 
-    /// The intra-cell weights.
-    pub fn intra(&self) -> &[[[i16; NX]; 7]; PRED_CLASSES] {
-        &self.intra
+    /// The extended prediction weights.
+    pub fn ext(&self) -> &[[[i16; NE]; 7]; PRED_CLASSES] {
+        &self.ext
     }
 
-    /// The intra-cell weights flattened class by class, subband by
-    /// subband (see [`CtxModel::from_flat`]).
-    pub fn intra_flat(&self) -> Vec<i16> {
-        self.intra.iter().flatten().flatten().copied().collect()
+    /// The extended prediction weights flattened class by class, subband
+    /// by subband (see [`CtxModel::from_flat`]).
+    pub fn ext_flat(&self) -> Vec<i16> {
+        self.ext.iter().flatten().flatten().copied().collect()
     }
 
     /// A model from its weights flattened (the manifest's `codec_model`):
     /// `pred` class by class, subband by subband, feature by feature;
     /// `mag` subband by subband. `None` unless there are exactly
     /// [`MODEL_WEIGHTS`] and [`MODEL_MAG_WEIGHTS`] and the magnitude
-    /// weights are at most [`MAG_MAX`]; `intra`, when given, the
-    /// [`MODEL_INTRA_WEIGHTS`] intra-cell weights (see
-    /// [`CtxModel::with_intra`]).
-    pub fn from_flat(pred: &[i16], mag: &[u32], intra: Option<&[i16]>) -> Option<CtxModel> {
+    /// weights are at most [`MAG_MAX`]; `ext`, when given, the
+    /// [`MODEL_EXT_WEIGHTS`] extended prediction weights (see
+    /// [`CtxModel::with_ext`]).
+    pub fn from_flat(pred: &[i16], mag: &[u32], ext: Option<&[i16]>) -> Option<CtxModel> {
         if pred.len() != MODEL_WEIGHTS || mag.len() != MODEL_MAG_WEIGHTS {
             return None;
         }
@@ -530,17 +551,17 @@ impl CtxModel {
             dst.copy_from_slice(src);
         }
         let model = CtxModel::new(p, m)?;
-        let Some(intra) = intra else {
+        let Some(ext) = ext else {
             return Some(model);
         };
-        if intra.len() != MODEL_INTRA_WEIGHTS {
+        if ext.len() != MODEL_EXT_WEIGHTS {
             return None;
         }
-        let mut x = [[[0i16; NX]; 7]; PRED_CLASSES];
-        for (dst, src) in x.iter_mut().flatten().zip(intra.chunks_exact(NX)) {
+        let mut x = [[[0i16; NE]; 7]; PRED_CLASSES];
+        for (dst, src) in x.iter_mut().flatten().zip(ext.chunks_exact(NE)) {
             dst.copy_from_slice(src);
         }
-        model.with_intra(x)
+        model.with_ext(x)
     }
 
     /// The prediction weights flattened (see [`CtxModel::from_flat`]).
@@ -568,8 +589,15 @@ impl CtxModel {
     /// = subband; for the fit, which knows them all, while the walks
     /// predict each subband as they go).
     #[cfg(feature = "encode")]
-    pub(crate) fn predict(&self, class: usize, f: &[f32; NF], c: &[i32; 8]) -> [i32; 8] {
-        let acc = predict_acc(&self.lanes[class], f);
+    pub(crate) fn predict(
+        &self,
+        class: usize,
+        f: &[f32; NF],
+        wide: &[f32; NW],
+        c: &[i32; 8],
+    ) -> [i32; 8] {
+        let mut acc = predict_acc(&self.lanes[class], f);
+        add_wide(&mut acc, &self.wide_lanes[class], wide);
         std::array::from_fn(|l| {
             if l < 7 {
                 self.intra_pred(class, l + 1, acc[l], c)
@@ -593,15 +621,15 @@ impl CtxModel {
 
     /// Whether these are the built-in weights.
     pub fn is_builtin(&self) -> bool {
-        self.pred == PRED_W && self.mag == MAG_W && self.intra == INTRA_W
+        self.pred == PRED_W && self.mag == MAG_W && self.ext == EXT_W
     }
 }
 
 impl Default for CtxModel {
-    /// The built-in weights [`PRED_W`], [`MAG_W`] and [`INTRA_W`].
+    /// The built-in weights [`PRED_W`], [`MAG_W`] and [`EXT_W`].
     fn default() -> Self {
         CtxModel::new(PRED_W, MAG_W)
-            .and_then(|m| m.with_intra(INTRA_W))
+            .and_then(|m| m.with_ext(EXT_W))
             .expect("built-in weights are in range")
     }
 }
@@ -763,6 +791,44 @@ fn predict_acc(lanes: &[[f32; 8]; NF], f: &[f32; NF]) -> [f32; 8] {
     acc
 }
 
+/// Adds the wide face terms of parameter-2 packets to the sums of
+/// [`predict_acc`], feature by feature.
+#[inline(always)]
+fn add_wide(acc: &mut [f32; 8], lanes: &[[f32; 8]; NW], wide: &[f32; NW]) {
+    for (w, &fi) in lanes.iter().zip(wide.iter()) {
+        for l in 0..8 {
+            acc[l] += w[l] * fi;
+        }
+    }
+}
+
+/// The 14 wide face features of a cell (parameter 2): for each plane `b`
+/// of the cell's slab in turn, the level-`k−1` samples at `(2x−1, 2y−1)`,
+/// `(2x+2, 2y−1)`, `(2x+3, 2y−1)`, `(2x−2, 2y)`, `(2x−2, 2y+1)`, `(2x,
+/// 2y−2)`, `(2x+1, 2y−2)` (in the cells to the upper left, upper right,
+/// left and above, all decoded before this one), minus `lc`; 0 where the
+/// sample is outside the brick's level-`k−1` footprint.
+#[inline(always)]
+fn wide_features(fine: &Fine, p: [usize; 3], lc: i32, w: &mut [f32; NW]) {
+    let (fx0, fy0) = (2 * p[0], 2 * p[1]);
+    let (xm1, xm2) = (fx0.wrapping_sub(1), fx0.wrapping_sub(2));
+    let (ym1, ym2) = (fy0.wrapping_sub(1), fy0.wrapping_sub(2));
+    let at = [
+        (ym1, xm1),
+        (ym1, fx0 + 2),
+        (ym1, fx0 + 3),
+        (fy0, xm2),
+        (fy0 + 1, xm2),
+        (ym2, fx0),
+        (ym2, fx0 + 1),
+    ];
+    for b in 0..2 {
+        for (k, &(y, x)) in at.iter().enumerate() {
+            w[b * 7 + k] = fine.cur(b, y, x).map_or(0, |v| v.wrapping_sub(lc)) as f32;
+        }
+    }
+}
+
 /// A prediction sum rounded half away from zero to an integer
 /// (saturating).
 #[inline(always)]
@@ -821,7 +887,7 @@ pub(crate) fn detail<I: Io>(
     io: &mut I,
     m: &mut Models,
     model: &CtxModel,
-    intra: bool,
+    ext: bool,
     lay: &DetailLayout,
     low: &[&[i32]],
     coeffs: &mut [i32],
@@ -833,6 +899,7 @@ pub(crate) fn detail<I: Io>(
     let fx = 2 * ex - oddx;
     let fy = 2 * ey - oddy;
     let mut f = [0f32; NF];
+    let mut wide = [0f32; NW];
     for (comp, lowc) in low.iter().enumerate() {
         let cbase = comp * lay.per_comp;
         let mut fine = Fine::new(fx, fy);
@@ -904,9 +971,15 @@ pub(crate) fn detail<I: Io>(
                         let rng_f = low_features(lowc, lay.e, [x, y, z], lc, &mut f);
                         debug_assert_eq!(rng, rng_f);
                         face_features(lowc, lay.e, [x, y, z], lc, full, &fine, &mut f);
-                        io.note_cell(&f, &c, &exists, rng);
+                        if ext || I::GIVEN {
+                            wide_features(&fine, [x, y, z], lc, &mut wide);
+                        }
+                        io.note_cell(&f, &wide, &c, &exists, rng);
                         let class = usize::from(rng > PRED_EDGE);
-                        let accs = predict_acc(&model.lanes[class], &f);
+                        let mut accs = predict_acc(&model.lanes[class], &f);
+                        if ext {
+                            add_wide(&mut accs, &model.wide_lanes[class], &wide);
+                        }
                         // Polarity: is the cell brighter or darker than its
                         // six axis neighbours in the low band?
                         let axis_sum = f[4] + f[10] + f[12] + f[13] + f[15] + f[21];
@@ -925,7 +998,7 @@ pub(crate) fn detail<I: Io>(
                             }
                             // The coefficients of the subbands before `s`
                             // are final in `c` here, coding and decoding.
-                            let pred = if intra {
+                            let pred = if ext {
                                 model.intra_pred(class, s, accs[s - 1], &c)
                             } else {
                                 round_pred(accs[s - 1])
@@ -1064,8 +1137,8 @@ pub(crate) fn coarse<I: Io>(
 }
 
 /// Encodes a detail packet's coefficients (payload order) given the low
-/// band of its brick per component; with the model's intra-cell terms
-/// where it has them (the packet is then parameter 2).
+/// band of its brick per component; with the model's extended prediction
+/// where it has one (the packet is then parameter 2).
 pub fn encode_detail(
     e: [usize; 3],
     odd: u8,
@@ -1077,22 +1150,14 @@ pub fn encode_detail(
     let mut enc = Encoder::new();
     let mut m = Models::new();
     let mut c = coeffs.to_vec();
-    detail(
-        &mut enc,
-        &mut m,
-        model,
-        model.has_intra(),
-        &lay,
-        low,
-        &mut c,
-    );
+    detail(&mut enc, &mut m, model, model.has_ext(), &lay, low, &mut c);
     debug_assert_eq!(c, coeffs);
     enc.finish()
 }
 
 /// Decodes a detail packet's payload into `out` (payload order, zeroed,
-/// `low.len()` components); `intra` for a parameter-2 packet, whose
-/// prediction has the model's intra-cell terms.
+/// `low.len()` components); `ext` for a parameter-2 packet, whose
+/// prediction has the model's extended terms.
 ///
 /// # Errors
 /// A short message when the stream is damaged.
@@ -1103,12 +1168,12 @@ pub fn decode_detail(
     payload: &[u8],
     out: &mut [i32],
     model: &CtxModel,
-    intra: bool,
+    ext: bool,
 ) -> Result<(), String> {
     let lay = DetailLayout::new(e, odd);
     let mut dec = Decoder::new(payload).map_err(String::from)?;
     let mut m = Models::new();
-    detail(&mut dec, &mut m, model, intra, &lay, low, out);
+    detail(&mut dec, &mut m, model, ext, &lay, low, out);
     dec.finish().map_err(String::from)
 }
 
@@ -1152,10 +1217,10 @@ pub mod train {
         /// Keep one magnitude sample in this many.
         pub mag_every: usize,
         seen: usize,
-        /// Called for every non-zero cell: features, coefficients, which
-        /// subbands exist, low-band range.
+        /// Called for every non-zero cell: features, wide face features,
+        /// coefficients, which subbands exist, low-band range.
         #[allow(clippy::type_complexity)]
-        pub cell: Option<Box<dyn FnMut(&[f32; NF], &[i32; 8], &[bool; 8], u32)>>,
+        pub cell: Option<Box<dyn FnMut(&[f32; NF], &[f32; NW], &[i32; 8], &[bool; 8], u32)>>,
     }
 
     struct TrainIo<'a> {
@@ -1180,9 +1245,16 @@ pub mod train {
                 .entry((table as u8, ctx, sym))
                 .or_default() += 1;
         }
-        fn note_cell(&mut self, f: &[f32; NF], c: &[i32; 8], exists: &[bool; 8], rng: u32) {
+        fn note_cell(
+            &mut self,
+            f: &[f32; NF],
+            wide: &[f32; NW],
+            c: &[i32; 8],
+            exists: &[bool; 8],
+            rng: u32,
+        ) {
             if let Some(cb) = self.stats.cell.as_mut() {
-                cb(f, c, exists, rng);
+                cb(f, wide, c, exists, rng);
             }
         }
         fn note_mag(&mut self, s: usize, feats: &[u32; NM], mag: u32) {
@@ -1335,13 +1407,13 @@ mod tests {
         ] {
             let (low, coeffs) = brick(e, odd, 99);
             let lows: Vec<&[i32]> = low.iter().map(|v| v.as_slice()).collect();
-            // Parameter 2 (the built-in intra-cell terms), parameter 1 (none)
-            // and strong made-up intra-cell weights.
-            let mut strong = [[[0i16; NX]; 7]; PRED_CLASSES];
+            // Parameter 2 (the built-in extended terms), parameter 1 (none)
+            // and strong made-up extended weights.
+            let mut strong = [[[0i16; NE]; 7]; PRED_CLASSES];
             for class in &mut strong {
                 for (s1, w) in class.iter_mut().enumerate() {
                     let s = s1 + 1;
-                    for (j, v) in w.iter_mut().enumerate().take(ORDER_POS[s]) {
+                    for (j, v) in w.iter_mut().enumerate().take(NW + ORDER_POS[s]) {
                         *v = (s as i16 * 37 - j as i16 * 53) % 300;
                     }
                 }
@@ -1350,13 +1422,13 @@ mod tests {
             for model in [
                 CtxModel::default(),
                 plain.clone(),
-                plain.with_intra(strong).unwrap(),
+                plain.with_ext(strong).unwrap(),
             ] {
                 let bytes = encode_detail(e, odd, &lows, &coeffs, &model);
                 let mut out = vec![0; coeffs.len()];
-                let intra = model.has_intra();
-                decode_detail(e, odd, &lows, &bytes, &mut out, &model, intra).unwrap();
-                assert_eq!(out, coeffs, "{e:?} {odd} intra {intra}");
+                let ext = model.has_ext();
+                decode_detail(e, odd, &lows, &bytes, &mut out, &model, ext).unwrap();
+                assert_eq!(out, coeffs, "{e:?} {odd} ext {ext}");
             }
             let bytes = encode_detail(e, odd, &lows, &coeffs, &CtxModel::default());
             // Another low band decodes to something else or fails, never panics.

@@ -525,12 +525,12 @@ fn model_json_bytes(model: &CtxModel) -> usize {
     let written = |v: i64| v.unsigned_abs().max(1).ilog10() as usize + 2 + usize::from(v < 0);
     let pred = model.pred_flat().into_iter().map(i64::from);
     let mag = model.mag_flat().into_iter().map(i64::from);
-    let intra = model.has_intra().then(|| model.intra_flat());
-    let intra_bytes = intra.as_ref().map_or(0, |x| {
-        x.iter().map(|&v| written(v.into())).sum::<usize>() + r#","intra":[]"#.len()
+    let ext = model.has_ext().then(|| model.ext_flat());
+    let ext_bytes = ext.as_ref().map_or(0, |x| {
+        x.iter().map(|&v| written(v.into())).sum::<usize>() + r#","ext":[]"#.len()
     });
     pred.chain(mag).map(written).sum::<usize>()
-        + intra_bytes
+        + ext_bytes
         + r#","codec_model":{"pred":[],"mag":[]}"#.len()
 }
 

@@ -6,8 +6,8 @@
 //! MR series with thick slices, say) predicts its detail coefficients
 //! markedly better with weights of its own. The encoder walks a sample of
 //! detail bricks, gathers the weighted normal equations of the 41-feature
-//! predictor and its intra-cell terms (the coefficients coded before in
-//! the cell) per class and subband and of the 8-feature magnitude
+//! predictor, its 14 wide face features and its intra-cell terms (the
+//! coefficients coded before in the cell) per class and subband and of the 8-feature magnitude
 //! estimate per subband, solves them and writes the weights into the
 //! manifest, where every decoder finds them before it decodes a packet.
 //!
@@ -21,15 +21,16 @@
 //! accumulators are merged in brick order.
 
 use crate::ctx::{
-    CtxModel, DetailLayout, Io, Models, MAG_MAX, NF, NM, NX, ORDER, ORDER_POS, PRED_CLASSES,
+    CtxModel, DetailLayout, Io, Models, MAG_MAX, NE, NF, NM, NW, ORDER, ORDER_POS, PRED_CLASSES,
     PRED_EDGE,
 };
 
-/// The features of the fit: the 41 of the prediction, then the
-/// coefficients of the subbands in [`ORDER`] but the last. Subband
-/// `ORDER[p]` is predicted from the first `NF + p` of them, so one matrix
-/// per class serves all seven subbands (its leading blocks).
-const NT: usize = NF + NX;
+/// The features of the fit: the 41 of the prediction, the 14 wide face
+/// features, then the coefficients of the subbands in [`ORDER`] but the
+/// last. Subband `ORDER[p]` is predicted from the first `NF + NW + p` of
+/// them, so one matrix per class serves all seven subbands (its leading
+/// blocks).
+const NT: usize = NF + NE;
 use crate::rans::{Bit, Cdf};
 
 /// Fewer samples than this in a class and subband keep the weights they
@@ -111,8 +112,8 @@ impl ModelFit {
         let start = self.start.clone();
         let mut io = FitIo { fit: self };
         let mut c = coeffs.to_vec();
-        let intra = start.has_intra();
-        crate::ctx::detail(&mut io, &mut models, &start, intra, &lay, low, &mut c);
+        let ext = start.has_ext();
+        crate::ctx::detail(&mut io, &mut models, &start, ext, &lay, low, &mut c);
     }
 
     /// Adds another brick's statistics (merge in a fixed order for a
@@ -149,7 +150,7 @@ impl ModelFit {
     /// weights fit the residuals of the starting prediction weights.
     pub fn solve(&self) -> CtxModel {
         let mut w = *self.start.pred();
-        let mut intra = *self.start.intra();
+        let mut ext = *self.start.ext();
         // One matrix per class, shared by its seven subbands.
         let full: Vec<Vec<f64>> = self.normal.iter().map(|n| symmetric(&n.a, NT)).collect();
         for (idx, r) in self.rhs.iter().enumerate() {
@@ -158,13 +159,13 @@ impl ModelFit {
             }
             let (class, s1) = (idx / 7, idx % 7);
             // Subband `s1 + 1` uses the leading `n` features.
-            let n = NF + ORDER_POS[s1 + 1];
+            let n = NF + NW + ORDER_POS[s1 + 1];
             let w0: Vec<f64> = (0..n)
                 .map(|i| {
                     let v = if i < NF {
                         w[class][s1][i]
                     } else {
-                        intra[class][s1][i - NF]
+                        ext[class][s1][i - NF]
                     };
                     f64::from(v) / 256.0
                 })
@@ -190,7 +191,7 @@ impl ModelFit {
                 w[class][s1][i] = q(sol[i]);
             }
             for j in 0..n - NF {
-                intra[class][s1][j] = q(sol[NF + j]);
+                ext[class][s1][j] = q(sol[NF + j]);
             }
         }
         let mut mag = *self.start.mag();
@@ -212,7 +213,7 @@ impl ModelFit {
             }
         }
         CtxModel::new(w, mag)
-            .and_then(|m| m.with_intra(intra))
+            .and_then(|m| m.with_ext(ext))
             .expect("magnitude weights clamped to range, intra-cell weights to earlier subbands")
     }
 }
@@ -296,9 +297,16 @@ impl Io for FitIo<'_> {
             }
         }
     }
-    fn note_cell(&mut self, f: &[f32; NF], c: &[i32; 8], exists: &[bool; 8], rng: u32) {
+    fn note_cell(
+        &mut self,
+        f: &[f32; NF],
+        wide: &[f32; NW],
+        c: &[i32; 8],
+        exists: &[bool; 8],
+        rng: u32,
+    ) {
         let class = usize::from(rng > PRED_EDGE);
-        let preds = self.fit.start.predict(class, f, c);
+        let preds = self.fit.start.predict(class, f, wide, c);
         // One weight per cell (the mean residual of the start weights):
         // the seven subbands then share one matrix, seven times cheaper
         // than a weight per coefficient and about as good.
@@ -315,8 +323,10 @@ impl Io for FitIo<'_> {
         let fd: [f64; NT] = std::array::from_fn(|i| {
             if i < NF {
                 f64::from(f[i])
+            } else if i < NF + NW {
+                f64::from(wide[i - NF])
             } else {
-                f64::from(c[ORDER[i - NF]])
+                f64::from(c[ORDER[i - NF - NW]])
             }
         });
         let n = &mut self.fit.normal[class];
@@ -433,9 +443,9 @@ mod tests {
             bricks.push((low, coeffs));
         }
         let fitted = fit.solve();
-        assert!(fitted.has_intra());
+        assert!(fitted.has_ext());
         // Subband 1 is at position 3 of the coding order.
-        let w = fitted.intra()[1][4][3].max(fitted.intra()[0][4][3]);
+        let w = fitted.ext()[1][4][NW + 3].max(fitted.ext()[0][4][NW + 3]);
         assert!((448..=576).contains(&w), "intra weight {w}");
         let plain = CtxModel::new(*fitted.pred(), *fitted.mag()).unwrap();
         let cost = |m: &CtxModel| -> usize {

@@ -5,7 +5,7 @@
 //! [`Manifest::validate`] checks that a manifest (perhaps from a damaged
 //! or foreign file) is self-consistent before anything trusts it.
 
-use crate::ctx::{CtxModel, MAG_MAX, MODEL_INTRA_WEIGHTS, MODEL_MAG_WEIGHTS, MODEL_WEIGHTS};
+use crate::ctx::{CtxModel, MAG_MAX, MODEL_EXT_WEIGHTS, MODEL_MAG_WEIGHTS, MODEL_WEIGHTS};
 use crate::geometry::{Geometry, PacketKey, PacketKind};
 use crate::packet::{Codec, HEADER_LEN, TRAILER_LEN};
 use volstream_volume::{Dims, VoxelType};
@@ -127,11 +127,12 @@ pub struct CodecModel {
     /// The magnitude-estimate weights, subband by subband
     /// ([`MODEL_MAG_WEIGHTS`] numbers, each at most [`MAG_MAX`]).
     pub mag: Vec<u32>,
-    /// The intra-cell weights of parameter-2 packets, units of 1/256, class
-    /// by class, subband by subband ([`MODEL_INTRA_WEIGHTS`] numbers; zero
-    /// for subbands coded at or after the one predicted). Absent: none.
+    /// The extended prediction weights of parameter-2 packets, units of
+    /// 1/256, class by class, subband by subband ([`MODEL_EXT_WEIGHTS`]
+    /// numbers: 14 wide face weights, then 6 intra-cell weights, zero for
+    /// subbands coded at or after the one predicted). Absent: none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub intra: Option<Vec<i16>>,
+    pub ext: Option<Vec<i16>>,
 }
 
 impl CodecModel {
@@ -141,7 +142,7 @@ impl CodecModel {
         (!model.is_builtin()).then(|| CodecModel {
             pred: model.pred_flat(),
             mag: model.mag_flat(),
-            intra: model.has_intra().then(|| model.intra_flat()),
+            ext: model.has_ext().then(|| model.ext_flat()),
         })
     }
 }
@@ -542,12 +543,12 @@ impl Manifest {
                     format!("magnitude weight {w} is above {MAG_MAX}"),
                 );
             }
-            if let Some(x) = &m.intra {
-                if x.len() != MODEL_INTRA_WEIGHTS {
+            if let Some(x) = &m.ext {
+                if x.len() != MODEL_EXT_WEIGHTS {
                     return field(
                         "codec_model",
                         format!(
-                            "{} intra-cell weights, expected {MODEL_INTRA_WEIGHTS}",
+                            "{} extended prediction weights, expected {MODEL_EXT_WEIGHTS}",
                             x.len()
                         ),
                     );
@@ -653,7 +654,7 @@ impl Manifest {
     pub fn ctx_model(&self) -> CtxModel {
         self.codec_model
             .as_ref()
-            .and_then(|m| CtxModel::from_flat(&m.pred, &m.mag, m.intra.as_deref()))
+            .and_then(|m| CtxModel::from_flat(&m.pred, &m.mag, m.ext.as_deref()))
             .unwrap_or_default()
     }
 

@@ -11,7 +11,7 @@
 //! | 7 | 1 | components, 1 to 5 |
 //! | 8 | 1 | level |
 //! | 9 | 1 | odd mask (bit `a`: the last position along axis `a` has no high coefficient) |
-//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; codec 2: 0, 1, or 2 for a detail packet with intra-cell prediction; 0 means every coefficient is 0) |
+//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; codec 2: 0, 1, or 2 for a detail packet with the extended prediction; 0 means every coefficient is 0) |
 //! | 11 | 1 | reserved, 0 |
 //! | 12 | 12 | brick coordinates x, y, z (`u32` each) |
 //! | 24 | 12 | brick extent x, y, z in positions (`u32` each) |
@@ -575,8 +575,8 @@ fn decode_context(
                 });
             }
             let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
-            let intra = header.param == 2;
-            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out, model, intra)
+            let ext = header.param == 2;
+            crate::ctx::decode_detail(e, header.odd_mask, &lows, payload, &mut out, model, ext)
                 .map_err(fail)?;
         }
     }
@@ -618,7 +618,7 @@ pub fn encode_packet_with(
     if coeffs.iter().all(|&c| c == 0) || policy == CodecPolicy::Zstd {
         return encode_packet(key, components, odd_mask, extent, coeffs, zstd_level);
     }
-    let intra = key.kind == PacketKind::Detail && model.has_intra();
+    let ext = key.kind == PacketKind::Detail && model.has_ext();
     let payload = match key.kind {
         PacketKind::Coarse => crate::ctx::encode_coarse(e, components as usize, coeffs),
         PacketKind::Detail => {
@@ -639,7 +639,7 @@ pub fn encode_packet_with(
             Codec::Context,
             components,
             odd_mask,
-            if intra { 2 } else { 1 },
+            if ext { 2 } else { 1 },
             extent,
             coeffs.len(),
             &payload,
@@ -942,7 +942,7 @@ mod tests {
         let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
         let plain = CtxModel::new(crate::ctx::PRED_W, crate::ctx::MAG_W).unwrap();
         let today = CtxModel::default();
-        assert!(today.has_intra() && !plain.has_intra());
+        assert!(today.has_ext() && !plain.has_ext());
         let encode = |model: &CtxModel| {
             let p = encode_packet_with(
                 key,

@@ -152,23 +152,25 @@ fn fitted_weights_travel_in_the_manifest() {
     bad.codec_model.as_mut().unwrap().mag[3] = volstream_codec::ctx::MAG_MAX + 1;
     let err = bad.validate().unwrap_err().to_string();
     assert!(err.contains("magnitude weight"), "{err}");
-    // The fitted intra-cell weights (parameter-2 packets): 84 numbers,
-    // none for a subband coded at or after the one it predicts.
-    let intra = model.intra.as_ref().expect("fitted intra-cell weights");
-    assert_eq!(intra.len(), volstream_codec::ctx::MODEL_INTRA_WEIGHTS);
+    // The fitted extended weights (parameter-2 packets): 280 numbers,
+    // no intra-cell weight for a subband coded at or after the one it
+    // predicts.
+    use volstream_codec::ctx::{MODEL_EXT_WEIGHTS, NE, NW};
+    let ext = model.ext.as_ref().expect("fitted extended weights");
+    assert_eq!(ext.len(), MODEL_EXT_WEIGHTS);
     let mut bad = m.clone();
     bad.codec_model
         .as_mut()
         .unwrap()
-        .intra
+        .ext
         .as_mut()
         .unwrap()
         .pop();
     let err = bad.validate().unwrap_err().to_string();
-    assert!(err.contains("intra-cell weights"), "{err}");
+    assert!(err.contains("extended prediction weights"), "{err}");
     let mut bad = m.clone();
     // Subband 4 is coded first in a cell: nothing comes before it.
-    bad.codec_model.as_mut().unwrap().intra.as_mut().unwrap()[3 * volstream_codec::ctx::NX] = 5;
+    bad.codec_model.as_mut().unwrap().ext.as_mut().unwrap()[3 * NE + NW] = 5;
     let err = bad.validate().unwrap_err().to_string();
     assert!(err.contains("not coded before"), "{err}");
     let mut bad = m2.clone();

@@ -31,7 +31,7 @@ export interface Manifest {
   codec: number;
   codec_name: string;
   /** Codec 2's weights fitted to the volume, when they differ from the built-in ones. */
-  codec_model?: { pred: number[]; mag: number[]; intra?: number[] };
+  codec_model?: { pred: number[]; mag: number[]; ext?: number[] };
   value_range: [number, number];
   histogram: { source: "value" | "luma"; min: number; max: number; counts: number[] };
   bytes_per_level: number[];
