@@ -373,6 +373,15 @@ mod tests {
         assert!(fit.solve().is_builtin());
     }
 
+    /// The codec-2 payload bytes of bricks (low band, coefficients) of
+    /// extent `e`.
+    fn coded_size(bricks: &[(Vec<i32>, Vec<i32>)], e: [usize; 3], m: &CtxModel) -> usize {
+        bricks
+            .iter()
+            .map(|(low, c)| crate::ctx::encode_detail(e, 0, &[low], c, m).len())
+            .sum()
+    }
+
     #[test]
     fn learns_a_planted_predictor() {
         // Bricks whose subband-1 coefficients are a fixed multiple of the
@@ -406,12 +415,7 @@ mod tests {
         assert!(fit.samples() > 0);
         let fitted = fit.solve();
         assert!(!fitted.is_builtin());
-        let cost = |m: &CtxModel| -> usize {
-            bricks
-                .iter()
-                .map(|(low, c)| crate::ctx::encode_detail(e, 0, &[low], c, m).len())
-                .sum()
-        };
+        let cost = |m: &CtxModel| coded_size(&bricks, e, m);
         assert!(cost(&fitted) < cost(&CtxModel::default()));
     }
 
@@ -448,12 +452,7 @@ mod tests {
         let w = fitted.ext()[1][4][NW + 3].max(fitted.ext()[0][4][NW + 3]);
         assert!((448..=576).contains(&w), "intra weight {w}");
         let plain = CtxModel::new(*fitted.pred(), *fitted.mag()).unwrap();
-        let cost = |m: &CtxModel| -> usize {
-            bricks
-                .iter()
-                .map(|(low, c)| crate::ctx::encode_detail(e, 0, &[low], c, m).len())
-                .sum()
-        };
+        let cost = |m: &CtxModel| coded_size(&bricks, e, m);
         assert!(
             cost(&fitted) < cost(&plain) * 9 / 10,
             "{} {}",

@@ -864,6 +864,12 @@ mod tests {
     }
 
     fn sample_ctx(kind: PacketKind) -> (Vec<u8>, Vec<i32>, Vec<Vec<i32>>) {
+        sample_ctx_with(kind, &CtxModel::default())
+    }
+
+    /// A codec-2 packet of `kind` coded with `model`, its coefficients and
+    /// low band.
+    fn sample_ctx_with(kind: PacketKind, model: &CtxModel) -> (Vec<u8>, Vec<i32>, Vec<Vec<i32>>) {
         let key = PacketKey {
             kind,
             level: 2,
@@ -884,7 +890,7 @@ mod tests {
             [3, 2, 2],
             &coeffs,
             Some(&lows),
-            &CtxModel::default(),
+            model,
             CodecPolicy::Context,
             3,
         );
@@ -928,38 +934,18 @@ mod tests {
 
     #[test]
     fn parameter_one_packets_keep_their_meaning() {
-        // A store written before intra-cell prediction: parameter-1 detail
-        // packets, decoded with today's model (which has intra-cell
+        // A store written before the extended prediction: parameter-1
+        // detail packets, decoded with today's model (which has extended
         // weights) exactly as before.
-        let key = PacketKey {
-            kind: PacketKind::Detail,
-            level: 2,
-            brick: [1, 0, 3],
-        };
-        let n = subband_total(PacketKind::Detail, [3, 2, 2], 0b001);
-        let coeffs: Vec<i32> = (0..n as i32).map(|i| (i * 7919 % 601) - 300).collect();
-        let low = vec![(0..12).map(|i| i * 3).collect::<Vec<i32>>()];
-        let lows: Vec<&[i32]> = low.iter().map(Vec::as_slice).collect();
         let plain = CtxModel::new(crate::ctx::PRED_W, crate::ctx::MAG_W).unwrap();
         let today = CtxModel::default();
         assert!(today.has_ext() && !plain.has_ext());
-        let encode = |model: &CtxModel| {
-            let p = encode_packet_with(
-                key,
-                1,
-                0b001,
-                [3, 2, 2],
-                &coeffs,
-                Some(&lows),
-                model,
-                CodecPolicy::Context,
-                3,
-            );
-            let h = PacketHeader::parse(&p).unwrap();
-            (p, h)
-        };
-        let (old, h_old) = encode(&plain);
-        let (new, h_new) = encode(&today);
+        let (old, coeffs, low) = sample_ctx_with(PacketKind::Detail, &plain);
+        let (new, _, _) = sample_ctx_with(PacketKind::Detail, &today);
+        let (h_old, h_new) = (
+            PacketHeader::parse(&old).unwrap(),
+            PacketHeader::parse(&new).unwrap(),
+        );
         assert_eq!((h_old.param, h_new.param), (1, 2));
         for (p, h) in [(&old, &h_old), (&new, &h_new)] {
             let ctx = Some(DetailContext {
