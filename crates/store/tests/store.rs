@@ -461,3 +461,39 @@ fn slabs_decode_like_the_whole_and_drop_what_they_no_longer_need() {
         })
         .is_err());
 }
+
+/// Stores written before codec 2 had parameter 2 (by volstream at
+/// d2b6c45, of one 64×48×24 u16 volume: `param1` with fitted weights
+/// without `ext`, `param1-builtin` with `--fixed-model`; their detail
+/// packets parameter 1) still decode to the same voxels. The voxels are
+/// too many to keep beside them; their FNV-1a hash is.
+#[test]
+fn stores_written_before_parameter_two_still_decode() {
+    for (name, fitted) in [("param1", true), ("param1-builtin", false)] {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures")
+            .join(name);
+        decodes_to_the_fixture_volume(&dir, fitted);
+    }
+}
+
+fn decodes_to_the_fixture_volume(dir: &std::path::Path, fitted: bool) {
+    let store = Store::open(dir).unwrap();
+    let m = store.manifest();
+    assert_eq!(m.codec_model.is_some(), fitted, "{}", dir.display());
+    assert!(m.codec_model.as_ref().is_none_or(|c| c.ext.is_none()));
+    let mut params = Vec::new();
+    for i in 0..m.packets.len() {
+        let p = store.read_packet(i).unwrap();
+        let h = volstream_codec::PacketHeader::parse(&p).unwrap();
+        params.push((h.codec.id(), h.param));
+    }
+    assert!(params.contains(&(2, 1)), "{params:?}");
+    assert!(store.verify().unwrap().is_ok());
+    let v = store.decode(0, None).unwrap();
+    assert_eq!(v.dims(), Dims::new(64, 48, 24));
+    let fnv = v.data().iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    assert_eq!(fnv, 0x93a1_edb4_b954_dc96);
+}
