@@ -470,13 +470,14 @@ fn fit_model(
     samples.sort_by_key(|s| (s.key.level, s.key.brick[2], s.key.brick[1], s.key.brick[0]));
     let builtin = CtxModel::default();
     let all: Vec<&FitSample> = samples.iter().collect();
-    let fit = |samples: &[&FitSample]| {
-        let mut model = builtin.clone();
+    let fit_from = |samples: &[&FitSample], start: &CtxModel| {
+        let mut model = start.clone();
         for _ in 0..FIT_ROUNDS {
             model = fit_round(samples, model);
         }
         model
     };
+    let fit = |samples: &[&FitSample]| fit_from(samples, &builtin);
     let cells_of = |samples: &[&FitSample]| samples.iter().map(|s| s.cells()).sum::<usize>();
     // The weights are kept only where they code the volume smaller by more
     // than the manifest spends on them. Judged on the bricks they were
@@ -485,9 +486,18 @@ fn fit_model(
     // others code it with and without, the difference scaled to the
     // volume decides, and the weights kept are then fitted on all.
     let model = if cells_of(&all) == cells {
-        let model = fit(&all);
-        let saved = coded_bytes(&all, &builtin) as f64 - coded_bytes(&all, &model) as f64;
-        (saved > model_json_bytes(&model) as f64).then_some(model)
+        // A small volume (the whole of it sampled) may gain less than the
+        // extended weights' 280 numbers cost; then weights without them
+        // (parameter-1 packets) may still pay.
+        let builtin_bytes = coded_bytes(&all, &builtin) as f64;
+        let pays = |model: CtxModel| {
+            let saved = builtin_bytes - coded_bytes(&all, &model) as f64;
+            (saved > model_json_bytes(&model) as f64).then_some(model)
+        };
+        pays(fit(&all)).or_else(|| {
+            let plain = CtxModel::new(*builtin.pred(), *builtin.mag()).expect("built-in weights");
+            pays(fit_from(&all, &plain))
+        })
     } else {
         let held: Vec<&FitSample> = all.iter().skip(2).step_by(3).copied().collect();
         let rest: Vec<&FitSample> = all

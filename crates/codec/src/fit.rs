@@ -82,7 +82,8 @@ impl Default for ModelFit {
 
 impl ModelFit {
     /// Empty statistics around the weights `start` (the residuals that
-    /// weight the samples are those of `start`).
+    /// weight the samples are those of `start`). A start without extended
+    /// prediction terms fits none (parameter-1 weights).
     pub fn new(start: CtxModel) -> ModelFit {
         ModelFit {
             normal: vec![
@@ -158,8 +159,13 @@ impl ModelFit {
                 continue;
             }
             let (class, s1) = (idx / 7, idx % 7);
-            // Subband `s1 + 1` uses the leading `n` features.
-            let n = NF + NW + ORDER_POS[s1 + 1];
+            // Subband `s1 + 1` uses the leading `n` features; a fit that
+            // starts without extended terms stays without them.
+            let n = if self.start.has_ext() {
+                NF + NW + ORDER_POS[s1 + 1]
+            } else {
+                NF
+            };
             let w0: Vec<f64> = (0..n)
                 .map(|i| {
                     let v = if i < NF {

@@ -92,24 +92,59 @@ fn encode_open_decode_verify() {
 
 /// The encoder fits codec 2's prediction weights to the volume, writes
 /// them into the manifest, and the store decodes with them (and not with
-/// the built-in ones); a malformed `codec_model` is refused.
-#[test]
-fn fitted_weights_travel_in_the_manifest() {
-    let tmp = tempfile::tempdir().unwrap();
-    // Smooth structure and a little noise: codec 2 codes the details.
-    let dims = Dims::new(96, 80, 40);
+/// A u16 volume of smooth structure and a little noise, whose details
+/// codec 2 codes.
+fn waves(dims: Dims) -> Volume {
     let mut data = Vec::new();
     let mut r = 0x2545_f491_4f6c_dd1du64;
+    let [nx, ny, _] = dims.to_array();
     for i in 0..dims.voxel_count().unwrap() {
         r ^= r << 13;
         r ^= r >> 7;
         r ^= r << 17;
-        let (x, y, z) = (i % 96, (i / 96) % 80, i / (96 * 80));
+        let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
         let wave = (x as f64 / 7.0).sin() * (y as f64 / 9.0).cos();
         let v = 1000.0 + 300.0 * wave + 20.0 * z as f64 + (r % 9) as f64;
         data.extend_from_slice(&(v as u16).to_le_bytes());
     }
-    let vol = Volume::new(dims, VoxelType::U16, data).unwrap();
+    Volume::new(dims, VoxelType::U16, data).unwrap()
+}
+
+/// A small volume whose fit gains less than the extended weights cost in
+/// the manifest still gets fitted weights, without them (parameter-1
+/// packets), and its store is smaller than with the built-in weights.
+#[test]
+fn small_volumes_keep_fitted_weights_without_extended_terms() {
+    let vol = waves(Dims::new(64, 48, 24));
+    let size = |dir: &std::path::Path| {
+        [MANIFEST_FILE, PACKETS_FILE]
+            .iter()
+            .map(|f| std::fs::metadata(dir.join(f)).unwrap().len())
+            .sum::<u64>()
+    };
+    let (fitted, fixed) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let m = encode_to_store(&vol, fitted.path(), &EncodeOptions::default(), &|_, _| {}).unwrap();
+    let fixed_opts = EncodeOptions {
+        fit_model: false,
+        ..EncodeOptions::default()
+    };
+    encode_to_store(&vol, fixed.path(), &fixed_opts, &|_, _| {}).unwrap();
+    let model = m.codec_model.as_ref().expect("fitted weights");
+    assert!(model.ext.is_none());
+    assert!(size(fitted.path()) < size(fixed.path()));
+    let store = Store::open(fitted.path()).unwrap();
+    for i in 0..m.packets.len() {
+        let h = volstream_codec::PacketHeader::parse(&store.read_packet(i).unwrap()).unwrap();
+        assert!(h.codec.id() == 1 || h.param <= 1, "{h:?}");
+    }
+    assert_eq!(store.decode(0, None).unwrap().data(), vol.data());
+}
+
+/// the built-in ones); a malformed `codec_model` is refused.
+#[test]
+fn fitted_weights_travel_in_the_manifest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let vol = waves(Dims::new(96, 80, 40));
     let m = encode_to_store(&vol, tmp.path(), &EncodeOptions::default(), &|_, _| {}).unwrap();
     let model = m.codec_model.as_ref().expect("a fitted model");
     assert_eq!(model.pred.len(), volstream_codec::ctx::MODEL_WEIGHTS);
