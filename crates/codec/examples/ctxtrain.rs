@@ -18,7 +18,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use volstream_codec::ctx::train::{coarse_stats, detail_stats, Stats};
 use volstream_codec::ctx::{
-    NB, NE, NF, NG, NL, NM, NSIGN, NW, ORDER, PRED_CLASSES, PRED_EDGE, PRED_W,
+    NB, NE, NF, NG, NL, NM, NSIGN, NW, ORDER, ORDER_POS, PRED_CLASSES, PRED_EDGE, PRED_W,
 };
 use volstream_codec::transform::forward_cycle;
 use volstream_codec::{Geometry, PacketKind};
@@ -52,19 +52,19 @@ fn main() {
     // Extended normal equations per class and subband: the residual of
     // the 41-feature prediction on the wide face features and the
     // coefficients coded before it.
-    type Nx = ([[f64; NE]; NE], [f64; NE]);
-    let nx: Rc<RefCell<Vec<Nx>>> = Rc::new(RefCell::new(vec![
+    type ExtNe = ([[f64; NE]; NE], [f64; NE]);
+    let ext_ne: Rc<RefCell<Vec<ExtNe>>> = Rc::new(RefCell::new(vec![
         ([[0.0; NE]; NE], [0.0; NE]);
         7 * PRED_CLASSES
     ]));
     {
         let ne = ne.clone();
-        let nx = nx.clone();
+        let ext_ne = ext_ne.clone();
         stats.cell = Some(Box::new(
             move |f: &[f32; NF], wide: &[f32; NW], c: &[i32; 8], ex: &[bool; 8], rng: u32| {
                 let mut ne = ne.borrow_mut();
                 let class = usize::from(rng > PRED_EDGE);
-                let mut nx = nx.borrow_mut();
+                let mut ext_ne = ext_ne.borrow_mut();
                 for (p, &s) in ORDER.iter().enumerate() {
                     if !ex[s] {
                         continue;
@@ -80,7 +80,7 @@ fn main() {
                         .map(|&v| f64::from(v))
                         .chain(ORDER[..p].iter().map(|&q| f64::from(c[q])))
                         .collect();
-                    let (a, b) = &mut nx[class * 7 + s - 1];
+                    let (a, b) = &mut ext_ne[class * 7 + s - 1];
                     for i in 0..g.len() {
                         b[i] += wt * g[i] * t;
                         for j in 0..g.len() {
@@ -230,11 +230,11 @@ fn main() {
         cost[0], cost[1], cost[2], cost[3]
     );
     stats.cell = None;
-    let nx = Rc::try_unwrap(nx).ok().expect("one owner").into_inner();
+    let ext_ne = Rc::try_unwrap(ext_ne).ok().expect("one owner").into_inner();
     let mut ext_w = vec![[0i16; NE]; 7 * PRED_CLASSES];
-    for (idx, (a, b)) in nx.iter().enumerate() {
+    for (idx, (a, b)) in ext_ne.iter().enumerate() {
         let s = idx % 7 + 1;
-        let p = NW + ORDER.iter().position(|&q| q == s).unwrap();
+        let p = NW + ORDER_POS[s];
         let mut m = vec![0.0; p * p];
         for i in 0..p {
             for j in 0..p {

@@ -62,8 +62,17 @@ pub const NW: usize = 14;
 /// The extended prediction weights of a subband in parameter-2 packets:
 /// the [`NW`] wide face features, then the [`NX`] intra-cell terms.
 pub const NE: usize = NW + NX;
-/// The position of each subband in [`ORDER`] (index = subband).
-pub(crate) const ORDER_POS: [usize; 8] = [0, 3, 1, 4, 0, 5, 2, 6];
+/// The position of each subband in [`ORDER`] (index = subband; 0 for the
+/// low band, which is not in it).
+pub const ORDER_POS: [usize; 8] = {
+    let mut pos = [0; 8];
+    let mut p = 0;
+    while p < ORDER.len() {
+        pos[ORDER[p]] = p;
+        p += 1;
+    }
+    pos
+};
 /// Adaptation rate of every model.
 pub const RATE: u8 = 6;
 
@@ -214,6 +223,9 @@ pub(crate) trait Io {
     /// statistics passes) rather than reading them (the decoder, which
     /// skips gathering the coefficients it is about to overwrite).
     const GIVEN: bool = true;
+    /// Whether [`Io::note_cell`] wants the wide face features also where
+    /// the prediction does not use them (the training statistics).
+    const WIDE: bool = false;
     fn sym(&mut self, m: &mut Cdf, s: usize) -> usize;
     fn bit(&mut self, m: &mut Bit, b: bool) -> bool;
     fn bits(&mut self, v: u32, n: u32) -> u32;
@@ -607,9 +619,9 @@ impl CtxModel {
         })
     }
 
-    /// The prediction of subband `s` from its 41-feature sum `acc`: the
-    /// intra-cell terms added in [`ORDER`], then rounded half away from
-    /// zero (saturating).
+    /// The prediction of subband `s` from its sum `acc` over the 41
+    /// features and the wide face features: the intra-cell terms added in
+    /// [`ORDER`], then rounded half away from zero (saturating).
     #[inline(always)]
     fn intra_pred(&self, class: usize, s: usize, mut acc: f32, c: &[i32; 8]) -> i32 {
         let w = &self.intra_f[class][s - 1];
@@ -971,7 +983,7 @@ pub(crate) fn detail<I: Io>(
                         let rng_f = low_features(lowc, lay.e, [x, y, z], lc, &mut f);
                         debug_assert_eq!(rng, rng_f);
                         face_features(lowc, lay.e, [x, y, z], lc, full, &fine, &mut f);
-                        if ext || I::GIVEN {
+                        if ext || I::WIDE {
                             wide_features(&fine, [x, y, z], lc, &mut wide);
                         }
                         io.note_cell(&f, &wide, &c, &exists, rng);
@@ -1229,6 +1241,7 @@ pub mod train {
     }
 
     impl Io for TrainIo<'_> {
+        const WIDE: bool = true;
         fn sym(&mut self, m: &mut Cdf, s: usize) -> usize {
             self.enc.sym(m, s)
         }

@@ -255,7 +255,7 @@ impl PacketHeader {
             return Err(field("odd mask", 9, odd_mask.into()));
         }
         let param = bytes[10];
-        // Intra-cell prediction (codec 2, parameter 2) is for details only.
+        // The extended prediction (codec 2, parameter 2) is for details only.
         if param > codec.max_param()
             || (codec == Codec::Context && kind == PacketKind::Coarse && param > 1)
         {
