@@ -1164,9 +1164,10 @@ def render(data):
     # node
     w("### Browser-side decode (Node)\n")
     w(f"Node {m['node']}, one thread, MB/s of original bytes, the whole volume: volstream's WASM decoder "
-      "(`decoder.js`: every packet pushed, then `extract` at level 0), OpenJPH's WASM build decoding each "
-      "HTJ2K RPCL slice (one decoder reused, output copied out), fzstd decompressing the zstd -19 frame of the "
-      "volume. Every output is compared with the original bytes.\n")
+      "(`decoder.js`: every packet pushed, then `extractView` at level 0, the volume read in the module's "
+      "memory as the web client's worker reads it), OpenJPH's WASM build decoding each "
+      "HTJ2K RPCL slice (one decoder reused, so each slice is copied out before the next), fzstd decompressing "
+      "the zstd -19 frame of the volume. Every output is compared with the original bytes.\n")
     w("The codec-1 row decodes the store of `volstream encode --codec zstd` (the fast tier; its packets "
       "go through libzstd compiled for wasm32, as natively). *volstream/peer* divides the default store's speed by "
       "each peer's, *codec 1/peer* the codec-1 store's.\n")

@@ -42,15 +42,17 @@ function readStore(dir) {
 }
 
 // A whole store through the WASM decoder: every packet pushed, then the
-// volume extracted at level 0.
+// volume extracted at level 0 and read where the decoder left it, as the
+// web client's worker does (`extractView`: it packs the voxels into a
+// texture from the module's memory, without copying the volume out first).
 function volstreamOf(store, what) {
   return () => {
     const t = now();
     const dec = vs.decoder(store.manifest);
     for (const p of dec.packets) dec.pushPacket(store.bin.subarray(p.offset, p.offset + p.length));
-    const out = dec.extract(null, 0);
+    const out = dec.extractView(null, 0);
     const dt = now() - t;
-    same(out.data, raw, what);
+    same(out.data, raw, what); // before the next call into the module
     dec.free();
     return dt;
   };

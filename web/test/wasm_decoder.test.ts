@@ -88,6 +88,8 @@ describe.skipIf(!have)('the WASM decoder behind the client', () => {
       const got = d.extract(roi, c.level);
       const want = readFileSync(join(fixture, c.expected));
       expect(Buffer.from(got.buffer, got.byteOffset, got.byteLength).equals(want), c.expected).toBe(true);
+      // A view into the module's memory (extractView), not a copy of the box.
+      expect(got.buffer.byteLength, c.expected).toBeGreaterThan(got.byteLength);
       d.dispose();
     }
   });

@@ -77,6 +77,11 @@ export class Decoder {
   availableLevel(roi?: Roi | null): number | null;
   /** The exact low band at `level` on `roi`. */
   extract(roi?: Roi | null, level?: number): Extracted;
+  /**
+   * `extract` without the copy: `data` views the module's memory and is
+   * valid only until the next call into the module (any of its decoders).
+   */
+  extractView(roi?: Roi | null, level?: number): Extracted;
   /** The best level available for `roi`, or null before the coarse band. */
   extractBest(roi?: Roi | null): Extracted | null;
   readonly received: number;

@@ -164,13 +164,25 @@ export class Decoder {
    * voxel bytes (x fastest, components interleaved, little-endian).
    */
   extract(roi = null, level = 0) {
+    const view = this.extractView(roi, level);
+    return { ...view, data: view.data.slice() };
+  }
+
+  /**
+   * `extract` without the copy: `data` is a view into the module's memory,
+   * valid only until the next call into the module (any of its decoders),
+   * which may reuse or move that memory. For a caller that reads the voxels
+   * at once (into a texture, or where they belong): it saves a copy of the
+   * whole box.
+   */
+  extractView(roi = null, level = 0) {
     this.check();
     const e = this.vs.exports;
     if (e.vs_extract(this.handle, level, ...box(roi, this.manifest)) !== 0) this.vs.fail("extract failed");
     const ptr = e.vs_output_ptr(this.handle);
     const len = e.vs_output_len(this.handle);
     const dims = [0, 1, 2].map((a) => e.vs_output_dim(this.handle, a));
-    const data = new Uint8Array(this.vs.memory.buffer, ptr, len).slice();
+    const data = new Uint8Array(this.vs.memory.buffer, ptr, len);
     return { dims, voxel: this.manifest.voxel, level, data };
   }
 

@@ -59,6 +59,12 @@ for (const c of cases) {
       const expected = readFileSync(join(fixture, c.expected));
       assert.equal(out.data.length, expected.length);
       assert.ok(Buffer.from(out.data).equals(expected), "bytes differ from the native decode");
+      // The view is the same bytes, in the module's memory, until the next call.
+      const view = dec.extractView(c.roi, c.level);
+      assert.deepEqual(view.dims, c.dims);
+      assert.equal(view.data.buffer, vs.memory.buffer);
+      assert.ok(Buffer.from(view.data).equals(expected), "view differs from the copy");
+      assert.notEqual(out.data.buffer, vs.memory.buffer, "extract copies");
     } finally {
       dec.free();
     }

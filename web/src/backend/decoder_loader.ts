@@ -147,7 +147,10 @@ export class ModuleDecoder implements VolumeDecoder {
 
   extract(b: Box, level: number): VoxelArray {
     try {
-      return asVoxelArray(this.handle.extract(roi(b), level).data, this.voxel);
+      // A view, not a copy: the caller packs it into a texture at once.
+      const h = this.handle;
+      const out = h.extractView ? h.extractView(roi(b), level) : h.extract(roi(b), level);
+      return asVoxelArray(out.data, this.voxel);
     } catch (e) {
       throw new DecoderError(`extracting level ${level}: ${message(e)}`);
     }

@@ -18,7 +18,8 @@ export interface VolumeDecoder {
   /**
    * The level-`level` samples covering the level-0 box: the box at level k
    * (floor start, ceil end of /2^k), in the voxel type's native array
-   * (rgba8: 4 bytes a voxel; rgbab64: 5 u16 a voxel).
+   * (rgba8: 4 bytes a voxel; rgbab64: 5 u16 a voxel). It may view the
+   * decoder's memory: read it before the next call on the decoder.
    */
   extract(box0: Box, level: number): VoxelArray;
   /** Frees the decoder's memory. */
@@ -54,5 +55,10 @@ export interface ModuleDecoderHandle {
   availableLevel(roi: ModuleRoi | null): number | null;
   /** The exact level-`level` band on the box: x fastest, components interleaved, little endian. */
   extract(roi: ModuleRoi | null, level: number): { dims: number[]; level: number; data: Uint8Array };
+  /**
+   * `extract` without copying the box out of the module's memory: `data` is
+   * valid only until the next call into the module. Optional (the mock has none).
+   */
+  extractView?(roi: ModuleRoi | null, level: number): { dims: number[]; level: number; data: Uint8Array };
   free(): void;
 }
