@@ -152,6 +152,10 @@ pub enum Command {
         /// Largest sub-volume answer before 413, in bytes.
         #[arg(long, value_name = "BYTES", default_value_t = 256 << 20)]
         max_subvolume_bytes: u64,
+        /// Memory for decoded packets kept between requests (slices,
+        /// sub-volumes), in bytes; 0 keeps none.
+        #[arg(long, value_name = "BYTES", default_value_t = 256 << 20)]
+        decoded_cache_bytes: usize,
     },
     /// Fetch a dataset (or its ROI) from a server through the progressive stream.
     Fetch {

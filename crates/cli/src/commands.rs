@@ -51,6 +51,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             web,
             max_streams,
             max_subvolume_bytes,
+            decoded_cache_bytes,
         } => crate::net::serve(crate::net::ServeArgs {
             repo,
             addr,
@@ -59,6 +60,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             web,
             max_streams,
             max_subvolume_bytes,
+            decoded_cache_bytes,
         }),
         Command::Fetch {
             url,

@@ -25,6 +25,8 @@ pub struct ServeArgs {
     pub max_streams: usize,
     /// Sub-volume cap.
     pub max_subvolume_bytes: u64,
+    /// Decoded-packet cache budget.
+    pub decoded_cache_bytes: usize,
 }
 
 fn default_web_dir() -> Option<PathBuf> {
@@ -59,6 +61,7 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
             max_rate: a.max_rate,
             max_streams: a.max_streams.max(1),
             max_subvolume_bytes: a.max_subvolume_bytes,
+            decoded_cache_bytes: a.decoded_cache_bytes,
             ..volstream_server::Limits::default()
         },
         encode: volstream_store::EncodeOptions::default(),

@@ -200,27 +200,31 @@ fn fetch_slices_statuses_and_restart() {
         }
     }
 
-    // The slice endpoint equals the local slice.
-    let local = work.join("local.png");
-    ok(&[
-        "slice",
-        s(&repo.join("sub/chest.vols")),
-        "--axis",
-        "y",
-        "--index",
-        "100",
-        "-o",
-        s(&local),
-    ]);
-    let (status, remote, _) = http(&format!(
-        "{}/api/datasets/sub~chest/slice?axis=y&index=100",
-        server.url
-    ));
-    assert_eq!(status, 200);
-    assert_eq!(
-        png_pixels(&remote),
-        png_pixels(&std::fs::read(&local).unwrap())
-    );
+    // The slice endpoint equals the local slice; the later ones decode
+    // from the packets the first left in the server's decoded cache.
+    for index in ["100", "101", "100"] {
+        let local = work.join("local.png");
+        ok(&[
+            "slice",
+            s(&repo.join("sub/chest.vols")),
+            "--axis",
+            "y",
+            "--index",
+            index,
+            "-o",
+            s(&local),
+        ]);
+        let (status, remote, _) = http(&format!(
+            "{}/api/datasets/sub~chest/slice?axis=y&index={index}",
+            server.url
+        ));
+        assert_eq!(status, 200);
+        assert_eq!(
+            png_pixels(&remote),
+            png_pixels(&std::fs::read(&local).unwrap()),
+            "slice {index}"
+        );
+    }
 
     // Sub-volume as raw equals extract.
     let (status, body, _) = http(&format!(

@@ -9,6 +9,7 @@ use crate::packet::{
 use crate::transform::{inv_x, inverse_x_rows, inverse_zy};
 use crate::voxels::write_row;
 use crate::CodecError;
+use std::sync::Arc;
 use volstream_volume::{Box3, RoiError, Volume, VolumeError, VoxelType};
 
 /// Output tiles of [`Reconstructor::extract`], in level-`T` positions per
@@ -91,8 +92,8 @@ enum Slot {
     /// Received (header and CRC checked), waiting for the coarser packets
     /// its decoding needs.
     Pending(Box<[u8]>),
-    /// Decoded.
-    Ready(Coeffs),
+    /// Decoded (shared with a cache of decoded packets, where there is one).
+    Ready(Arc<Coeffs>),
 }
 
 /// Receives packets one at a time, in any order, and reconstructs boxes.
@@ -256,6 +257,15 @@ impl Reconstructor {
         }
     }
 
+    /// The decoded coefficients of `key`, shared (for a cache that keeps
+    /// them beyond this reconstructor); `None` unless decoded.
+    pub fn shared_coeffs(&self, key: &PacketKey) -> Option<Arc<Coeffs>> {
+        match self.slot(key) {
+            Some(Slot::Ready(c)) => Some(c.clone()),
+            _ => None,
+        }
+    }
+
     /// True when `key` has been received (decoded or waiting).
     pub fn has(&self, key: &PacketKey) -> bool {
         self.geom.contains(key) && matches!(self.slot(key), Some(Slot::Ready(_) | Slot::Pending(_)))
@@ -408,14 +418,37 @@ impl Reconstructor {
     /// As [`Reconstructor::check_header`]; [`ReconstructError::Packet`]
     /// naming a waiting packet whose payload turned out damaged.
     pub fn insert(&mut self, p: DecodedPacket) -> Result<PacketKey, ReconstructError> {
-        self.check_header(&p.header)?;
-        let key = p.header.key;
-        self.put(key, p.coeffs);
+        self.insert_shared(&p.header, Arc::new(p.coeffs))
+    }
+
+    /// [`Reconstructor::insert`] of coefficients shared with their owner
+    /// (a cache of decoded packets): no copy is made.
+    ///
+    /// # Errors
+    /// As [`Reconstructor::insert`].
+    pub fn insert_shared(
+        &mut self,
+        header: &PacketHeader,
+        coeffs: Arc<Coeffs>,
+    ) -> Result<PacketKey, ReconstructError> {
+        self.check_header(header)?;
+        let key = header.key;
+        if coeffs.len() != header.count as usize {
+            return Err(ReconstructError::Foreign {
+                key,
+                detail: format!(
+                    "{} coefficients, its header says {}",
+                    coeffs.len(),
+                    header.count
+                ),
+            });
+        }
+        self.put(key, coeffs);
         self.decode_waiting(key)?;
         Ok(key)
     }
 
-    fn put(&mut self, key: PacketKey, coeffs: Coeffs) {
+    fn put(&mut self, key: PacketKey, coeffs: Arc<Coeffs>) {
         let counter = match key.kind {
             PacketKind::Coarse => self.geom.levels as usize,
             PacketKind::Detail => key.level as usize - 1,
@@ -541,7 +574,7 @@ impl Reconstructor {
             self.heap -= bytes.len();
             let h = PacketHeader::parse(&bytes)?;
             let p = self.decode(&h, &bytes)?;
-            self.put(k, p.coeffs);
+            self.put(k, Arc::new(p.coeffs));
             work.extend(self.children(&k));
         }
         Ok(())

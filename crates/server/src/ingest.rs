@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::UNIX_EPOCH;
-use volstream_store::{EncodeOptions, Store};
+use volstream_store::{DecodedCache, EncodeOptions, Store};
 use volstream_volume::{Dims, VoxelType};
 
 /// Where a dataset stands.
@@ -62,11 +62,19 @@ pub struct Dataset {
     pub store_dir: PathBuf,
     /// The preview PNG with default parameters, once made.
     preview: Mutex<Option<Bytes>>,
+    /// Decoded packets kept between requests (shared by all datasets).
+    decoded: Arc<DecodedCache>,
 }
 
 impl Dataset {
-    /// A queued dataset, to be encoded with `options`.
-    pub fn new(entry: Entry, cache: &Path, options: &EncodeOptions) -> Self {
+    /// A queued dataset, to be encoded with `options`; its store keeps the
+    /// packets requests decode in `decoded`.
+    pub fn new(
+        entry: Entry,
+        cache: &Path,
+        options: &EncodeOptions,
+        decoded: Arc<DecodedCache>,
+    ) -> Self {
         let store_dir = cache.join(cache_key(&entry, options));
         Self {
             entry,
@@ -76,6 +84,7 @@ impl Dataset {
             from_cache: RwLock::new(false),
             store_dir,
             preview: Mutex::new(None),
+            decoded,
         }
     }
 
@@ -283,6 +292,7 @@ fn publish(d: &Dataset, store: Store) {
         f.spacing = m.spacing;
         f.original_bytes = Some(m.original_bytes);
     }
+    let store = store.with_decoded_cache(d.decoded.clone());
     *d.store.write().expect("lock") = Some(Arc::new(store));
     d.set_status(Status::Ready);
 }
@@ -419,6 +429,7 @@ mod tests {
                 entry("stack", images.clone()),
                 &cache,
                 &EncodeOptions::default(),
+                Arc::new(DecodedCache::new(1 << 20)),
             );
             ingest_one(
                 &d,

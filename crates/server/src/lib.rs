@@ -45,6 +45,10 @@ pub struct Limits {
     pub max_subvolume_bytes: u64,
     /// Largest byte range of the packet file per request before 413.
     pub max_range_bytes: u64,
+    /// Memory for decoded packets kept between requests, in bytes (0:
+    /// none): slices and sub-volumes of the same region then decode only
+    /// what the last requests did not.
+    pub decoded_cache_bytes: usize,
 }
 
 impl Default for Limits {
@@ -54,6 +58,7 @@ impl Default for Limits {
             max_streams: 64,
             max_subvolume_bytes: 256 << 20,
             max_range_bytes: 64 << 20,
+            decoded_cache_bytes: 256 << 20,
         }
     }
 }
@@ -165,9 +170,19 @@ impl Server {
             path: repo.clone(),
             source,
         })?;
+        let decoded = Arc::new(volstream_store::DecodedCache::new(
+            config.limits.decoded_cache_bytes,
+        ));
         let datasets: Vec<Arc<ingest::Dataset>> = entries
             .into_iter()
-            .map(|e| Arc::new(ingest::Dataset::new(e, &cache, &config.encode)))
+            .map(|e| {
+                Arc::new(ingest::Dataset::new(
+                    e,
+                    &cache,
+                    &config.encode,
+                    decoded.clone(),
+                ))
+            })
             .collect();
         // Stores already in the cache are served from the first request on.
         for d in &datasets {

@@ -22,13 +22,20 @@
 //! [`Store`] reads with positioned reads and bounds checks:
 //! [`Store::plan`], [`Store::read_packet`] and
 //! [`volstream_codec::Reconstructor`] are the primitives a server needs;
-//! [`Store::decode`] and [`Store::verify`] are built on them.
+//! [`Store::decode`] and [`Store::verify`] are built on them. A store given
+//! a [`DecodedCache`] ([`Store::with_decoded_cache`]) keeps the packets it
+//! decodes there for the next decode.
+
+mod cache;
+
+pub use cache::{CacheStats, DecodedCache};
 
 use rayon::prelude::*;
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use volstream_codec::{
     encode, Codec, EncodeError, Geometry, ManifestError, PacketEntry, PacketHeader, PacketKey,
     PacketKind, PlanError, ReconstructError, Reconstructor,
@@ -440,7 +447,12 @@ pub struct Store {
     manifest: Manifest,
     geom: Geometry,
     file: File,
+    /// Decoded packets kept between decodes, and this store's key there.
+    cache: Option<(Arc<DecodedCache>, u64)>,
 }
+
+/// Keys of stores in decoded caches: one per [`Store::with_decoded_cache`].
+static CACHE_KEYS: AtomicU64 = AtomicU64::new(0);
 
 impl Store {
     /// Opens a store: reads and checks the manifest (syntax, checksum,
@@ -481,7 +493,20 @@ impl Store {
             manifest,
             geom,
             file,
+            cache: None,
         })
+    }
+
+    /// This store, keeping the packets its decodes read in `cache` (which
+    /// other stores may share) and taking them from there when a later
+    /// decode needs them again: [`Store::decode`], [`Store::decode_slabs`]
+    /// and [`Store::load_into`]. The store gets a key of its own in the
+    /// cache, so a store opened again (a dataset encoded anew) never sees
+    /// another's packets.
+    pub fn with_decoded_cache(mut self, cache: Arc<DecodedCache>) -> Store {
+        let key = CACHE_KEYS.fetch_add(1, Ordering::Relaxed);
+        self.cache = Some((cache, key));
+        self
     }
 
     /// The manifest.
@@ -606,7 +631,9 @@ impl Store {
     }
 
     /// Reads and decodes the given packets into `rec`, level by level,
-    /// coarse first (each level in parallel).
+    /// coarse first (each level in parallel). With a decoded cache
+    /// ([`Store::with_decoded_cache`]) the packets held there are taken
+    /// from it, and the ones decoded here are kept there.
     ///
     /// # Errors
     /// The first damaged packet or I/O error.
@@ -622,12 +649,25 @@ impl Store {
             })
             .collect();
         for group in self.by_level(&todo) {
-            let decoded: Vec<_> = group
+            let mut misses = Vec::with_capacity(group.len());
+            for &i in &group {
+                match self.cache.as_ref().and_then(|(c, key)| c.get(*key, i)) {
+                    Some((h, coeffs)) => {
+                        rec.insert_shared(&h, coeffs)?;
+                    }
+                    None => misses.push(i),
+                }
+            }
+            let decoded: Vec<_> = misses
                 .par_iter()
                 .map(|&i| self.load(rec, i))
                 .collect::<Result<_, _>>()?;
-            for d in decoded {
-                rec.insert(d)?;
+            for (&i, d) in misses.iter().zip(decoded) {
+                let coeffs = Arc::new(d.coeffs);
+                if let Some((c, key)) = &self.cache {
+                    c.put(*key, i, d.header, coeffs.clone());
+                }
+                rec.insert_shared(&d.header, coeffs)?;
             }
         }
         Ok(())

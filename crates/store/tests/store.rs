@@ -532,3 +532,76 @@ fn decodes_to_the_fixture_volume(dir: &std::path::Path, fitted: bool) {
     });
     assert_eq!(fnv, 0x93a1_edb4_b954_dc96);
 }
+
+/// A store with a decoded cache takes the packets a decode needs from it
+/// when it holds them (codec-2 packets decode on cached ancestors), gives
+/// the same voxels as without one, keeps within the budget, and two stores
+/// sharing a cache never see each other's packets.
+#[test]
+fn a_decoded_cache_serves_later_decodes_alike() {
+    use std::sync::Arc;
+    use volstream_store::DecodedCache;
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let opts = EncodeOptions {
+        codec: volstream_codec::CodecPolicy::Context,
+        ..small_opts()
+    };
+    encode_to_store(&waves(Dims::new(40, 33, 21)), &a, &opts, &|_, _| {}).unwrap();
+    encode_to_store(
+        &synthetic(Dims::new(40, 33, 21), VoxelType::U16),
+        &b,
+        &opts,
+        &|_, _| {},
+    )
+    .unwrap();
+    let cache = Arc::new(DecodedCache::new(64 << 20));
+    let plain = Store::open(&a).unwrap();
+    let cached = Store::open(&a).unwrap().with_decoded_cache(cache.clone());
+    let other = Store::open(&b).unwrap().with_decoded_cache(cache.clone());
+    let plane = Box3::new([0, 0, 9], [40, 33, 10]);
+    let first = cached.decode(0, Some(plane)).unwrap();
+    let s = cache.stats();
+    let planned = cached.plan(Some(plane), 0, None).unwrap().len();
+    assert_eq!((s.hits, s.misses, s.entries), (0, planned as u64, planned));
+    // The same plane again, and a neighbouring one: every packet from the cache.
+    assert_eq!(cached.decode(0, Some(plane)).unwrap(), first);
+    assert_eq!(first, plain.decode(0, Some(plane)).unwrap());
+    let next = Box3::new([0, 0, 10], [40, 33, 11]);
+    assert_eq!(
+        cached.decode(0, Some(next)).unwrap(),
+        plain.decode(0, Some(next)).unwrap()
+    );
+    let s2 = cache.stats();
+    assert!(s2.hits >= 2 * planned as u64 - 1, "{s2:?}");
+    // The other store's packets are its own, whatever their indices.
+    assert_eq!(
+        other.decode(0, Some(plane)).unwrap(),
+        Store::open(&b).unwrap().decode(0, Some(plane)).unwrap()
+    );
+    assert_eq!(cache.stats().hits, s2.hits);
+    // The whole volume, in slabs and at once, through the cache.
+    assert_eq!(
+        cached.decode(0, None).unwrap(),
+        plain.decode(0, None).unwrap()
+    );
+    let mut data = Vec::new();
+    cached
+        .decode_slabs(0, None, 4, |slab: Volume| {
+            data.extend_from_slice(slab.data());
+            Ok::<(), StoreError>(())
+        })
+        .unwrap();
+    assert_eq!(data, plain.decode(0, None).unwrap().data());
+    // A small budget holds what fits, no more.
+    let small = Arc::new(DecodedCache::new(20_000));
+    let tight = Store::open(&a).unwrap().with_decoded_cache(small.clone());
+    for _ in 0..2 {
+        assert_eq!(
+            tight.decode(0, None).unwrap(),
+            plain.decode(0, None).unwrap()
+        );
+        let s = small.stats();
+        assert!(s.bytes <= 20_000 && s.entries > 0, "{s:?}");
+    }
+}
