@@ -126,9 +126,9 @@ def main():
         f"with the bundled CT chest sample ({dims}, {manifest['voxel']}, {manifest['compressed_bytes']} bytes stored). "
         f"Server RSS idle after ingest: {idle_rss / 1024:.1f} MiB. Written by `bench/loadtest.py`.",
         "",
-        "The slice is the same plane every time: after the first requests it decodes from the server's "
-        "decoded-packet cache (`--decoded-cache-bytes`, default 256 MiB), so its p99 is the first "
-        "requests, which all decode the plane's packets at once.",
+        "The slice is the same plane every time: after the first request it decodes from the server's "
+        "decoded-packet cache (`--decoded-cache-bytes`, default 256 MiB); the first requests, which arrive "
+        "together, decode each of the plane's packets once (the others wait for it).",
         "",
         "| endpoint | requests/s | p50 ms | p99 ms | transfer/s | non-2xx | server peak RSS MiB |",
         "| --- | --- | --- | --- | --- | --- | --- |",

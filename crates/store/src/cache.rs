@@ -8,10 +8,20 @@
 //! reconstructors that use them (no copy), and drops the least recently
 //! used when the budget is exceeded. One cache can serve many stores
 //! ([`crate::Store::with_decoded_cache`] gives each its own key space).
+//!
+//! Decodes that need a packet another decode is decoding at that moment
+//! wait for it instead of decoding it too (the first requests for a plane
+//! of a cold cache all need the same packets): [`DecodedCache::lookup`]
+//! hands the first a [`Claim`] and the others the [`Flight`] to wait for.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::Duration;
 use volstream_codec::{Coeffs, PacketHeader};
+
+/// How long a decode waits for another's packet before decoding it
+/// itself: a safety net, decoding a packet takes milliseconds.
+const WAIT_LIMIT: Duration = Duration::from_secs(30);
 
 /// What an entry costs besides its coefficients (header, map entries).
 const ENTRY_OVERHEAD: usize = 128;
@@ -30,12 +40,15 @@ struct Entry {
 #[derive(Default)]
 struct Inner {
     entries: HashMap<Key, Entry>,
+    /// Packets being decoded now, by the holder of their [`Claim`].
+    inflight: HashMap<Key, Arc<Flight>>,
     /// Entries by last use, least recent first.
     order: BTreeMap<u64, Key>,
     clock: u64,
     bytes: usize,
     hits: u64,
     misses: u64,
+    waits: u64,
 }
 
 /// A byte-bounded, least-recently-used cache of decoded packets; see the
@@ -58,6 +71,73 @@ pub struct CacheStats {
     pub hits: u64,
     /// Lookups that did not.
     pub misses: u64,
+    /// Lookups that waited for another decode of the same packet.
+    pub waits: u64,
+}
+
+/// What [`DecodedCache::lookup`] found.
+pub(crate) enum Lookup<'a> {
+    /// The packet, decoded.
+    Hit(PacketHeader, Arc<Coeffs>),
+    /// Neither held nor being decoded: the caller decodes it and
+    /// [`Claim::complete`]s the claim (dropping it unfinished lets the
+    /// waiters decode it themselves).
+    Claimed(Claim<'a>),
+    /// Being decoded by another caller: [`Flight::wait`] for it.
+    Wait(Arc<Flight>),
+}
+
+/// A decode of one packet in progress.
+pub(crate) struct Flight {
+    state: Mutex<Option<Option<(PacketHeader, Arc<Coeffs>)>>>,
+    done: Condvar,
+}
+
+impl Flight {
+    /// The packet once its decoder completes its claim; `None` when that
+    /// decode failed or took longer than [`WAIT_LIMIT`] (the caller then
+    /// decodes it itself).
+    pub(crate) fn wait(&self) -> Option<(PacketHeader, Arc<Coeffs>)> {
+        let state = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        let (state, _) = self
+            .done
+            .wait_timeout_while(state, WAIT_LIMIT, |s| s.is_none())
+            .unwrap_or_else(|e| e.into_inner());
+        state.clone().flatten()
+    }
+}
+
+/// The right and duty to decode one packet for the cache; see [`Lookup`].
+pub(crate) struct Claim<'a> {
+    cache: &'a DecodedCache,
+    key: Key,
+    flight: Arc<Flight>,
+}
+
+impl Claim<'_> {
+    /// Keeps the decoded packet and hands it to the decodes waiting for it.
+    pub(crate) fn complete(self, header: PacketHeader, coeffs: Arc<Coeffs>) {
+        self.cache
+            .put(self.key.0, self.key.1, header, coeffs.clone());
+        self.finish(Some((header, coeffs)));
+    }
+
+    fn finish(&self, result: Option<(PacketHeader, Arc<Coeffs>)>) {
+        self.cache.lock().inflight.remove(&self.key);
+        let mut state = self.flight.state.lock().unwrap_or_else(|e| e.into_inner());
+        if state.is_none() {
+            *state = Some(result);
+        }
+        self.flight.done.notify_all();
+    }
+}
+
+impl Drop for Claim<'_> {
+    fn drop(&mut self) {
+        // Completed claims have set the state already; this wakes the
+        // waiters of a decode that failed or was abandoned.
+        self.finish(None);
+    }
 }
 
 impl DecodedCache {
@@ -77,24 +157,45 @@ impl DecodedCache {
 
     /// The packet `index` of store `store`, if held (it becomes the most
     /// recently used).
+    #[cfg(test)]
     pub(crate) fn get(&self, store: u64, index: usize) -> Option<(PacketHeader, Arc<Coeffs>)> {
+        match self.lookup(store, index) {
+            Lookup::Hit(h, c) => Some((h, c)),
+            _ => None,
+        }
+    }
+
+    /// The packet `index` of store `store` if held (it becomes the most
+    /// recently used), else a claim to decode it, or the decode of it in
+    /// progress to wait for.
+    pub(crate) fn lookup(&self, store: u64, index: usize) -> Lookup<'_> {
+        let key = (store, index);
         let mut g = self.lock();
         let inner = &mut *g;
         inner.clock += 1;
         let now = inner.clock;
-        match inner.entries.get_mut(&(store, index)) {
-            Some(e) => {
-                inner.order.remove(&e.used);
-                e.used = now;
-                inner.order.insert(now, (store, index));
-                inner.hits += 1;
-                Some((e.header, e.coeffs.clone()))
-            }
-            None => {
-                inner.misses += 1;
-                None
-            }
+        if let Some(e) = inner.entries.get_mut(&key) {
+            inner.order.remove(&e.used);
+            e.used = now;
+            inner.order.insert(now, key);
+            inner.hits += 1;
+            return Lookup::Hit(e.header, e.coeffs.clone());
         }
+        if let Some(f) = inner.inflight.get(&key) {
+            inner.waits += 1;
+            return Lookup::Wait(f.clone());
+        }
+        inner.misses += 1;
+        let flight = Arc::new(Flight {
+            state: Mutex::new(None),
+            done: Condvar::new(),
+        });
+        inner.inflight.insert(key, flight.clone());
+        Lookup::Claimed(Claim {
+            cache: self,
+            key,
+            flight,
+        })
     }
 
     /// Keeps packet `index` of store `store`, then drops the least recently
@@ -140,6 +241,7 @@ impl DecodedCache {
             budget: self.budget,
             hits: g.hits,
             misses: g.misses,
+            waits: g.waits,
         }
     }
 }
@@ -199,6 +301,36 @@ mod tests {
         assert!(cache.get(8, 0).is_none());
         let s = cache.stats();
         assert_eq!((s.hits, s.misses), (4, 2));
+    }
+
+    #[test]
+    fn a_decode_in_flight_is_waited_for_and_a_failed_one_lets_the_waiter_decode() {
+        let cache = DecodedCache::new(1 << 20);
+        let Lookup::Claimed(claim) = cache.lookup(1, 4) else {
+            panic!("first lookup claims");
+        };
+        let Lookup::Wait(flight) = cache.lookup(1, 4) else {
+            panic!("second lookup waits");
+        };
+        let waiter = std::thread::spawn(move || flight.wait());
+        claim.complete(header(4), coeffs());
+        let (h, c) = waiter.join().unwrap().expect("the claimant's packet");
+        assert_eq!((h, c.len()), (header(4), 1000));
+        assert!(matches!(cache.lookup(1, 4), Lookup::Hit(..)));
+        // A claim dropped unfinished (its decode failed) wakes the waiters
+        // empty-handed, and the next lookup claims again.
+        let Lookup::Claimed(claim) = cache.lookup(1, 5) else {
+            panic!("claims");
+        };
+        let Lookup::Wait(flight) = cache.lookup(1, 5) else {
+            panic!("waits");
+        };
+        let waiter = std::thread::spawn(move || flight.wait());
+        drop(claim);
+        assert!(waiter.join().unwrap().is_none());
+        assert!(matches!(cache.lookup(1, 5), Lookup::Claimed(_)));
+        let s = cache.stats();
+        assert_eq!((s.hits, s.misses, s.waits), (1, 3, 2));
     }
 
     #[test]

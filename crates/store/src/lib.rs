@@ -649,25 +649,50 @@ impl Store {
             })
             .collect();
         for group in self.by_level(&todo) {
+            // Packets held in the cache go in at once; the others are
+            // decoded here (claimed) or, where another decode has claimed
+            // them, waited for after ours are done: a packet of a level
+            // needs only coarser ones, which both decodes hold by now, so
+            // two decodes never wait for each other.
             let mut misses = Vec::with_capacity(group.len());
+            let mut claims = Vec::new();
+            let mut flights = Vec::new();
             for &i in &group {
-                match self.cache.as_ref().and_then(|(c, key)| c.get(*key, i)) {
-                    Some((h, coeffs)) => {
+                let Some((cache, key)) = &self.cache else {
+                    misses.push(i);
+                    continue;
+                };
+                match cache.lookup(*key, i) {
+                    cache::Lookup::Hit(h, coeffs) => {
                         rec.insert_shared(&h, coeffs)?;
                     }
-                    None => misses.push(i),
+                    cache::Lookup::Claimed(claim) => {
+                        misses.push(i);
+                        claims.push(claim);
+                    }
+                    cache::Lookup::Wait(flight) => flights.push((i, flight)),
                 }
             }
             let decoded: Vec<_> = misses
                 .par_iter()
                 .map(|&i| self.load(rec, i))
                 .collect::<Result<_, _>>()?;
-            for (&i, d) in misses.iter().zip(decoded) {
+            let mut claims = claims.into_iter();
+            for d in decoded {
                 let coeffs = Arc::new(d.coeffs);
-                if let Some((c, key)) = &self.cache {
-                    c.put(*key, i, d.header, coeffs.clone());
+                if self.cache.is_some() {
+                    if let Some(claim) = claims.next() {
+                        claim.complete(d.header, coeffs.clone());
+                    }
                 }
                 rec.insert_shared(&d.header, coeffs)?;
+            }
+            for (i, flight) in flights {
+                match flight.wait() {
+                    Some((h, coeffs)) => rec.insert_shared(&h, coeffs)?,
+                    // That decode failed: this one finds out why.
+                    None => rec.insert(self.load(rec, i)?)?,
+                };
             }
         }
         Ok(())

@@ -593,6 +593,21 @@ fn a_decoded_cache_serves_later_decodes_alike() {
         })
         .unwrap();
     assert_eq!(data, plain.decode(0, None).unwrap().data());
+    // Decodes of the same plane at once decode each packet once: the
+    // later ones wait for the first (or find its packets in the cache).
+    let fresh = Arc::new(DecodedCache::new(64 << 20));
+    let shared = Store::open(&a).unwrap().with_decoded_cache(fresh.clone());
+    std::thread::scope(|s| {
+        let runs: Vec<_> = (0..4)
+            .map(|_| s.spawn(|| shared.decode(0, Some(plane)).unwrap()))
+            .collect();
+        for r in runs {
+            assert_eq!(r.join().unwrap(), first);
+        }
+    });
+    let s = fresh.stats();
+    assert_eq!(s.misses, planned as u64, "{s:?}");
+    assert_eq!(s.hits + s.waits, 3 * planned as u64, "{s:?}");
     // A small budget holds what fits, no more.
     let small = Arc::new(DecodedCache::new(20_000));
     let tight = Store::open(&a).unwrap().with_decoded_cache(small.clone());
