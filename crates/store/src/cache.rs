@@ -29,6 +29,9 @@ const ENTRY_OVERHEAD: usize = 128;
 /// Which store and which packet of it.
 type Key = (u64, usize);
 
+/// A decoded packet as the cache hands it out.
+type Held = (PacketHeader, Arc<Coeffs>);
+
 struct Entry {
     header: PacketHeader,
     coeffs: Arc<Coeffs>,
@@ -89,7 +92,8 @@ pub(crate) enum Lookup<'a> {
 
 /// A decode of one packet in progress.
 pub(crate) struct Flight {
-    state: Mutex<Option<Option<(PacketHeader, Arc<Coeffs>)>>>,
+    /// `None` while running, then the packet (`None` if the decode failed).
+    state: Mutex<Option<Option<Held>>>,
     done: Condvar,
 }
 
@@ -97,7 +101,7 @@ impl Flight {
     /// The packet once its decoder completes its claim; `None` when that
     /// decode failed or took longer than [`WAIT_LIMIT`] (the caller then
     /// decodes it itself).
-    pub(crate) fn wait(&self) -> Option<(PacketHeader, Arc<Coeffs>)> {
+    pub(crate) fn wait(&self) -> Option<Held> {
         let state = self.state.lock().unwrap_or_else(|e| e.into_inner());
         let (state, _) = self
             .done
@@ -122,7 +126,7 @@ impl Claim<'_> {
         self.finish(Some((header, coeffs)));
     }
 
-    fn finish(&self, result: Option<(PacketHeader, Arc<Coeffs>)>) {
+    fn finish(&self, result: Option<Held>) {
         self.cache.lock().inflight.remove(&self.key);
         let mut state = self.flight.state.lock().unwrap_or_else(|e| e.into_inner());
         if state.is_none() {
@@ -158,7 +162,7 @@ impl DecodedCache {
     /// The packet `index` of store `store`, if held (it becomes the most
     /// recently used).
     #[cfg(test)]
-    pub(crate) fn get(&self, store: u64, index: usize) -> Option<(PacketHeader, Arc<Coeffs>)> {
+    pub(crate) fn get(&self, store: u64, index: usize) -> Option<Held> {
         match self.lookup(store, index) {
             Lookup::Hit(h, c) => Some((h, c)),
             _ => None,
