@@ -117,10 +117,11 @@ pub fn decode(
     volstream_format::write_path(&vol, output, None).at(output)
 }
 
-/// Planes per slab of a decode written in slabs: about 16 MiB of output,
+/// Planes per slab of a decode, conversion or extraction written in
+/// slabs: about 16 MiB of output,
 /// in multiples of 64 planes where that many fit (a level-1 brick layer of
 /// the default brick, and the reconstruction's tile height).
-fn slab_planes(plane_bytes: usize) -> usize {
+pub(crate) fn slab_planes(plane_bytes: usize) -> usize {
     let planes = ((16 << 20) / plane_bytes.max(1)).max(1);
     if planes >= 64 {
         planes / 64 * 64

@@ -78,12 +78,12 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             raw,
         } => {
             let spec = raw_spec(&raw)?;
-            let progress = Spinner::start(format!("reading {}", input.display()));
-            let vol = format::read_path_with(&input, spec.as_ref()).at(&input)?;
-            progress.set(format!("writing {}", output.display()));
-            let vol = prepare_for_output(vol, &input, &output, window)?;
-            format::write_path(&vol, &output, chunk).at(&output)?;
-            Ok(())
+            let progress = Spinner::start(format!("converting {}", input.display()));
+            let source = open_input(&input, spec.as_ref())?;
+            let all = source.dims().full_box();
+            let written = write_box(source.as_ref(), &all, &input, &output, window, chunk);
+            drop(progress);
+            written
         }
         Command::Slice {
             file,
@@ -105,10 +105,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             let source = open_input(&file, spec.as_ref())?;
             roi.check_within(source.dims())
                 .map_err(|e| Failure::usage(format!("{}: {e}", file.display())))?;
-            let vol = read_box(source.as_ref(), &roi, &file)?;
-            let vol = prepare_for_output(vol, &file, &output, window)?;
-            format::write_path(&vol, &output, chunk).at(&output)?;
-            Ok(())
+            write_box(source.as_ref(), &roi, &file, &output, window, chunk)
         }
     }
 }
@@ -193,6 +190,48 @@ fn read_box(source: &(dyn VoxelSource + Send), roi: &Box3, path: &Path) -> Resul
         .read_box(roi)
         .map_err(|e| Failure::usage(format!("{}: {e}", path.display())))?;
     Ok(vol.with_spacing(source.spacing()))
+}
+
+/// Writes `roi` of `source` to `output`, in the format its extension
+/// names: slab by slab along z where that format streams (raw, NIfTI,
+/// NRRD; see [`format::SlabWriter`]), so that memory holds about one slab
+/// of output besides what the source keeps, whatever the volume's size;
+/// whole where the format needs all of it first (VOL's exact narrowing,
+/// colour voxels checked for opacity, `--chunk`).
+fn write_box(
+    source: &(dyn VoxelSource + Send),
+    roi: &Box3,
+    input: &Path,
+    output: &Path,
+    window: Option<(f64, f64)>,
+    chunk: Option<usize>,
+) -> Result<(), Failure> {
+    let dims = roi.dims();
+    let out_voxel = match (window, source.voxel().components()) {
+        (None, _) => source.voxel(),
+        (Some(_), 1) => VoxelType::U8,
+        (Some(_), _) => VoxelType::Rgba8,
+    };
+    if chunk.is_none() {
+        if let Some(mut writer) = format::SlabWriter::create(output, dims, out_voxel).at(output)? {
+            let planes =
+                crate::codec_cmds::slab_planes(dims.x * dims.y * out_voxel.bytes_per_voxel());
+            let mut z = roi.min[2];
+            while z < roi.max[2] {
+                let mut slab = *roi;
+                slab.min[2] = z;
+                slab.max[2] = (z + planes).min(roi.max[2]);
+                let part = read_box(source, &slab, input)?;
+                let part = prepare_slab(part, z == roi.min[2], input, output, window)?;
+                writer.write_slab(&part).at(output)?;
+                z = slab.max[2];
+            }
+            return writer.finish().at(output);
+        }
+    }
+    let vol = read_box(source, roi, input)?;
+    let vol = prepare_for_output(vol, input, output, window)?;
+    format::write_path(&vol, output, chunk).at(output)
 }
 
 /// Applies `--window`, or the exact narrowing to u8 that VOLS needs, and
@@ -523,10 +562,6 @@ impl Spinner {
         bar.set_message(msg);
         bar.enable_steady_tick(Duration::from_millis(120));
         Self(bar)
-    }
-    /// Changes the message.
-    pub fn set(&self, msg: String) {
-        self.0.set_message(msg);
     }
 }
 

@@ -359,3 +359,84 @@ fn a_closed_stdout_pipe_is_not_a_crash() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!err.contains("panicked") && !err.contains("error"), "{err}");
 }
+
+/// `convert` and `extract` write NIfTI, NRRD and raw slab by slab (a
+/// volume of several slabs here: 40 MiB of u16, 16 MiB a slab, and two
+/// slabs of its windowed u8), to the
+/// same bytes as the whole-volume path gives, `--window` included, and
+/// leave nothing but the output behind.
+#[test]
+fn conversions_in_slabs_equal_the_whole_volume() {
+    let dir = tempfile::tempdir().unwrap();
+    let (nx, ny, nz) = (512usize, 512usize, 80usize);
+    let mut raw = Vec::with_capacity(nx * ny * nz * 2);
+    for i in 0..nx * ny * nz {
+        let v = ((i % nx) * 3 + (i / nx % ny) * 5 + (i / (nx * ny)) * 97) % 4096;
+        raw.extend_from_slice(&(v as u16).to_le_bytes());
+    }
+    let src = dir.path().join("src.raw");
+    std::fs::write(&src, &raw).unwrap();
+    let layout = [
+        "--dims",
+        "512,512,80",
+        "--type",
+        "u16",
+        "--endian",
+        "little",
+    ];
+    let convert = |from: &Path, to: &Path, extra: &[&str]| {
+        let mut args = vec!["convert", s(from), s(to)];
+        args.extend_from_slice(extra);
+        ok(&args);
+    };
+    for ext in ["nii", "nii.gz", "nrrd", "nhdr"] {
+        let out = dir.path().join(format!("v.{ext}"));
+        convert(&src, &out, &layout);
+        let back = dir
+            .path()
+            .join(format!("back-{}.raw", ext.replace('.', "-")));
+        convert(&out, &back, &[]);
+        assert!(std::fs::read(&back).unwrap() == raw, "{ext} round trip");
+    }
+    // A box of it, in slabs, equals the same box cut from the whole.
+    let part = dir.path().join("part.raw");
+    let mut args = vec![
+        "extract",
+        s(&src),
+        "--roi",
+        "7,0,3,500,512,79",
+        "-o",
+        s(&part),
+    ];
+    args.extend_from_slice(&layout);
+    ok(&args);
+    let mut want = Vec::new();
+    for z in 3..79 {
+        for y in 0..512 {
+            let row = (z * ny + y) * nx;
+            want.extend_from_slice(&raw[(row + 7) * 2..(row + 500) * 2]);
+        }
+    }
+    assert!(std::fs::read(&part).unwrap() == want, "extract in slabs");
+    // The window per slab gives what the whole-volume VOL path gives.
+    let windowed = dir.path().join("w.nii");
+    let mut args = layout.to_vec();
+    args.extend(["--window", "100,3000"]);
+    convert(&src, &windowed, &args);
+    let vols = dir.path().join("w.vols");
+    convert(&src, &vols, &args);
+    let (a, b) = (dir.path().join("a.raw"), dir.path().join("b.raw"));
+    convert(&windowed, &a, &[]);
+    convert(&vols, &b, &[]);
+    assert!(
+        std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(),
+        "window"
+    );
+    let mut names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.') || n.contains("tmp"))
+        .collect();
+    names.sort();
+    assert!(names.is_empty(), "left behind: {names:?}");
+}
