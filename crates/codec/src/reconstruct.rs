@@ -257,15 +257,6 @@ impl Reconstructor {
         }
     }
 
-    /// The decoded coefficients of `key`, shared (for a cache that keeps
-    /// them beyond this reconstructor); `None` unless decoded.
-    pub fn shared_coeffs(&self, key: &PacketKey) -> Option<Arc<Coeffs>> {
-        match self.slot(key) {
-            Some(Slot::Ready(c)) => Some(c.clone()),
-            _ => None,
-        }
-    }
-
     /// True when `key` has been received (decoded or waiting).
     pub fn has(&self, key: &PacketKey) -> bool {
         self.geom.contains(key) && matches!(self.slot(key), Some(Slot::Ready(_) | Slot::Pending(_)))

@@ -127,7 +127,18 @@ impl Claim<'_> {
     }
 
     fn finish(&self, result: Option<Held>) {
-        self.cache.lock().inflight.remove(&self.key);
+        {
+            // Ours unless finished before (a completed claim is dropped
+            // too) and claimed anew since.
+            let mut inner = self.cache.lock();
+            if inner
+                .inflight
+                .get(&self.key)
+                .is_some_and(|f| Arc::ptr_eq(f, &self.flight))
+            {
+                inner.inflight.remove(&self.key);
+            }
+        }
         let mut state = self.flight.state.lock().unwrap_or_else(|e| e.into_inner());
         if state.is_none() {
             *state = Some(result);
