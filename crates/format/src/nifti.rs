@@ -537,15 +537,23 @@ pub fn is_gz(path: &Path) -> bool {
     path.to_string_lossy().to_ascii_lowercase().ends_with(".gz")
 }
 
-fn open_reader(path: &Path) -> Result<(Box<dyn Read>, Option<u64>)> {
+/// The file's voxel-bearing reader (decompressing `.nii.gz`) and the
+/// file's length in bytes (of the file opened, not of a later stat).
+fn open_reader(path: &Path) -> Result<(Box<dyn Read>, u64)> {
     let file = std::fs::File::open(path)?;
     let len = file.metadata()?.len();
     let buf = std::io::BufReader::with_capacity(1 << 16, file);
     if is_gz(path) {
-        Ok((Box::new(flate2::read::MultiGzDecoder::new(buf)), None))
+        Ok((Box::new(flate2::read::MultiGzDecoder::new(buf)), len))
     } else {
-        Ok((Box::new(buf), Some(len)))
+        Ok((Box::new(buf), len))
     }
+}
+
+/// The length of the voxel stream's file where it is read as stored
+/// (`None` for `.nii.gz`, whose decompressed length is not known ahead).
+fn plain_len(path: &Path, file_len: u64) -> Option<u64> {
+    (!is_gz(path)).then_some(file_len)
 }
 
 fn read_header_from(r: &mut dyn Read) -> Result<NiftiHeader> {
@@ -597,6 +605,7 @@ pub(crate) fn gz_error(e: std::io::Error) -> FormatError {
 /// `.nii.gz`.
 pub fn probe(path: &Path) -> Result<NiftiHeader> {
     let (mut r, file_len) = open_reader(path)?;
+    let file_len = plain_len(path, file_len);
     let h = read_header_from(&mut r)?;
     let hl = h.header_len() as u64;
     let need = h
@@ -625,6 +634,7 @@ pub fn probe(path: &Path) -> Result<NiftiHeader> {
 /// As [`parse_header`]; a file shorter than its header says is truncated.
 pub fn read(path: &Path) -> Result<(Volume, NiftiHeader)> {
     let (mut r, file_len) = open_reader(path)?;
+    let file_len = plain_len(path, file_len);
     let h = read_header_from(&mut r)?;
     let data_len = h
         .data_len()
@@ -704,7 +714,7 @@ pub fn spilled_source(
     if !is_gz(path) {
         return Ok(None);
     }
-    let (mut r, _) = open_reader(path)?;
+    let (mut r, compressed) = open_reader(path)?;
     let h = read_header_from(&mut r)?;
     let data_len = h
         .data_len()
@@ -712,7 +722,6 @@ pub fn spilled_source(
     if h.planar_components > 1 || !spill.wants(data_len) {
         return Ok(None);
     }
-    let compressed = std::fs::metadata(path)?.len();
     crate::file_source::check_gzip_holds(compressed, data_len, "NIfTI data")?;
     skip_to_data(&mut r, &h)?;
     let file =
