@@ -1148,9 +1148,19 @@ pub(crate) fn coarse<I: Io>(
     }
 }
 
+/// The codec parameter of the detail packets [`encode_detail`] writes with
+/// `model`: 2 where it has extended prediction weights, else 1.
+pub fn detail_param(model: &CtxModel) -> u8 {
+    if model.has_ext() {
+        2
+    } else {
+        1
+    }
+}
+
 /// Encodes a detail packet's coefficients (payload order) given the low
 /// band of its brick per component; with the model's extended prediction
-/// where it has one (the packet is then parameter 2).
+/// where it has one (the packet is then parameter [`detail_param`]).
 pub fn encode_detail(
     e: [usize; 3],
     odd: u8,
@@ -1162,7 +1172,8 @@ pub fn encode_detail(
     let mut enc = Encoder::new();
     let mut m = Models::new();
     let mut c = coeffs.to_vec();
-    detail(&mut enc, &mut m, model, model.has_ext(), &lay, low, &mut c);
+    let ext = detail_param(model) == 2;
+    detail(&mut enc, &mut m, model, ext, &lay, low, &mut c);
     debug_assert_eq!(c, coeffs);
     enc.finish()
 }

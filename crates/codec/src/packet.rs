@@ -618,7 +618,10 @@ pub fn encode_packet_with(
     if coeffs.iter().all(|&c| c == 0) || policy == CodecPolicy::Zstd {
         return encode_packet(key, components, odd_mask, extent, coeffs, zstd_level);
     }
-    let ext = key.kind == PacketKind::Detail && model.has_ext();
+    let param = match key.kind {
+        PacketKind::Coarse => 1,
+        PacketKind::Detail => crate::ctx::detail_param(model),
+    };
     let payload = match key.kind {
         PacketKind::Coarse => crate::ctx::encode_coarse(e, components as usize, coeffs),
         PacketKind::Detail => {
@@ -639,7 +642,7 @@ pub fn encode_packet_with(
             Codec::Context,
             components,
             odd_mask,
-            if ext { 2 } else { 1 },
+            param,
             extent,
             coeffs.len(),
             &payload,
