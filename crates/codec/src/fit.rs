@@ -335,15 +335,18 @@ impl Io for FitIo<'_> {
                 f64::from(c[ORDER[i - NF - NW]])
             }
         });
+        // A fit without extended terms solves the leading 41 only
+        // (ModelFit::solve): the rest is not gathered.
+        let nt = if self.fit.start.has_ext() { NT } else { NF };
         let n = &mut self.fit.normal[class];
         n.n += 1;
-        for i in 0..NT {
+        for i in 0..nt {
             let fi = fd[i] * wt;
             if fi == 0.0 {
                 continue;
             }
-            let row = &mut n.a[i * NT..(i + 1) * NT];
-            for j in i..NT {
+            let row = &mut n.a[i * NT..i * NT + nt];
+            for j in i..nt {
                 row[j] += fi * fd[j];
             }
         }
@@ -352,7 +355,7 @@ impl Io for FitIo<'_> {
                 let t = f64::from(c[s]) * wt;
                 let b = &mut self.fit.rhs[class * 7 + s - 1];
                 b.n += 1;
-                for (bi, &fi) in b.b.iter_mut().zip(&fd) {
+                for (bi, &fi) in b.b[..nt].iter_mut().zip(&fd) {
                     *bi += fi * t;
                 }
             }
