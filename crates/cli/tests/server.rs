@@ -272,6 +272,19 @@ fn fetch_slices_statuses_and_restart() {
     assert_eq!(status, 200);
     let spec: serde_json::Value = serde_json::from_slice(&body).unwrap();
     assert!(spec["paths"]["/api/datasets/{id}/stream"].is_object());
+    assert!(spec["paths"]["/api/status"].is_object());
+    // The slices above went through the decoded cache: the repeated one
+    // found its packets there.
+    let st = json(&format!("{u}/api/status"));
+    let c = &st["decoded_cache"];
+    assert!(c["hits"].as_u64().unwrap() > 0, "{st}");
+    assert!(c["misses"].as_u64().unwrap() > 0, "{st}");
+    assert!(
+        c["bytes"].as_u64().unwrap() <= c["budget"].as_u64().unwrap(),
+        "{st}"
+    );
+    assert_eq!(c["budget"], 256 << 20);
+    assert_eq!(st["max_streams"], 64);
 
     // A restart does not re-encode, and serves the cached stores from its
     // very first request (no 503 while the ingest thread catches up).

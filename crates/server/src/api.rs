@@ -84,6 +84,24 @@ pub async fn list(State(state): State<AppState>) -> Json<serde_json::Value> {
     ))
 }
 
+/// `GET /api/status`: what the server is doing: streams being sent, and
+/// what the decoded-packet cache holds and how it has served.
+pub async fn status(State(state): State<AppState>) -> Json<serde_json::Value> {
+    let c = state.decoded.stats();
+    Json(serde_json::json!({
+        "active_streams": state.active_streams(),
+        "max_streams": state.limits.max_streams,
+        "decoded_cache": {
+            "entries": c.entries,
+            "bytes": c.bytes,
+            "budget": c.budget,
+            "hits": c.hits,
+            "misses": c.misses,
+            "waits": c.waits,
+        },
+    }))
+}
+
 /// `GET /api/datasets/{id}`: the manifest.
 pub async fn manifest(
     State(state): State<AppState>,

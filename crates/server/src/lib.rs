@@ -124,6 +124,7 @@ pub struct AppState {
     limits: Arc<Limits>,
     streams: Arc<tokio::sync::Semaphore>,
     active_streams: Arc<AtomicUsize>,
+    decoded: Arc<volstream_store::DecodedCache>,
 }
 
 impl AppState {
@@ -199,6 +200,7 @@ impl Server {
             streams: Arc::new(tokio::sync::Semaphore::new(config.limits.max_streams)),
             limits: Arc::new(config.limits.clone()),
             active_streams: Arc::new(AtomicUsize::new(0)),
+            decoded,
         };
         Ok(Self {
             state,
@@ -268,6 +270,7 @@ pub fn app(state: AppState, web: Option<PathBuf>) -> Router {
         .route("/api/datasets/{id}/preview.png", get(api::preview))
         .route("/api/datasets/{id}/subvolume", get(api::subvolume))
         .route("/api/openapi.json", get(api::openapi))
+        .route("/api/status", get(api::status))
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(
             axum::http::StatusCode::REQUEST_TIMEOUT,
             Duration::from_secs(120),
