@@ -58,9 +58,10 @@ def parse_latency(text, pct):
     return v / 1000 if unit == "us" else v * 1000 if unit == "s" else v
 
 
-def wrk(url):
+def wrk(url, script=None):
+    extra = ["-s", str(script)] if script else []
     out = subprocess.run(
-        ["wrk", "-t", str(THREADS), "-c", str(CONNECTIONS), "-d", f"{DURATION}s", "--latency", url],
+        ["wrk", "-t", str(THREADS), "-c", str(CONNECTIONS), "-d", f"{DURATION}s", "--latency", *extra, url],
         capture_output=True, text=True, timeout=DURATION + 60, check=True,
     ).stdout
     rps = float(re.search(r"Requests/sec:\s+([\d.]+)", out).group(1))
@@ -75,6 +76,35 @@ def wrk(url):
     }
 
 
+def serve(binary, work, extra=()):
+    """Starts `volstream serve` on work/repo; returns the process and its URL once the dataset is ready."""
+    proc = subprocess.Popen(
+        [str(binary), "serve", str(work / "repo"), "--addr", "127.0.0.1:0", "--cache", str(work / "cache"), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+    line = proc.stdout.readline()
+    url = line.strip().rsplit(" ", 1)[-1].rstrip("/")
+    wait_ready(url)
+    return proc, url
+
+
+def stop(proc):
+    proc.terminate()
+    proc.wait(timeout=30)
+
+
+# Every axial plane in turn (each wrk thread its own counter), as a viewer
+# scrolling through the volume asks for them.
+SCROLL_LUA = """
+local i = 0
+request = function()
+  local path = string.format("/api/datasets/chest/slice?axis=z&index=%d", i % PLANES)
+  i = i + 1
+  return wrk.format("GET", path)
+end
+"""
+
+
 def main():
     binary = Path(sys.argv[1]).resolve()
     if not shutil.which("wrk"):
@@ -84,33 +114,41 @@ def main():
     repo.mkdir()
     sample = ROOT / "data/samples/ct_chest_lidc2_vtkjs_256x256x133_uint8.nii.gz"
     shutil.copy(sample, repo / "chest.nii.gz")
-    proc = subprocess.Popen(
-        [str(binary), "serve", str(repo), "--addr", "127.0.0.1:0", "--cache", str(work / "cache")],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-    )
+    rows = []
+    proc, url = serve(binary, work)
     try:
-        line = proc.stdout.readline()
-        url = line.strip().rsplit(" ", 1)[-1].rstrip("/")
-        wait_ready(url)
         base = f"{url}/api/datasets/chest"
         with urllib.request.urlopen(base) as r:
             manifest = json.load(r)
         mid = len(manifest["packet_lengths"]) // 2
+        planes = manifest["dims"]["z"] if isinstance(manifest["dims"], dict) else manifest["dims"][2]
+        scroll = work / "scroll.lua"
+        scroll.write_text(SCROLL_LUA.replace("PLANES", str(planes)))
         idle_rss = rss_kib(proc.pid, "VmRSS")
-        rows = []
-        for name, path in [
-            ("packet", f"{base}/packets/{mid}"),
-            ("slice (PNG, z=66)", f"{base}/slice?axis=z&index=66"),
-            ("stream (level 2, whole volume)", f"{base}/stream?level=2"),
-            ("stream (ROI 64^3, lossless)", f"{base}/stream?roi=96,96,40,160,160,104&level=0"),
+        for name, path, script in [
+            ("packet", f"{base}/packets/{mid}", None),
+            ("slice (PNG, z=66)", f"{base}/slice?axis=z&index=66", None),
+            (f"slice (PNG, z = 0..{planes - 1} in turn)", url, scroll),
+            ("stream (level 2, whole volume)", f"{base}/stream?level=2", None),
+            ("stream (ROI 64^3, lossless)", f"{base}/stream?roi=96,96,40,160,160,104&level=0", None),
         ]:
-            r = wrk(path)
+            r = wrk(path, script)
+            r["endpoint"] = name
+            r["peak_rss_mib"] = round(rss_kib(proc.pid, "VmHWM") / 1024, 1)
+            rows.append(r)
+        stop(proc)
+        # The same slices with the decoded cache off: each decodes its packets.
+        proc, url = serve(binary, work, ["--decoded-cache-bytes", "0"])
+        for name, path, script in [
+            ("slice (PNG, z=66), --decoded-cache-bytes 0", f"{url}/api/datasets/chest/slice?axis=z&index=66", None),
+            (f"slice (PNG, z = 0..{planes - 1} in turn), --decoded-cache-bytes 0", url, scroll),
+        ]:
+            r = wrk(path, script)
             r["endpoint"] = name
             r["peak_rss_mib"] = round(rss_kib(proc.pid, "VmHWM") / 1024, 1)
             rows.append(r)
     finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+        stop(proc)
         shutil.rmtree(work, ignore_errors=True)
     cpu = next((l.split(":", 1)[1].strip() for l in Path("/proc/cpuinfo").read_text().splitlines() if l.startswith("model name")), "unknown")
     wrk_version = (subprocess.run(["wrk", "-v"], capture_output=True, text=True).stdout.split() or ["wrk", "?"])[:2]
@@ -126,9 +164,10 @@ def main():
         f"with the bundled CT chest sample ({dims}, {manifest['voxel']}, {manifest['compressed_bytes']} bytes stored). "
         f"Server RSS idle after ingest: {idle_rss / 1024:.1f} MiB. Written by `bench/loadtest.py`.",
         "",
-        "The slice is the same plane every time: after the first request it decodes from the server's "
-        "decoded-packet cache (`--decoded-cache-bytes`, default 256 MiB); the first requests, which arrive "
-        "together, decode each of the plane's packets once (the others wait for it).",
+        "Slices decode from the server's decoded-packet cache (`--decoded-cache-bytes`, default 256 MiB): "
+        "the same plane every time, then every axial plane in turn (a viewer scrolling; after the first pass "
+        "all the packets are held), and both again with the cache off, where each request decodes the "
+        "packets its plane crosses. Concurrent requests that need the same packet decode it once.",
         "",
         "| endpoint | requests/s | p50 ms | p99 ms | transfer/s | non-2xx | server peak RSS MiB |",
         "| --- | --- | --- | --- | --- | --- | --- |",
