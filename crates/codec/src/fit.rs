@@ -382,13 +382,30 @@ mod tests {
         assert!(fit.solve().is_builtin());
     }
 
-    /// The codec-2 payload bytes of bricks (low band, coefficients) of
-    /// extent `e`.
-    fn coded_size(bricks: &[(Vec<i32>, Vec<i32>)], e: [usize; 3], m: &CtxModel) -> usize {
+    /// A brick's low band and coefficients.
+    type Brick = (Vec<i32>, Vec<i32>);
+
+    /// Extent of the planted bricks.
+    const PLANTED: [usize; 3] = [8, 8, 8];
+
+    /// The codec-2 payload bytes of planted bricks with the weights `m`.
+    fn coded_size(bricks: &[Brick], m: &CtxModel) -> usize {
         bricks
             .iter()
-            .map(|(low, c)| crate::ctx::encode_detail(e, 0, &[low], c, m).len())
+            .map(|(low, c)| crate::ctx::encode_detail(PLANTED, 0, &[low], c, m).len())
             .sum()
+    }
+
+    /// Bricks (low band, coefficients) that `make(seed, layout)` plants
+    /// for four seeds, and the fit over them in seed order.
+    fn fit_planted(make: impl Fn(u32, &DetailLayout) -> Brick) -> (ModelFit, Vec<Brick>) {
+        let lay = DetailLayout::new(PLANTED, 0);
+        let bricks: Vec<_> = (0..4u32).map(|seed| make(seed, &lay)).collect();
+        let mut fit = ModelFit::default();
+        for (low, c) in &bricks {
+            fit.add_detail(PLANTED, 0, &[low], c);
+        }
+        (fit, bricks)
     }
 
     #[test]
@@ -396,12 +413,8 @@ mod tests {
         // Bricks whose subband-1 coefficients are a fixed multiple of the
         // low band's x tendency: the fit should find weights that predict
         // them better than the built-in ones.
-        let e = [8, 8, 8];
-        let lay = DetailLayout::new(e, 0);
         let n = 512;
-        let mut fit = ModelFit::default();
-        let mut bricks = Vec::new();
-        for seed in 0..4u32 {
+        let (fit, bricks) = fit_planted(|seed, lay| {
             let low: Vec<i32> = (0..n)
                 .map(|i| {
                     let x = (i % 8) as i32;
@@ -418,13 +431,12 @@ mod tests {
                 let le = if x > 0 { low[i - 1] } else { l };
                 coeffs[i] = (r - le) / 2 + 1;
             }
-            fit.add_detail(e, 0, &[&low], &coeffs);
-            bricks.push((low, coeffs));
-        }
+            (low, coeffs)
+        });
         assert!(fit.samples() > 0);
         let fitted = fit.solve();
         assert!(!fitted.is_builtin());
-        let cost = |m: &CtxModel| coded_size(&bricks, e, m);
+        let cost = |m: &CtxModel| coded_size(&bricks, m);
         assert!(cost(&fitted) < cost(&CtxModel::default()));
     }
 
@@ -433,12 +445,8 @@ mod tests {
         // Subband 5 (x-high, z-high) twice subband 1 (x-high) of the same
         // cell, which is coded before it: the fit should find that
         // intra-cell weight and code the bricks smaller for it.
-        let e = [8, 8, 8];
-        let lay = DetailLayout::new(e, 0);
         let n = 512;
-        let mut fit = ModelFit::default();
-        let mut bricks = Vec::new();
-        for seed in 0..4u32 {
+        let (fit, bricks) = fit_planted(|seed, lay| {
             let hash = |i: usize, k: u32| {
                 (i as u32 ^ k)
                     .wrapping_mul(2_654_435_761)
@@ -452,16 +460,15 @@ mod tests {
                 coeffs[i] = x1;
                 coeffs[4 * n + i] = 2 * x1 + (hash(i, 5) & 1) as i32;
             }
-            fit.add_detail(e, 0, &[&low], &coeffs);
-            bricks.push((low, coeffs));
-        }
+            (low, coeffs)
+        });
         let fitted = fit.solve();
         assert!(fitted.has_ext());
         // Subband 1 is at position 3 of the coding order.
         let w = fitted.ext()[1][4][NW + 3].max(fitted.ext()[0][4][NW + 3]);
         assert!((448..=576).contains(&w), "intra weight {w}");
         let plain = CtxModel::new(*fitted.pred(), *fitted.mag()).unwrap();
-        let cost = |m: &CtxModel| coded_size(&bricks, e, m);
+        let cost = |m: &CtxModel| coded_size(&bricks, m);
         assert!(
             cost(&fitted) < cost(&plain) * 9 / 10,
             "{} {}",
