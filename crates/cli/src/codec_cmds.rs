@@ -7,7 +7,7 @@ use serde_json::json;
 use std::path::Path;
 use volstream_format::SlabWriter;
 use volstream_store::{EncodeOptions, Store};
-use volstream_volume::{Box3, VoxelType};
+use volstream_volume::Box3;
 
 /// True when `path` is a store folder.
 pub fn is_store(path: &Path) -> bool {
@@ -89,11 +89,7 @@ pub fn decode(
         .unwrap_or_else(|| m.dims.full_box())
         .at_level(level)
         .dims();
-    let out_voxel = match (window, m.voxel.components()) {
-        (None, _) => m.voxel,
-        (Some(_), 1) => VoxelType::U8,
-        (Some(_), _) => VoxelType::Rgba8,
-    };
+    let out_voxel = crate::commands::output_voxel(m.voxel, window);
     if let Some(mut writer) = SlabWriter::create(output, out_dims, out_voxel).at(output)? {
         let plane = out_dims.x * out_dims.y * out_voxel.bytes_per_voxel();
         let planes = slab_planes(plane);

@@ -207,11 +207,7 @@ fn write_box(
     chunk: Option<usize>,
 ) -> Result<(), Failure> {
     let dims = roi.dims();
-    let out_voxel = match (window, source.voxel().components()) {
-        (None, _) => source.voxel(),
-        (Some(_), 1) => VoxelType::U8,
-        (Some(_), _) => VoxelType::Rgba8,
-    };
+    let out_voxel = output_voxel(source.voxel(), window);
     if chunk.is_none() {
         if let Some(mut writer) = format::SlabWriter::create(output, dims, out_voxel).at(output)? {
             let planes =
@@ -232,6 +228,16 @@ fn write_box(
     let vol = read_box(source, roi, input)?;
     let vol = prepare_for_output(vol, input, output, window)?;
     format::write_path(&vol, output, chunk).at(output)
+}
+
+/// The voxel type written for `voxel` voxels: `--window` rescales scalars
+/// to u8 and colour to RGBA8.
+pub(crate) fn output_voxel(voxel: VoxelType, window: Option<(f64, f64)>) -> VoxelType {
+    match (window, voxel.components()) {
+        (None, _) => voxel,
+        (Some(_), 1) => VoxelType::U8,
+        (Some(_), _) => VoxelType::Rgba8,
+    }
 }
 
 /// Applies `--window`, or the exact narrowing to u8 that VOLS needs, and

@@ -677,13 +677,12 @@ impl Store {
                 .par_iter()
                 .map(|&i| self.load(rec, i))
                 .collect::<Result<_, _>>()?;
+            // With a cache every miss is claimed, in order; without, none is.
             let mut claims = claims.into_iter();
             for d in decoded {
                 let coeffs = Arc::new(d.coeffs);
-                if self.cache.is_some() {
-                    if let Some(claim) = claims.next() {
-                        claim.complete(d.header, coeffs.clone());
-                    }
+                if let Some(claim) = claims.next() {
+                    claim.complete(d.header, coeffs.clone());
                 }
                 rec.insert_shared(&d.header, coeffs)?;
             }
