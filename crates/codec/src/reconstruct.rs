@@ -367,6 +367,71 @@ impl Reconstructor {
         )?)
     }
 
+    /// What a packet needs to be decoded away from this reconstructor (on
+    /// another thread or Web Worker, by
+    /// [`Reconstructor::decode_detached`] of a reconstructor of the same
+    /// manifest): the low band of its brick, per component, for a codec-2
+    /// detail packet; `None` for a packet that needs nothing but its bytes.
+    ///
+    /// # Errors
+    /// As [`Reconstructor::check_header`];
+    /// [`ReconstructError::NotReady`] when a coarser packet it needs has
+    /// not been decoded here.
+    pub fn low_band_of(&self, h: &PacketHeader) -> Result<Option<Vec<Vec<i32>>>, ReconstructError> {
+        self.check_header(h)?;
+        if !h.needs_low_band() {
+            return Ok(None);
+        }
+        if let Some(needs) = self.first_missing_ancestor(&h.key) {
+            return Err(ReconstructError::NotReady { key: h.key, needs });
+        }
+        Ok(Some(self.low_band(&h.key)))
+    }
+
+    /// Decodes a packet with the low band that [`Reconstructor::low_band_of`]
+    /// of the reconstructor holding its coarser packets gave (`None` for a
+    /// packet that needs none): the same coefficients as
+    /// [`Reconstructor::push_packet`] there, for
+    /// [`Reconstructor::insert`] there. This reconstructor needs to hold
+    /// nothing; it gives the geometry and the prediction weights.
+    ///
+    /// # Errors
+    /// As [`Reconstructor::check_header`]; [`ReconstructError::Foreign`]
+    /// for a low band missing, given where none is needed, or not of the
+    /// brick's shape; [`ReconstructError::Packet`] for a damaged payload.
+    pub fn decode_detached(
+        &self,
+        h: &PacketHeader,
+        bytes: &[u8],
+        low: Option<&[Vec<i32>]>,
+    ) -> Result<DecodedPacket, ReconstructError> {
+        self.check_header(h)?;
+        let foreign = |detail: String| Err(ReconstructError::Foreign { key: h.key, detail });
+        let low = match (h.needs_low_band(), low) {
+            (false, None) => return Ok(decode_payload_low(h, bytes, None)?),
+            (false, Some(_)) => return foreign("a low band given where none is needed".into()),
+            (true, None) => return foreign("no low band given for a codec-2 detail packet".into()),
+            (true, Some(low)) => low,
+        };
+        let cells: usize = h.extent.iter().map(|&n| n as usize).product();
+        if low.len() != self.geom.components || low.iter().any(|c| c.len() != cells) {
+            return foreign(format!(
+                "a low band of {} components of {:?} values, the brick has {} of {cells}",
+                low.len(),
+                low.iter().map(Vec::len).collect::<Vec<_>>(),
+                self.geom.components
+            ));
+        }
+        Ok(decode_payload_low(
+            h,
+            bytes,
+            Some(DetailContext {
+                low,
+                model: &self.model,
+            }),
+        )?)
+    }
+
     /// The first packet, coarse to fine, of those whose coefficients give
     /// the level-`k` low band of detail brick `key`, that is not decoded:
     /// the coarse brick and the detail bricks of levels `L..=k+1` covering

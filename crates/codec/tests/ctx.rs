@@ -287,6 +287,82 @@ fn waiting_packets_decode_when_their_ancestors_arrive() {
     }
 }
 
+/// Packets decoded away from the reconstructor that holds their coarser
+/// packets (as the browser's decode workers do: the low band goes out,
+/// coefficients come back) give the same volume as packets pushed, and a
+/// low band that does not fit is refused.
+#[test]
+fn packets_decoded_elsewhere_with_their_low_band_equal_pushed_ones() {
+    for (voxel, style) in [
+        (VoxelType::U8, 3),
+        (VoxelType::I16, 0),
+        (VoxelType::Rgba8, 1),
+    ] {
+        let dims = Dims::new(37, 30, 19);
+        let vol = make_volume(dims, voxel, 11, style);
+        let opts = EncodeOptions {
+            levels: Some(3),
+            brick: 4,
+            zstd_level: 1,
+            max_block_edge: 16,
+            codec: CodecPolicy::Smallest,
+            fit_model: true,
+        };
+        let (s, packets) = encode_all(&vol, &opts);
+        let mut main = s.reconstructor();
+        let helper = s.reconstructor();
+        let mut detached = 0;
+        // Coarse to fine, as a stream sends them.
+        for p in &packets {
+            let h = PacketHeader::parse(&p.bytes).unwrap();
+            let low = main.low_band_of(&h).unwrap();
+            detached += usize::from(low.is_some());
+            let d = helper
+                .decode_detached(&h, &p.bytes, low.as_deref())
+                .unwrap();
+            main.insert(d).unwrap();
+        }
+        assert!(detached > 0, "{voxel}: no codec-2 detail packet");
+        assert_eq!(
+            main.extract(&dims.full_box(), 0).unwrap().data(),
+            vol.data(),
+            "{voxel}"
+        );
+
+        // Refusals: no low band yet, a missing one, one of the wrong shape.
+        let fresh = s.reconstructor();
+        let p = packets
+            .iter()
+            .find(|p| PacketHeader::parse(&p.bytes).unwrap().needs_low_band())
+            .unwrap();
+        let h = PacketHeader::parse(&p.bytes).unwrap();
+        assert!(matches!(
+            fresh.low_band_of(&h),
+            Err(ReconstructError::NotReady { .. })
+        ));
+        assert!(matches!(
+            helper.decode_detached(&h, &p.bytes, None),
+            Err(ReconstructError::Foreign { .. })
+        ));
+        let low = main.low_band_of(&h).unwrap().unwrap();
+        let mut short = low.clone();
+        short[0].pop();
+        let err = helper
+            .decode_detached(&h, &p.bytes, Some(&short))
+            .unwrap_err();
+        assert!(err.to_string().contains("low band"), "{err}");
+        let coarse = packets
+            .iter()
+            .find(|p| p.key.kind == PacketKind::Coarse)
+            .unwrap();
+        let hc = PacketHeader::parse(&coarse.bytes).unwrap();
+        assert!(matches!(
+            helper.decode_detached(&hc, &coarse.bytes, Some(&low)),
+            Err(ReconstructError::Foreign { .. })
+        ));
+    }
+}
+
 #[test]
 fn real_volumes_round_trip_with_codec_two() {
     let files = nifti::shared_volumes();

@@ -52,6 +52,17 @@ export interface Extracted {
   data: Uint8Array;
 }
 
+/** What `Decoder.prepare` says a packet needs. */
+export type Prepared =
+  | { state: "held" | "inline" | "waiting" }
+  | { state: "ready"; /** The low band of its brick, components one after another. */ low: Int32Array };
+
+/** A packet's coefficients decoded by `decodeDetached` (width 0 and null: all zero). */
+export interface DetachedCoefficients {
+  width: 0 | 1 | 2 | 4;
+  coeffs: Int8Array | Int16Array | Int32Array | null;
+}
+
 export class VolstreamError extends Error {}
 
 /** Instantiates the module from a Response, its bytes or a compiled module. */
@@ -71,6 +82,19 @@ export class Decoder {
   readonly packets: PacketEntry[];
   /** Checks, decodes and keeps a packet; returns its manifest index. */
   pushPacket(bytes: Uint8Array): number;
+  /**
+   * What the packet needs to be decoded by another decoder of the same
+   * manifest (a decode worker): held here already, nothing (push it here),
+   * the low band of its brick (`low`, for `decodeDetached`), or a coarser
+   * packet not decoded here yet.
+   */
+  prepare(bytes: Uint8Array): Prepared;
+  /** Decodes a packet with the low band another decoder's `prepare` gave, keeping nothing. */
+  decodeDetached(bytes: Uint8Array, low?: Int32Array | null): DetachedCoefficients;
+  /** Keeps the coefficients `decodeDetached` gave for the packet; returns its manifest index. */
+  insertDecoded(bytes: Uint8Array, decoded: DetachedCoefficients): number;
+  /** Whether packet `index`'s coefficients are here (not waiting for coarser packets). */
+  isDecoded(index: number): boolean;
   /** Packet indices, in priority order, for `roi` (null: whole volume) at `target`. */
   plan(roi: Roi | null, target?: number, context?: number | null): number[];
   /** The finest level available for `roi`, or null. */

@@ -141,6 +141,81 @@ export class Decoder {
     return i;
   }
 
+  /**
+   * What the packet needs to be decoded by another decoder of the same
+   * manifest (a decode worker), so that packets decode in parallel while
+   * this one keeps them: `{ state: "held" }` (received here already),
+   * `"inline"` (it needs nothing but its bytes: push it here, it decodes
+   * fast), `"ready"` with `low`, the low band of its brick to hand to
+   * `decodeDetached` (a copy), or `"waiting"` (a coarser packet it needs is
+   * not decoded here yet).
+   */
+  prepare(bytes) {
+    this.check();
+    const e = this.vs.exports;
+    const state = this.vs.withBuffer(bytes, (p, n) => e.vs_prepare(this.handle, p, n));
+    if (state < 0) this.vs.fail("packet refused");
+    if (state === 2) {
+      const ptr = e.vs_low_ptr(this.handle);
+      const len = e.vs_low_len(this.handle);
+      return { state: "ready", low: new Int32Array(this.vs.memory.buffer.slice(ptr, ptr + len)) };
+    }
+    return { state: ["held", "inline", "ready", "waiting"][state] };
+  }
+
+  /**
+   * Decodes a packet with the low band another decoder's `prepare` gave
+   * (null for none), keeping nothing: `{ width, coeffs }`, `coeffs` the
+   * coefficients (Int8Array, Int16Array or Int32Array; null when all are
+   * zero, width 0) for that decoder's `insertDecoded`.
+   */
+  decodeDetached(bytes, low = null) {
+    this.check();
+    const vs = this.vs;
+    const e = vs.exports;
+    const lowBytes = low == null ? new Uint8Array(0) : new Uint8Array(low.buffer, low.byteOffset, low.byteLength);
+    const width = vs.withBuffer(bytes, (p, n) =>
+      lowBytes.length === 0
+        ? e.vs_decode_detached(this.handle, p, n, 0, 0)
+        : vs.withBuffer(lowBytes, (lp, ln) => e.vs_decode_detached(this.handle, p, n, lp, ln)),
+    );
+    if (width < 0) vs.fail("packet refused");
+    if (width === 0) return { width, coeffs: null };
+    const ptr = e.vs_coeffs_ptr(this.handle);
+    const copy = vs.memory.buffer.slice(ptr, ptr + e.vs_coeffs_len(this.handle));
+    const coeffs = width === 1 ? new Int8Array(copy) : width === 2 ? new Int16Array(copy) : new Int32Array(copy);
+    return { width, coeffs };
+  }
+
+  /**
+   * Keeps the coefficients `decodeDetached` gave for the packet `bytes`
+   * (and decodes packets pushed before that waited for it); returns its
+   * manifest index.
+   */
+  insertDecoded(bytes, decoded) {
+    this.check();
+    const vs = this.vs;
+    const e = vs.exports;
+    const { width, coeffs } = decoded;
+    const i = vs.withBuffer(bytes, (p, n) =>
+      width === 0 || coeffs == null
+        ? e.vs_insert_decoded(this.handle, p, n, 0, 0, 0)
+        : vs.withBuffer(new Uint8Array(coeffs.buffer, coeffs.byteOffset, coeffs.byteLength), (cp, cn) =>
+            e.vs_insert_decoded(this.handle, p, n, cp, cn, width),
+          ),
+    );
+    if (i < 0) vs.fail("decoded packet refused");
+    return i;
+  }
+
+  /** Whether packet `index`'s coefficients are here (not waiting for coarser packets). */
+  isDecoded(index) {
+    this.check();
+    const r = this.vs.exports.vs_is_decoded(this.handle, index);
+    if (r < 0) this.vs.fail("packet index");
+    return r === 1;
+  }
+
   /** Packet indices, in priority order, for `roi` at `target` level. */
   plan(roi, target = 0, context = null) {
     this.check();

@@ -117,3 +117,62 @@ test("damaged packets and manifests are refused with a message", () => {
   assert.throws(() => vs.decoder(short), /packet_lengths/);
   assert.throws(() => vs.decoder("{"), /manifest JSON/);
 });
+
+test("packets decoded by a second decoder (a decode worker) equal pushed ones", () => {
+  let detached = 0;
+  for (const name of new Set(cases.map((c) => c.store))) {
+    const store = storeOf(name);
+    const full = cases.find((c) => c.store === name && c.level === 0 && c.context == null);
+    const helper = vs.decoder(store.manifestText);
+    const n = helper.packets.length;
+    // In stream order (coarse first) every codec-2 detail packet goes out
+    // with its low band; finest first, they wait (pushed here, decoded when
+    // their coarser packets arrive).
+    const streamOrder = [...helper.packets.keys()];
+    let main;
+    for (const order of [streamOrder, [...streamOrder].reverse()]) {
+      main?.free();
+      main = vs.decoder(store.manifestText);
+      const waiting = [];
+      for (const i of order) {
+        const bytes = packetBytes(store, main.packets[i]);
+        const p = main.prepare(bytes);
+        if (p.state === "waiting") {
+          assert.equal(main.pushPacket(bytes), i);
+          assert.equal(main.isDecoded(i), false);
+          waiting.push(i);
+        } else if (p.state === "ready") {
+          detached++;
+          assert.ok(p.low instanceof Int32Array && p.low.length > 0);
+          assert.notEqual(p.low.buffer, vs.memory.buffer, "the low band is a copy");
+          const d = helper.decodeDetached(bytes, p.low);
+          assert.equal(main.insertDecoded(bytes, d), i);
+        } else {
+          assert.equal(p.state, "inline");
+          // Inline packets may go through a worker too (no low band).
+          assert.equal(main.insertDecoded(bytes, helper.decodeDetached(bytes, null)), i);
+        }
+        if (!waiting.includes(i)) assert.equal(main.isDecoded(i), true);
+        assert.equal(main.prepare(bytes).state, "held");
+      }
+      assert.ok(waiting.every((i) => main.isDecoded(i)), "waiting packets decode once their ancestors are in");
+      assert.equal(main.received, n);
+      assert.equal(helper.received, 0, "the helper keeps nothing");
+      if (full && full.roi.min.every((v) => v === 0)) {
+        const out = main.extract(full.roi, 0);
+        assert.ok(Buffer.from(out.data).equals(readFileSync(join(fixture, full.expected))), `${name}: bytes differ`);
+      }
+    }
+    // Refusals: a packet with a low band it does not need, a damaged one.
+    const coarse = main.packets.findIndex((e) => e.kind === "coarse");
+    const cb = packetBytes(store, main.packets[coarse]);
+    assert.throws(() => helper.decodeDetached(cb, new Int32Array(8)), /low band/);
+    const bad = cb.slice();
+    bad[bad.length - 10] ^= 0x40;
+    assert.throws(() => main.prepare(bad), /crc32c/);
+    assert.throws(() => main.isDecoded(n), /not in the manifest/);
+    main.free();
+    helper.free();
+  }
+  assert.ok(detached > 0, "some packets needed a low band");
+});

@@ -17,6 +17,10 @@
 //! | `vs_plan(handle, x0, y0, z0, x1, y1, z1, target, context) -> count` (-1: error) | packet indices, context -1 for none |
 //! | `vs_plan_ptr(handle) -> *u32` | the last plan |
 //! | `vs_received(handle)`, `vs_coefficient_bytes(handle)` | progress and memory |
+//! | `vs_prepare(handle, ptr, len) -> state` (-1: error) | what a packet needs to be decoded by another decoder of the same manifest (a decode worker): 0 held here already, 1 nothing (push it here), 2 the low band of its brick, now at `vs_low_ptr` / `vs_low_len` (`i32` per value, components one after another), 3 a coarser packet not decoded here yet |
+//! | `vs_decode_detached(handle, ptr, len, low_ptr, low_len) -> width` (-1: error) | decodes a packet with the low band another decoder prepared (`low_len` 0: none); its coefficients at `vs_coeffs_ptr` / `vs_coeffs_len`, `width` bytes each (0: all zero, none stored), little-endian |
+//! | `vs_insert_decoded(handle, ptr, len, coeffs_ptr, coeffs_len, width) -> index` (-1: error) | keeps the coefficients a decode worker gave for the packet in `ptr[..len]` (and decodes the packets kept waiting for it); returns its manifest index |
+//! | `vs_is_decoded(handle, index) -> 0 \| 1` (-1: error) | whether the packet's coefficients are here (not waiting for coarser ones) |
 //! | `vs_error_ptr()`, `vs_error_len()` | UTF-8 text of the last error |
 //!
 //! Both packet codecs decode here with the same code as natively (codec 1
@@ -32,7 +36,9 @@
 
 use std::cell::RefCell;
 use std::collections::HashMap;
-use volstream_codec::{Manifest, PacketKey, PacketKind, Reconstructor};
+use std::sync::Arc;
+use volstream_codec::packet::{Coeffs, PacketHeader};
+use volstream_codec::{Manifest, PacketKey, PacketKind, ReconstructError, Reconstructor};
 use volstream_volume::Box3;
 
 struct Decoder {
@@ -41,6 +47,10 @@ struct Decoder {
     output: Vec<u8>,
     output_dims: [u32; 3],
     plan: Vec<u32>,
+    /// The last low band `vs_prepare` gave, `i32` little-endian.
+    low: Vec<u8>,
+    /// The last coefficients `vs_decode_detached` gave, little-endian.
+    coeffs: Vec<u8>,
 }
 
 #[derive(Default)]
@@ -64,6 +74,84 @@ fn new_decoder(json: &[u8]) -> Result<Decoder, String> {
         output: Vec::new(),
         output_dims: [0; 3],
         plan: Vec::new(),
+        low: Vec::new(),
+        coeffs: Vec::new(),
+    })
+}
+
+/// The low band of `vs_prepare` from the `i32` little-endian bytes of its
+/// components one after another, split per component; `None` for no bytes.
+fn low_band(bytes: &[u8], components: usize) -> Result<Option<Vec<Vec<i32>>>, String> {
+    if bytes.is_empty() {
+        return Ok(None);
+    }
+    let values = bytes.len() / 4;
+    if bytes.len() % 4 != 0 || components == 0 || values % components != 0 {
+        return Err(format!(
+            "a low band of {} bytes is not {components} components of i32 values",
+            bytes.len()
+        ));
+    }
+    let all: Vec<i32> = bytes
+        .chunks_exact(4)
+        .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    Ok(Some(
+        all.chunks_exact(values / components)
+            .map(<[i32]>::to_vec)
+            .collect(),
+    ))
+}
+
+/// Coefficients as the little-endian bytes `vs_decode_detached` hands
+/// out, and their width (0: all zero).
+fn coeff_bytes(c: &Coeffs) -> (u32, Vec<u8>) {
+    match c {
+        Coeffs::Zero(_) => (0, Vec::new()),
+        Coeffs::I8(v) => (1, v.iter().map(|&x| x as u8).collect()),
+        Coeffs::I16(v) => (2, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+        Coeffs::I32(v) => (4, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+    }
+}
+
+/// Coefficients from the bytes and width of [`coeff_bytes`]; `count` is
+/// what the packet's header says (checked again on insertion).
+fn coeffs_from(bytes: &[u8], width: u32, count: usize) -> Result<Coeffs, String> {
+    let fits = |w: usize| {
+        if bytes.len() == count * w {
+            Ok(())
+        } else {
+            Err(format!(
+                "{} bytes of {w}-byte coefficients, the packet has {count}",
+                bytes.len()
+            ))
+        }
+    };
+    Ok(match width {
+        0 => Coeffs::Zero(count),
+        1 => {
+            fits(1)?;
+            Coeffs::I8(bytes.iter().map(|&b| b as i8).collect())
+        }
+        2 => {
+            fits(2)?;
+            Coeffs::I16(
+                bytes
+                    .chunks_exact(2)
+                    .map(|b| i16::from_le_bytes([b[0], b[1]]))
+                    .collect(),
+            )
+        }
+        4 => {
+            fits(4)?;
+            Coeffs::I32(
+                bytes
+                    .chunks_exact(4)
+                    .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect(),
+            )
+        }
+        w => return Err(format!("coefficient width {w} is not 0, 1, 2 or 4")),
     })
 }
 
@@ -309,6 +397,140 @@ mod exports {
     #[no_mangle]
     pub extern "C" fn vs_coefficient_bytes(h: u32) -> usize {
         with_state(0, |s| Ok(s.decoder(h)?.rec.coefficient_bytes()))
+    }
+
+    /// What the packet in `ptr[..len]` needs to be decoded by another
+    /// decoder of this manifest: 0 held here already (decoded or
+    /// waiting), 1 nothing but its bytes, 2 the low band now at
+    /// [`vs_low_ptr`], 3 a coarser packet not decoded here yet; -1 for a
+    /// damaged or foreign packet.
+    #[no_mangle]
+    pub extern "C" fn vs_prepare(h: u32, ptr: *const u8, len: usize) -> i32 {
+        with_state(-1, |s| {
+            let bytes = s.buffer(ptr as usize, len)?.to_vec();
+            let d = s.decoder(h)?;
+            let head = PacketHeader::parse(&bytes).map_err(|e| e.to_string())?;
+            d.rec.check_header(&head).map_err(|e| e.to_string())?;
+            if d.rec.has(&head.key) {
+                return Ok(0);
+            }
+            match d.rec.low_band_of(&head) {
+                Ok(None) => Ok(1),
+                Ok(Some(low)) => {
+                    d.low = low.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+                    Ok(2)
+                }
+                Err(ReconstructError::NotReady { .. }) => Ok(3),
+                Err(e) => Err(e.to_string()),
+            }
+        })
+    }
+
+    /// Address of the last low band of [`vs_prepare`].
+    #[no_mangle]
+    pub extern "C" fn vs_low_ptr(h: u32) -> *const u8 {
+        with_state(std::ptr::null(), |s| Ok(s.decoder(h)?.low.as_ptr()))
+    }
+
+    /// Length in bytes of the last low band of [`vs_prepare`].
+    #[no_mangle]
+    pub extern "C" fn vs_low_len(h: u32) -> usize {
+        with_state(0, |s| Ok(s.decoder(h)?.low.len()))
+    }
+
+    /// Decodes the packet in `ptr[..len]` with the low band in
+    /// `low_ptr[..low_len]` (from another decoder's [`vs_prepare`]; 0
+    /// bytes for none), keeping nothing: the coefficients' width in bytes
+    /// (0 for all zero), the coefficients at [`vs_coeffs_ptr`]; -1 on
+    /// error.
+    #[no_mangle]
+    pub extern "C" fn vs_decode_detached(
+        h: u32,
+        ptr: *const u8,
+        len: usize,
+        low_ptr: *const u8,
+        low_len: usize,
+    ) -> i32 {
+        with_state(-1, |s| {
+            let bytes = s.buffer(ptr as usize, len)?.to_vec();
+            let low = if low_len == 0 {
+                Vec::new()
+            } else {
+                s.buffer(low_ptr as usize, low_len)?.to_vec()
+            };
+            let d = s.decoder(h)?;
+            let low = low_band(&low, d.rec.geometry().components)?;
+            let head = PacketHeader::parse(&bytes).map_err(|e| e.to_string())?;
+            let p = d
+                .rec
+                .decode_detached(&head, &bytes, low.as_deref())
+                .map_err(|e| e.to_string())?;
+            let (width, out) = coeff_bytes(&p.coeffs);
+            d.coeffs = out;
+            Ok(width as i32)
+        })
+    }
+
+    /// Address of the last coefficients of [`vs_decode_detached`].
+    #[no_mangle]
+    pub extern "C" fn vs_coeffs_ptr(h: u32) -> *const u8 {
+        with_state(std::ptr::null(), |s| Ok(s.decoder(h)?.coeffs.as_ptr()))
+    }
+
+    /// Length in bytes of the last coefficients of [`vs_decode_detached`].
+    #[no_mangle]
+    pub extern "C" fn vs_coeffs_len(h: u32) -> usize {
+        with_state(0, |s| Ok(s.decoder(h)?.coeffs.len()))
+    }
+
+    /// Keeps the coefficients another decoder gave ([`vs_decode_detached`]:
+    /// `coeffs_ptr[..coeffs_len]`, `width` bytes each; width 0 takes no
+    /// buffer) for the packet in `ptr[..len]`, and decodes the packets
+    /// waiting for it: its manifest index, or -1.
+    #[no_mangle]
+    pub extern "C" fn vs_insert_decoded(
+        h: u32,
+        ptr: *const u8,
+        len: usize,
+        coeffs_ptr: *const u8,
+        coeffs_len: usize,
+        width: u32,
+    ) -> i32 {
+        with_state(-1, |s| {
+            let head =
+                PacketHeader::parse(s.buffer(ptr as usize, len)?).map_err(|e| e.to_string())?;
+            let coeffs = if width == 0 {
+                Coeffs::Zero(head.count as usize)
+            } else {
+                coeffs_from(
+                    s.buffer(coeffs_ptr as usize, coeffs_len)?,
+                    width,
+                    head.count as usize,
+                )?
+            };
+            let d = s.decoder(h)?;
+            let key = d
+                .rec
+                .insert_shared(&head, Arc::new(coeffs))
+                .map_err(|e| e.to_string())?;
+            Ok(index_of(&d.manifest, &key))
+        })
+    }
+
+    /// 1 when packet `index`'s coefficients are here, 0 when it is not
+    /// received or waits for coarser packets, -1 for a bad index.
+    #[no_mangle]
+    pub extern "C" fn vs_is_decoded(h: u32, index: u32) -> i32 {
+        with_state(-1, |s| {
+            let d = s.decoder(h)?;
+            let key = d
+                .manifest
+                .packets
+                .get(index as usize)
+                .map(|p| p.key())
+                .ok_or_else(|| format!("packet {index} is not in the manifest"))?;
+            Ok(i32::from(d.rec.is_decoded(&key)))
+        })
     }
 
     /// Address of the last error's UTF-8 text.
