@@ -511,6 +511,7 @@ def bench_node(v):
     job = {
         "runs": RUNS,
         "raw": str(v["u_raw"]),
+        "volume_raw": str(v["raw"]),
         "volstream": {"decoder_js": str(DECODER_JS), "wasm": str(WASM), "store": str(v["store"]),
                       "store_zstd": str(v["store_zstd"])},
         "htj2k": {"file": str(d / "slices.j2c"), "lengths": [len(c) for c in cs],
@@ -523,9 +524,24 @@ def bench_node(v):
              "volstream_zstd_wasm": "volstream WASM, codec 1 store (--codec zstd)",
              "openjph_wasm": "HTJ2K RPCL, @cornerstonejs/codec-openjph WASM",
              "fzstd": "zstd -19, fzstd (pure JS)"}
-    return {"node": r["node"], "rows": [
-        {"decoder": names[k], "compressed_bytes": r[k]["compressed_bytes"],
-         "decode_MBps": rate_stats(v["bytes"], r[k]["decode_s"])} for k in names]}
+    rows = [{"decoder": names[k], "compressed_bytes": r[k]["compressed_bytes"],
+             "decode_MBps": rate_stats(v["bytes"], r[k]["decode_s"])} for k in names]
+    # The default store again through the web client's own ParallelDecoder
+    # (web/e2e/decode_workers.test.ts), with and without decode workers.
+    out = d / "decode-workers.json"
+    env = {**os.environ, "DECODE_WORKERS_JOB": str(d / "node-job.json"), "DECODE_WORKERS_OUT": str(out)}
+    subprocess.run(["npx", "vitest", "run", "--config", "vitest.bench.config.ts", "e2e/decode_workers.test.ts"],
+                   cwd=ROOT / "web", env=env, check=True, capture_output=True)
+    pw = json.loads(out.read_text())
+    alone = rate_stats(v["bytes"], pw["alone_s"])
+    pooled = rate_stats(v["bytes"], pw["pooled_s"])
+    rows.insert(2, {"decoder": f"volstream WASM, decode worker + {pw['helpers']} "
+                               f"helper{'s' if pw['helpers'] != 1 else ''} (the web client's ParallelDecoder; "
+                               f"{pooled['median'] / alone['median']:.2f} × the same without helpers, "
+                               f"{alone['median']:.0f} MB/s)",
+                    "compressed_bytes": rows[0]["compressed_bytes"], "decode_MBps": pooled,
+                    "cores": pw["cores"]})
+    return {"node": r["node"], "rows": rows}
 
 
 # ---------------------------------------------------------------------------
@@ -1171,11 +1187,16 @@ def render(data):
     w("The codec-1 row decodes the store of `volstream encode --codec zstd` (the fast tier; its packets "
       "go through libzstd compiled for wasm32, as natively). *volstream/peer* divides the default store's speed by "
       "each peer's, *codec 1/peer* the codec-1 store's.\n")
+    w("The *decode worker + helpers* row is the default store through the web client's `ParallelDecoder` "
+      "(web/src/backend/decode_pool.ts) with one helper per other core on Node's worker_threads: the decode "
+      "worker keeps the reconstructor and decodes too, the helpers decode codec-2 detail packets from the low "
+      "band of their brick; its ratio is to the same decoder without helpers in the same job. It is not a "
+      "per-worker figure, so the peer ratios use the one-thread rows.\n")
     w("| Volume | Decoder | Compressed bytes | Decode MB/s | volstream/peer | codec 1/peer |")
     w("| --- | --- | --- | --- | --- | --- |")
     for v in data["volumes"]:
         rows = data["node"][v["name"]]["rows"]
-        ours = [r for r in rows if r["decoder"].startswith("volstream")]
+        ours = [r for r in rows if r["decoder"].startswith("volstream") and "cores" not in r]
         base = ours[0]["decode_MBps"]["median"]
         fast = ours[1]["decode_MBps"]["median"] if len(ours) > 1 else None
         for r in rows:

@@ -277,9 +277,20 @@ describe('viewer against volstream serve', () => {
     expect(bytes).toBeGreaterThan(0);
     await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
     expect(await page.locator('#dataset-list button').count()).toBeGreaterThan(0);
+    // Codec-2 packets decode in decode workers beside the worker, one per other core.
+    const cores = await page.evaluate(() => navigator.hardwareConcurrency);
+    const workers = Number(await page.getAttribute('#status', 'data-decode-workers'));
+    expect(workers).toBe(Math.min(7, Math.max(0, cores - 1)));
+    if (workers > 0) {
+      expect(Number(await page.getAttribute('#status', 'data-decoded-by-workers'))).toBeGreaterThan(0);
+    }
     writeFileSync(
       join(OUT, 'timings.json'),
-      JSON.stringify({ dataset: chest, firstImageMs: first, exactMs: exact, bytes }, null, 2),
+      JSON.stringify(
+        { dataset: chest, firstImageMs: first, exactMs: exact, bytes, decodeWorkers: workers },
+        null,
+        2,
+      ),
     );
     await page.close();
     expect(pages.take()).toEqual([]);

@@ -31,6 +31,13 @@ function isModule(m: unknown): m is DecoderModule {
 }
 
 const loaded = new Map<string, Promise<ModuleInstance>>();
+/** The compiled .wasm of each decoder URL, for decode workers (a module posts without recompiling). */
+const compiledModules = new Map<string, Promise<WebAssembly.Module | null>>();
+
+/** The compiled .wasm beside the decoder module `url` once loaded, or null (a mock, a failed compile). */
+export function compiledWasm(url: string): Promise<WebAssembly.Module | null> {
+  return compiledModules.get(url) ?? Promise.resolve(null);
+}
 
 function message(e: unknown): string {
   return e instanceof Error ? e.message : String(e);
@@ -68,6 +75,10 @@ export function loadDecoderModule(url: string): Promise<ModuleInstance> {
       const wasm = new URL(WASM_NAME, url).href;
       const compiled = compileWasm(wasm);
       compiled.catch(() => undefined); // reported below, after the module's own error
+      compiledModules.set(
+        url,
+        compiled.catch(() => null),
+      );
       let m: unknown;
       try {
         m = await import(/* @vite-ignore */ url);
@@ -168,12 +179,16 @@ export class ModuleDecoder implements VolumeDecoder {
 export class DeferredDecoder implements VolumeDecoder {
   private real: VolumeDecoder | null = null;
   private disposed = false;
+  private readonly listeners: Array<() => void> = [];
 
   constructor(made: Promise<VolumeDecoder>) {
     made.then(
       (d) => {
         if (this.disposed) d.dispose();
-        else this.real = d;
+        else {
+          this.real = d;
+          this.listeners.forEach((l) => d.listen?.(l));
+        }
       },
       () => undefined, // the session's `ready` reports it
     );
@@ -194,6 +209,23 @@ export class DeferredDecoder implements VolumeDecoder {
 
   extract(b: Box, level: number): VoxelArray {
     return this.d.extract(b, level);
+  }
+
+  isDecoded(packetIndex: number): boolean {
+    return this.real?.isDecoded?.(packetIndex) ?? this.real !== null;
+  }
+
+  settled(): Promise<void> {
+    return this.real?.settled?.() ?? Promise.resolve();
+  }
+
+  listen(listener: () => void): void {
+    this.listeners.push(listener);
+    this.real?.listen?.(listener);
+  }
+
+  helpers(): { workers: number; decoded: number } {
+    return this.real?.helpers?.() ?? { workers: 0, decoded: 0 };
   }
 
   dispose(): void {

@@ -84,9 +84,32 @@ export class Session {
     this.now = opts.now ?? (() => performance.now());
     this.interval = opts.extractIntervalMs ?? 120;
     this.opts = opts;
+    decoder.listen?.(() => this.decodedLater());
   }
 
+  /** Received (never fetched again). */
   isHeld = (i: number): boolean => this.held[i] === 1;
+
+  /** Received and decoded (a decoder with decode workers decodes after `push`). */
+  isReady = (i: number): boolean => this.held[i] === 1 && (this.decoder.isDecoded?.(i) ?? true);
+
+  private refreshQueued = false;
+
+  /** Packets decoded in the background: show what became finer (once per burst). */
+  private decodedLater(): void {
+    if (this.refreshQueued) return;
+    this.refreshQueued = true;
+    queueMicrotask(() => {
+      this.refreshQueued = false;
+      const f = this.current;
+      if (!f || f.abort.signal.aborted || f.phase === 'done') return;
+      try {
+        this.update(f.req, false, false);
+      } catch {
+        // The request's final update, after the decoder settles, reports it.
+      }
+    });
+  }
 
   /** Starts a request, aborting the one in flight. Resolves when it ends. */
   request(req: SessionRequest): Promise<void> {
@@ -135,6 +158,9 @@ export class Session {
       .concat(this.table.needed(whole, req.contextLevel))
       .some((i) => !this.isHeld(i));
     if (!missing) {
+      // Held, but perhaps still decoding (a request just before this one).
+      await this.decoder.settled?.();
+      if (signal.aborted) return;
       flight.phase = 'done';
       this.update(req, true, true);
       this.progress(req, 0, 0, 0, 0, 0, true);
@@ -225,6 +251,8 @@ export class Session {
       reader.releaseLock();
     }
     if (signal.aborted) return;
+    await this.decoder.settled?.();
+    if (signal.aborted) return;
     flight.phase = 'done';
     this.update(req, done, true);
     this.progress(req, parser.packetBytes, total, 0, packets, packetsTotal, done);
@@ -280,6 +308,8 @@ export class Session {
         this.progress(req, received, total, rate, k + 1, lacking.length, last);
       }
     }
+    await this.decoder.settled?.();
+    if (signal.aborted) return;
     flight.phase = 'done';
     this.update(req, true, true);
     this.progress(req, received, total, 0, lacking.length, lacking.length, true);
@@ -302,16 +332,18 @@ export class Session {
       rate,
       packets,
       packetsTotal,
-      contextComplete: this.table.completeLevel(fullBox(this.manifest.dims), this.isHeld),
-      roiComplete: this.table.completeLevel(req.roi, this.isHeld),
+      contextComplete: this.table.completeLevel(fullBox(this.manifest.dims), this.isReady),
+      roiComplete: this.table.completeLevel(req.roi, this.isReady),
       done,
+      decodeWorkers: this.decoder.helpers?.().workers ?? 0,
+      decodedByWorkers: this.decoder.helpers?.().decoded ?? 0,
     });
   }
 
   /** Extracts and posts whatever became finer than what the page has. */
   private update(req: SessionRequest, final: boolean, force: boolean): void {
     const whole = fullBox(this.manifest.dims);
-    const ctx = this.table.completeLevel(whole, this.isHeld);
+    const ctx = this.table.completeLevel(whole, this.isReady);
     if (ctx < 0) return;
     const ctxLevel = Math.max(ctx, req.contextLevel);
     const sc = this.sent.context;
@@ -321,7 +353,7 @@ export class Session {
       }
     }
     const shownCtx = this.sent.context?.level ?? Infinity;
-    const roiDone = this.table.completeLevel(req.roi, this.isHeld);
+    const roiDone = this.table.completeLevel(req.roi, this.isReady);
     const roiLevel = Math.max(roiDone, req.roiLevel);
     if (roiLevel >= shownCtx) return;
     const sr = this.sent.roi;

@@ -5,7 +5,8 @@
  * runs on the main thread.
  */
 import type { FromWorker, ToWorker } from '../base/messages';
-import { createModuleDecoder, DeferredDecoder, loadDecoderModule } from './decoder_loader';
+import { DeferredDecoder, loadDecoderModule } from './decoder_loader';
+import { createPooledDecoder } from './decode_pool';
 import { withRetry } from '../base/retry';
 import { HttpSource, retryableServerError } from './http_source';
 import { Session } from './session';
@@ -57,7 +58,7 @@ self.onmessage = (ev: MessageEvent<ToWorker>): void => {
           // The page lays out the view and sends its request, and the stream
           // opens, while the decoder finishes compiling.
           // A decoder that fails is reported by the request waiting for it.
-          const made = createModuleDecoder(msg.decoderUrl, manifest);
+          const made = createPooledDecoder(msg.decoderUrl, manifest);
           made.catch(() => undefined);
           session = new Session(manifest, new DeferredDecoder(made), source, post, { ready: made });
           post({ type: 'manifest', manifest });

@@ -24,6 +24,18 @@ export interface VolumeDecoder {
   extract(box0: Box, level: number): VoxelArray;
   /** Frees the decoder's memory. */
   dispose(): void;
+  /**
+   * Decoders that decode in the background (decode workers) say which
+   * packets pushed are decoded, when all are, and when some finish; a
+   * decoder without these decodes every packet within `push`.
+   */
+  isDecoded?(packetIndex: number): boolean;
+  /** Resolves once every packet pushed so far is decoded; rejects with the first decode error. */
+  settled?(): Promise<void>;
+  /** Calls `listener` after packets finish decoding in the background. */
+  listen?(listener: () => void): void;
+  /** Decode workers beside this decoder, and the packets they decoded so far. */
+  helpers?(): { workers: number; decoded: number };
 }
 
 /** Builds a decoder for one dataset. */
@@ -61,4 +73,26 @@ export interface ModuleDecoderHandle {
    */
   extractView?(roi: ModuleRoi | null, level: number): { dims: number[]; level: number; data: Uint8Array };
   free(): void;
+  /**
+   * Decoding away from this decoder, by a decode worker's decoder of the
+   * same manifest (optional: the mock has none). `prepare` says what a
+   * packet needs: held already, nothing (push it here), the low band of
+   * its brick (`ready`, with `low`), or a coarser packet not decoded yet.
+   */
+  prepare?(bytes: Uint8Array): PreparedPacket;
+  /** Decodes a packet with another decoder's low band, keeping nothing. */
+  decodeDetached?(bytes: Uint8Array, low: Int32Array | null): DetachedCoefficients;
+  /** Keeps the coefficients a decode worker gave; returns the packet's manifest index. */
+  insertDecoded?(bytes: Uint8Array, decoded: DetachedCoefficients): number;
+  /** Whether packet `index`'s coefficients are here (not waiting for coarser packets). */
+  isDecoded?(index: number): boolean;
+}
+
+/** What `ModuleDecoderHandle.prepare` says a packet needs. */
+export type PreparedPacket = { state: 'held' | 'inline' | 'waiting' } | { state: 'ready'; low: Int32Array };
+
+/** A packet's coefficients from `decodeDetached` (width 0, null: all zero). */
+export interface DetachedCoefficients {
+  width: 0 | 1 | 2 | 4;
+  coeffs: Int8Array | Int16Array | Int32Array | null;
 }

@@ -65,6 +65,9 @@ export interface ProgressMessage {
   readonly roiComplete: number;
   /** The stream ended with its end frame. */
   readonly done: boolean;
+  /** Decode workers beside the worker's decoder, and the packets they have decoded (all requests). */
+  readonly decodeWorkers: number;
+  readonly decodedByWorkers: number;
 }
 
 /** A request was superseded: its stream's AbortController fired. */

@@ -937,6 +937,8 @@ export class App {
     el.dataset['preview'] = this.preview?.state ?? 'off';
     el.dataset['waiting'] = this.waiting ? `${this.waiting.what} ${this.waiting.status}` : '';
     el.dataset['retries'] = String(this.retries);
+    el.dataset['decodeWorkers'] = String(this.progress?.decodeWorkers ?? 0);
+    el.dataset['decodedByWorkers'] = String(this.progress?.decodedByWorkers ?? 0);
     el.dataset['aborted'] = String(this.abortedStreams);
     const la = this.lastAborted;
     el.dataset['lastAborted'] = la
