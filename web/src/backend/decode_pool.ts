@@ -172,6 +172,11 @@ export class ParallelDecoder implements VolumeDecoder {
     return this.isQuiet() && this.waiting.length === 0;
   }
 
+  /** Whether a helper could take a packet now (so that its low band is worth taking). */
+  private hasRoom(): boolean {
+    return this.helperTotal > 0 && (this.lanes === null || this.lanes.some((h) => h.load < PER_HELPER));
+  }
+
   /** Hands a packet to the least loaded helper with room; false when none has any. */
   private toHelper(job: Job, low: Int32Array): boolean {
     if (this.helperTotal === 0) return false;
@@ -245,7 +250,7 @@ export class ParallelDecoder implements VolumeDecoder {
 
   /** After a packet is in: queued packets to free helpers, waiting packets whose coarser ones are in. */
   private pump(): void {
-    while (this.queued.length > 0 && !this.error) {
+    while (this.queued.length > 0 && !this.error && this.hasRoom()) {
       const job = this.queued[0]!;
       const p = this.prepare(job);
       if (p.state !== 'ready') {
