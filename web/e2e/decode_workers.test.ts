@@ -2,9 +2,9 @@
  * Decode workers, timed (`make bench` runs it per volume; not part of the
  * tests): a whole store through the client's own ParallelDecoder, with its
  * helpers on Node's worker_threads (bench/node/decode_helper.mjs, the same
- * messages as src/backend/decode_helper.ts), against the same decoder with
- * no helpers (the decode worker alone, which is what the per-worker rows of
- * the Node table measure). Every packet pushed in the manifest's order
+ * messages as src/backend/decode_helper.ts), against the plain module
+ * decoder that the client uses without helpers (the decode worker alone,
+ * as the per-worker rows of the Node table measure it). Every packet pushed in the manifest's order
  * (coarse first, as a stream sends them), then the volume extracted at
  * level 0 where the decoder leaves it; each output is compared with the
  * original voxels.
@@ -18,7 +18,8 @@ import { join } from 'node:path';
 import { pathToFileURL } from 'node:url';
 import { Worker } from 'node:worker_threads';
 import { expect, it } from 'vitest';
-import type { DecoderModule, ModuleInstance } from '../src/base/decoder';
+import type { DecoderModule, ModuleInstance, VolumeDecoder } from '../src/base/decoder';
+import { ModuleDecoder } from '../src/backend/decoder_loader';
 import { parseManifestText } from '../src/base/manifest';
 import { fullBox } from '../src/base/roi';
 import {
@@ -70,7 +71,11 @@ it.skipIf(!jobPath || !outPath)('times a store with and without decode workers',
   const helpers = helperCount(cpus().length);
   const helperUrl = new URL('../../bench/node/decode_helper.mjs', import.meta.url);
 
-  /** One timed decode with `n` helpers (started before the clock, as a page starts them with the dataset). */
+  /**
+   * One timed decode: with `n` helpers (started before the clock, as a page
+   * starts them with the dataset), or for 0 the plain module decoder, which
+   * is what the client uses without helpers.
+   */
   const once = async (n: number): Promise<number> => {
     const h = vs.decoder(text);
     if (!isDetachable(h)) throw new Error('the module cannot hand packets out');
@@ -78,23 +83,27 @@ it.skipIf(!jobPath || !outPath)('times a store with and without decode workers',
     for (let i = 0; i < n; i++) {
       ready.push(new WorkerHelper(port(new Worker(helperUrl)), { decoderUrl, wasm, manifestText: text }));
     }
-    const d = new ParallelDecoder(
-      h,
-      manifest.voxel,
-      (i) => manifest.packets[i]!.level,
-      () => ready.shift()!,
-      n,
-    );
+    const pool =
+      n > 0
+        ? new ParallelDecoder(
+            h,
+            manifest.voxel,
+            (i) => manifest.packets[i]!.level,
+            () => ready.shift()!,
+            n,
+          )
+        : null;
+    const d: VolumeDecoder = pool ?? new ModuleDecoder(h, manifest.voxel);
     await new Promise((r) => setTimeout(r, 200)); // helpers up
     const t = performance.now();
     manifest.packets.forEach((p, i) => d.push(i, bin.subarray(p.offset, p.offset + p.length)));
-    await d.settled();
+    await d.settled?.();
     const out = d.extract(fullBox(manifest.dims), 0);
     const dt = (performance.now() - t) / 1000;
     const bytes = new Uint8Array(out.buffer, out.byteOffset, out.byteLength);
     expect(bytes.length).toBe(raw.length);
     expect(Buffer.from(bytes).equals(Buffer.from(raw)), 'the decoded volume differs').toBe(true);
-    const used = d.helpers().decoded;
+    const used = pool?.helpers().decoded ?? 0;
     d.dispose();
     if (n > 0) expect(used, 'the helpers decoded packets').toBeGreaterThan(0);
     return dt;

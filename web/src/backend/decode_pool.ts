@@ -59,6 +59,44 @@ function message(e: unknown): string {
   return e instanceof Error ? e.message : String(e);
 }
 
+/**
+ * Tasks that run after the messages already queued (a helper's answer is
+ * not kept waiting behind the decode worker's own lane) and without the
+ * clamping of nested `setTimeout(0)` (4 ms in browsers, 1 ms in Node: most
+ * of a packet's decode). Browsers: a MessageChannel, whose messages share
+ * the task queue of the helpers' messages; Node (the benchmark):
+ * `setImmediate`, since Node drains a port's messages in one go.
+ */
+class Tasks {
+  private readonly channel: MessageChannel | null = null;
+  private readonly queue: Array<() => void> = [];
+  private closed = false;
+
+  constructor() {
+    if (typeof setImmediate === 'function') return;
+    this.channel = new MessageChannel();
+    this.channel.port1.onmessage = (): void => this.queue.shift()?.();
+  }
+
+  post(task: () => void): void {
+    if (this.closed) return;
+    if (!this.channel) {
+      setImmediate(() => {
+        if (!this.closed) task();
+      });
+      return;
+    }
+    this.queue.push(task);
+    this.channel.port2.postMessage(null);
+  }
+
+  close(): void {
+    this.closed = true;
+    this.queue.length = 0;
+    this.channel?.port1.close();
+  }
+}
+
 export class ParallelDecoder implements VolumeDecoder {
   private readonly inline: ModuleDecoder;
   /** Ready to decode once a lane is free (the low band is taken again then). */
@@ -70,7 +108,8 @@ export class ParallelDecoder implements VolumeDecoder {
   private lanes: Array<{ helper: DecodeHelper; load: number }> | null = null;
   /** Packets the helpers decoded. */
   private byHelpers = 0;
-  private mainLane: ReturnType<typeof setTimeout> | null = null;
+  private readonly tasks = new Tasks();
+  private mainLaneQueued = false;
   private error: DecoderError | null = null;
   private readonly listeners: Array<() => void> = [];
   private settledWaiters: Array<{ resolve: () => void; reject: (e: Error) => void }> = [];
@@ -142,7 +181,7 @@ export class ParallelDecoder implements VolumeDecoder {
 
   dispose(): void {
     this.disposed = true;
-    if (this.mainLane !== null) clearTimeout(this.mainLane);
+    this.tasks.close();
     this.lanes?.forEach((h) => h.helper.terminate());
     this.lanes = null;
     this.queued.length = 0;
@@ -212,9 +251,10 @@ export class ParallelDecoder implements VolumeDecoder {
 
   /** The decode worker's own lane: one queued packet between messages, while helpers are full. */
   private scheduleMainLane(): void {
-    if (this.mainLane !== null || this.disposed) return;
-    this.mainLane = setTimeout(() => {
-      this.mainLane = null;
+    if (this.mainLaneQueued || this.disposed) return;
+    this.mainLaneQueued = true;
+    this.tasks.post(() => {
+      this.mainLaneQueued = false;
       const job = this.queued.shift();
       if (!job || this.error) return;
       try {
@@ -224,7 +264,7 @@ export class ParallelDecoder implements VolumeDecoder {
         return;
       }
       this.done(job);
-    }, 0);
+    });
   }
 
   private done(job: Job): void {
