@@ -7,7 +7,7 @@
 import { existsSync, readFileSync } from 'node:fs';
 import { join, resolve } from 'node:path';
 import { pathToFileURL } from 'node:url';
-import { describe, expect, it } from 'vitest';
+import { describe, expect, it, vi } from 'vitest';
 import type { DecoderModule, ModuleInstance } from '../src/base/decoder';
 import { parseManifestText } from '../src/base/manifest';
 import type { FromWorker } from '../src/base/messages';
@@ -254,6 +254,24 @@ describe.skipIf(!have)('packets decoded by helpers beside the decode worker', ()
     expect(String(err)).toMatch(/packet \d+: crc32c mismatch/);
     expect(() => d.push(c.plan[0]!, bytesOf(s, c.plan[0]!))).toThrow(/crc32c/);
     d.dispose();
+  });
+
+  it("decodes with a browser's task queue (a MessageChannel, no setImmediate)", async () => {
+    const vs = await instance();
+    const s = store('u16');
+    const c = cases.find((x) => x.store === 'u16' && x.level === 0 && x.context === null)!;
+    vi.stubGlobal('setImmediate', undefined);
+    try {
+      const d = parallel(vs, s, 1);
+      for (const i of c.plan) d.push(i, bytesOf(s, i));
+      await d.settled();
+      const got = d.extract(boxOf(c), c.level);
+      const want = readFileSync(join(fixture, c.expected));
+      expect(Buffer.from(got.buffer, got.byteOffset, got.byteLength).equals(want)).toBe(true);
+      d.dispose();
+    } finally {
+      vi.unstubAllGlobals();
+    }
   });
 
   it('uses one helper per other core, at most seven', () => {
