@@ -58,6 +58,27 @@ function bytesOf(s: { manifest: Manifest; packets: Buffer }, i: number): Uint8Ar
 
 const boxOf = (c: Case): Box => [...c.roi.min, ...c.roi.max] as unknown as Box;
 
+/** A source that streams a fixture store in chunks of `chunk` bytes. */
+function sourceOf(s: { manifest: Manifest; packets: Buffer }, chunk: number): VolumeSource {
+  return {
+    listDatasets: () => Promise.resolve([] as DatasetSummary[]),
+    manifest: () => Promise.resolve(s.manifest),
+    stream: (_id, r, level, context) => {
+      const order = new PacketTable(s.manifest).streamOrder(r, level, context);
+      const body = encodeStream(order.map((i) => ({ index: i, bytes: bytesOf(s, i) })));
+      return Promise.resolve(
+        new ReadableStream<Uint8Array>({
+          start(ctl) {
+            for (let o = 0; o < body.length; o += chunk) ctl.enqueue(body.slice(o, o + chunk));
+            ctl.close();
+          },
+        }),
+      );
+    },
+    packet: (_id, i) => Promise.resolve(bytesOf(s, i)),
+  };
+}
+
 describe.skipIf(!have)('the WASM decoder behind the client', () => {
   const cases = have ? (JSON.parse(readFileSync(join(fixture, 'cases.json'), 'utf8')) as Case[]) : [];
 
@@ -99,23 +120,7 @@ describe.skipIf(!have)('the WASM decoder behind the client', () => {
     const vs = await instance();
     const s = store('ct_head');
     const roi: Box = [16, 21, 18, 52, 63, 47];
-    const source: VolumeSource = {
-      listDatasets: () => Promise.resolve([] as DatasetSummary[]),
-      manifest: () => Promise.resolve(s.manifest),
-      stream: (_id, r, level, context) => {
-        const order = new PacketTable(s.manifest).streamOrder(r, level, context);
-        const body = encodeStream(order.map((i) => ({ index: i, bytes: bytesOf(s, i) })));
-        return Promise.resolve(
-          new ReadableStream<Uint8Array>({
-            start(ctl) {
-              for (let o = 0; o < body.length; o += 1000) ctl.enqueue(body.slice(o, o + 1000));
-              ctl.close();
-            },
-          }),
-        );
-      },
-      packet: (_id, i) => Promise.resolve(bytesOf(s, i)),
-    };
+    const source = sourceOf(s, 1000);
     const posts: FromWorker[] = [];
     const session = new Session(
       s.manifest,
@@ -203,23 +208,7 @@ describe.skipIf(!have)('packets decoded by helpers beside the decode worker', ()
     const c = cases.find((x) => x.store === 'u16' && x.level === 0 && x.context === null)!;
     const log: number[] = [];
     const decoder = parallel(vs, s, 3, helpersOf(vs, s, { log }));
-    const source: VolumeSource = {
-      listDatasets: () => Promise.resolve([] as DatasetSummary[]),
-      manifest: () => Promise.resolve(s.manifest),
-      stream: (_id, r, level, context) => {
-        const order = new PacketTable(s.manifest).streamOrder(r, level, context);
-        const body = encodeStream(order.map((i) => ({ index: i, bytes: bytesOf(s, i) })));
-        return Promise.resolve(
-          new ReadableStream<Uint8Array>({
-            start(ctl) {
-              for (let o = 0; o < body.length; o += 700) ctl.enqueue(body.slice(o, o + 700));
-              ctl.close();
-            },
-          }),
-        );
-      },
-      packet: (_id, i) => Promise.resolve(bytesOf(s, i)),
-    };
+    const source = sourceOf(s, 700);
     const posts: FromWorker[] = [];
     const session = new Session(s.manifest, decoder, source, (m) => posts.push(m), { extractIntervalMs: 0 });
     await session.request({ requestId: 1, roi: boxOf(c), roiLevel: 0, contextLevel: s.manifest.levels });

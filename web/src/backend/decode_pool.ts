@@ -17,7 +17,7 @@ import type {
   VoxelArray,
 } from '../base/decoder';
 import type { Box, Manifest, VoxelType } from '../base/types';
-import { compiledWasm, DecoderError, loadDecoderModule, ModuleDecoder } from './decoder_loader';
+import { compiledWasm, DecoderError, ModuleDecoder, openModuleDecoder } from './decoder_loader';
 
 /** One helper, as the pool sees it (tests give in-process ones). */
 export interface DecodeHelper {
@@ -415,13 +415,7 @@ export class WorkerHelper implements DecodeHelper {
  * plain module decoder.
  */
 export async function createPooledDecoder(url: string, manifest: Manifest): Promise<VolumeDecoder> {
-  const vs = await loadDecoderModule(url);
-  let h: ModuleDecoderHandle;
-  try {
-    h = vs.decoder(manifest.text);
-  } catch (e) {
-    throw new DecoderError(`the decoder refused the manifest: ${message(e)}`);
-  }
+  const h = await openModuleDecoder(url, manifest);
   const n = helperCount(typeof navigator === 'undefined' ? undefined : navigator.hardwareConcurrency);
   const wasm = await compiledWasm(url);
   if (!isDetachable(h) || n === 0 || typeof Worker === 'undefined' || !wasm) {

@@ -235,13 +235,12 @@ export class DeferredDecoder implements VolumeDecoder {
   }
 }
 
-export async function createModuleDecoder(url: string, manifest: Manifest): Promise<VolumeDecoder> {
+/** The decoder module at `url` (loaded once) and its decoder for the manifest. */
+export async function openModuleDecoder(url: string, manifest: Manifest): Promise<ModuleDecoderHandle> {
   const vs = await loadDecoderModule(url);
-  let h: ModuleDecoderHandle;
   try {
-    h = vs.decoder(manifest.text);
+    return vs.decoder(manifest.text);
   } catch (e) {
     throw new DecoderError(`the decoder refused the manifest: ${message(e)}`);
   }
-  return new ModuleDecoder(h, manifest.voxel);
 }
