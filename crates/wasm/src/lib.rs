@@ -81,7 +81,7 @@ fn new_decoder(json: &[u8]) -> Result<Decoder, String> {
 
 /// The low band of `vs_prepare` from the `i32` little-endian bytes of its
 /// components one after another, split per component; `None` for no bytes.
-fn low_band(bytes: &[u8], components: usize) -> Result<Option<Vec<Vec<i32>>>, String> {
+pub fn low_band(bytes: &[u8], components: usize) -> Result<Option<Vec<Vec<i32>>>, String> {
     if bytes.is_empty() {
         return Ok(None);
     }
@@ -105,7 +105,7 @@ fn low_band(bytes: &[u8], components: usize) -> Result<Option<Vec<Vec<i32>>>, St
 
 /// Coefficients as the little-endian bytes `vs_decode_detached` hands
 /// out, and their width (0: all zero).
-fn coeff_bytes(c: &Coeffs) -> (u32, Vec<u8>) {
+pub fn coeff_bytes(c: &Coeffs) -> (u32, Vec<u8>) {
     match c {
         Coeffs::Zero(_) => (0, Vec::new()),
         Coeffs::I8(v) => (1, v.iter().map(|&x| x as u8).collect()),
@@ -116,7 +116,7 @@ fn coeff_bytes(c: &Coeffs) -> (u32, Vec<u8>) {
 
 /// Coefficients from the bytes and width of [`coeff_bytes`]; `count` is
 /// what the packet's header says (checked again on insertion).
-fn coeffs_from(bytes: &[u8], width: u32, count: usize) -> Result<Coeffs, String> {
+pub fn coeffs_from(bytes: &[u8], width: u32, count: usize) -> Result<Coeffs, String> {
     let fits = |w: usize| {
         if bytes.len() == count * w {
             Ok(())
@@ -548,9 +548,60 @@ mod exports {
 
 pub use exports::*;
 
+/// The byte forms a decode worker and the decode worker exchange, for the
+/// fuzz target and the property tests (not an API).
+#[doc(hidden)]
+pub mod detached {
+    pub use super::{coeff_bytes, coeffs_from, low_band};
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Coefficients survive their byte form at every width; a byte
+        /// count that is not the packet's is refused.
+        #[test]
+        fn coefficients_round_trip_through_bytes(v in proptest::collection::vec(any::<i32>(), 0..300), cut in any::<bool>()) {
+            let forms = [
+                Coeffs::I8(v.iter().map(|&x| x as i8).collect()),
+                Coeffs::I16(v.iter().map(|&x| x as i16).collect()),
+                Coeffs::I32(v.clone()),
+                Coeffs::Zero(v.len()),
+            ];
+            for c in forms {
+                let (width, bytes) = coeff_bytes(&c);
+                let back = coeffs_from(&bytes, width, v.len()).unwrap();
+                prop_assert_eq!(back.len(), v.len());
+                prop_assert!((0..v.len()).all(|i| back.get(i) == c.get(i)));
+                if cut && !bytes.is_empty() {
+                    prop_assert!(coeffs_from(&bytes[1..], width, v.len()).is_err());
+                }
+            }
+            prop_assert!(coeffs_from(&[0; 6], 3, 2).is_err());
+        }
+
+        /// A low band splits into its components and back; a byte count
+        /// that is not whole values of every component is refused.
+        #[test]
+        fn low_bands_split_into_components(v in proptest::collection::vec(any::<i32>(), 1..200), comps in 1usize..6, extra in 1usize..4) {
+            let n = v.len() / comps * comps;
+            let bytes: Vec<u8> = v[..n].iter().flat_map(|x| x.to_le_bytes()).collect();
+            let parts = low_band(&bytes, comps).unwrap();
+            if n == 0 {
+                prop_assert!(parts.is_none());
+            } else {
+                let parts = parts.unwrap();
+                prop_assert_eq!(parts.len(), comps);
+                prop_assert_eq!(parts.concat(), v[..n].to_vec());
+            }
+            let mut odd = bytes.clone();
+            odd.extend(std::iter::repeat_n(0u8, extra));
+            prop_assert!(low_band(&odd, comps).is_err());
+        }
+    }
 
     #[test]
     fn buffers_are_checked_by_address() {
