@@ -116,6 +116,19 @@ describe.skipIf(!have)('the WASM decoder behind the client', () => {
     }
   });
 
+  it('says which packets pushed are decoded (one that came before its coarser ones waits)', async () => {
+    const vs = await instance();
+    const s = store('u16');
+    const c = cases.find((x) => x.store === 'u16' && x.level === 0 && x.context === null)!;
+    const d = new ModuleDecoder(vs.decoder(s.manifest.text), s.manifest.voxel);
+    const finest = [...c.plan].reverse();
+    d.push(finest[0]!, bytesOf(s, finest[0]!));
+    expect(d.isDecoded(finest[0]!)).toBe(false);
+    for (const i of finest.slice(1)) d.push(i, bytesOf(s, i));
+    expect(c.plan.every((i) => d.isDecoded(i))).toBe(true);
+    d.dispose();
+  });
+
   it('streams a store through a worker session to the target level', async () => {
     const vs = await instance();
     const s = store('ct_head');

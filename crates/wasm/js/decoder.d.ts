@@ -55,7 +55,11 @@ export interface Extracted {
 /** What `Decoder.prepare` says a packet needs. */
 export type Prepared =
   | { state: "held" | "inline" | "waiting" }
-  | { state: "ready"; /** The low band of its brick, components one after another. */ low: Int32Array };
+  | {
+      state: "ready";
+      /** The low band of its brick, components one after another (null when not asked for). */
+      low: Int32Array | null;
+    };
 
 /** A packet's coefficients decoded by `decodeDetached` (width 0 and null: all zero). */
 export interface DetachedCoefficients {
@@ -88,7 +92,7 @@ export class Decoder {
    * the low band of its brick (`low`, for `decodeDetached`), or a coarser
    * packet not decoded here yet.
    */
-  prepare(bytes: Uint8Array): Prepared;
+  prepare(bytes: Uint8Array, lowBand?: boolean): Prepared;
   /** Decodes a packet with the low band another decoder's `prepare` gave, keeping nothing. */
   decodeDetached(bytes: Uint8Array, low?: Int32Array | null): DetachedCoefficients;
   /** Keeps the coefficients `decodeDetached` gave for the packet; returns its manifest index. */

@@ -147,14 +147,16 @@ export class Decoder {
    * this one keeps them: `{ state: "held" }` (received here already),
    * `"inline"` (it needs nothing but its bytes: push it here, it decodes
    * fast), `"ready"` with `low`, the low band of its brick to hand to
-   * `decodeDetached` (a copy), or `"waiting"` (a coarser packet it needs is
-   * not decoded here yet).
+   * `decodeDetached` (a copy; null when `lowBand` is false, which only
+   * asks), or `"waiting"` (a coarser packet it needs is not decoded here
+   * yet).
    */
-  prepare(bytes) {
+  prepare(bytes, lowBand = true) {
     this.check();
     const e = this.vs.exports;
-    const state = this.vs.withBuffer(bytes, (p, n) => e.vs_prepare(this.handle, p, n));
+    const state = this.vs.withBuffer(bytes, (p, n) => e.vs_prepare(this.handle, p, n, lowBand ? 1 : 0));
     if (state < 0) this.vs.fail("packet refused");
+    if (state === 2 && !lowBand) return { state: "ready", low: null };
     if (state === 2) {
       const ptr = e.vs_low_ptr(this.handle);
       const len = e.vs_low_len(this.handle);

@@ -143,6 +143,7 @@ test("packets decoded by a second decoder (a decode worker) equal pushed ones", 
           waiting.push(i);
         } else if (p.state === "ready") {
           detached++;
+          assert.deepEqual(main.prepare(bytes, false), { state: "ready", low: null }, "asking only");
           assert.ok(p.low instanceof Int32Array && p.low.length > 0);
           assert.notEqual(p.low.buffer, vs.memory.buffer, "the low band is a copy");
           const d = helper.decodeDetached(bytes, p.low);

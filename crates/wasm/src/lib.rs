@@ -17,7 +17,7 @@
 //! | `vs_plan(handle, x0, y0, z0, x1, y1, z1, target, context) -> count` (-1: error) | packet indices, context -1 for none |
 //! | `vs_plan_ptr(handle) -> *u32` | the last plan |
 //! | `vs_received(handle)`, `vs_coefficient_bytes(handle)` | progress and memory |
-//! | `vs_prepare(handle, ptr, len) -> state` (-1: error) | what a packet needs to be decoded by another decoder of the same manifest (a decode worker): 0 held here already, 1 nothing (push it here), 2 the low band of its brick, now at `vs_low_ptr` / `vs_low_len` (`i32` per value, components one after another), 3 a coarser packet not decoded here yet |
+//! | `vs_prepare(handle, ptr, len, want_low) -> state` (-1: error) | what a packet needs to be decoded by another decoder of the same manifest (a decode worker): 0 held here already, 1 nothing (push it here), 2 the low band of its brick, now at `vs_low_ptr` / `vs_low_len` (`i32` per value, components one after another; with `want_low` 0 it is not made), 3 a coarser packet not decoded here yet |
 //! | `vs_decode_detached(handle, ptr, len, low_ptr, low_len) -> width` (-1: error) | decodes a packet with the low band another decoder prepared (`low_len` 0: none); its coefficients at `vs_coeffs_ptr` / `vs_coeffs_len`, `width` bytes each (0: all zero, none stored), little-endian |
 //! | `vs_insert_decoded(handle, ptr, len, coeffs_ptr, coeffs_len, width) -> index` (-1: error) | keeps the coefficients a decode worker gave for the packet in `ptr[..len]` (and decodes the packets kept waiting for it); returns its manifest index |
 //! | `vs_is_decoded(handle, index) -> 0 \| 1` (-1: error) | whether the packet's coefficients are here (not waiting for coarser ones) |
@@ -402,10 +402,11 @@ mod exports {
     /// What the packet in `ptr[..len]` needs to be decoded by another
     /// decoder of this manifest: 0 held here already (decoded or
     /// waiting), 1 nothing but its bytes, 2 the low band now at
-    /// [`vs_low_ptr`], 3 a coarser packet not decoded here yet; -1 for a
-    /// damaged or foreign packet.
+    /// [`vs_low_ptr`] (not made when `want_low` is 0: the caller only
+    /// asks whether it could go out now), 3 a coarser packet not decoded
+    /// here yet; -1 for a damaged or foreign packet.
     #[no_mangle]
-    pub extern "C" fn vs_prepare(h: u32, ptr: *const u8, len: usize) -> i32 {
+    pub extern "C" fn vs_prepare(h: u32, ptr: *const u8, len: usize, want_low: u32) -> i32 {
         with_state(-1, |s| {
             let bytes = s.buffer(ptr as usize, len)?.to_vec();
             let d = s.decoder(h)?;
@@ -413,6 +414,16 @@ mod exports {
             d.rec.check_header(&head).map_err(|e| e.to_string())?;
             if d.rec.has(&head.key) {
                 return Ok(0);
+            }
+            if want_low == 0 {
+                d.low.clear();
+                return Ok(if !head.needs_low_band() {
+                    1
+                } else if d.rec.first_missing_ancestor(&head.key).is_some() {
+                    3
+                } else {
+                    2
+                });
             }
             match d.rec.low_band_of(&head) {
                 Ok(None) => Ok(1),

@@ -27,7 +27,7 @@ export interface DecodeHelper {
 
 /** A module decoder that can hand packets out and take their coefficients back. */
 export type DetachableHandle = ModuleDecoderHandle & {
-  prepare(bytes: Uint8Array): PreparedPacket;
+  prepare(bytes: Uint8Array, lowBand?: boolean): PreparedPacket;
   insertDecoded(bytes: Uint8Array, decoded: DetachedCoefficients): number;
   isDecoded(index: number): boolean;
 };
@@ -99,7 +99,7 @@ class Tasks {
 
 export class ParallelDecoder implements VolumeDecoder {
   private readonly inline: ModuleDecoder;
-  /** Ready to decode once a lane is free (the low band is taken again then). */
+  /** Ready to decode once a lane is free (the low band is taken then, by a helper's or by the decode worker's own decode). */
   private readonly queued: Job[] = [];
   /** Waiting for coarser packets. */
   private waiting: Job[] = [];
@@ -128,7 +128,8 @@ export class ParallelDecoder implements VolumeDecoder {
   push(packetIndex: number, bytes: Uint8Array): void {
     if (this.error) throw this.error;
     const job: Job = { index: packetIndex, bytes, level: this.levelOf(packetIndex) };
-    const p = this.prepare(job);
+    // The low band only when a helper can take the packet now.
+    const p = this.prepare(job, this.hasRoom());
     switch (p.state) {
       case 'held':
         return;
@@ -143,7 +144,7 @@ export class ParallelDecoder implements VolumeDecoder {
         return;
       case 'ready':
         this.mark(job.level, 1);
-        if (!this.toHelper(job, p.low)) {
+        if (!p.low || !this.toHelper(job, p.low)) {
           this.queued.push(job);
           this.scheduleMainLane();
         }
@@ -190,9 +191,9 @@ export class ParallelDecoder implements VolumeDecoder {
     this.inline.dispose();
   }
 
-  private prepare(job: Job): PreparedPacket {
+  private prepare(job: Job, lowBand: boolean): PreparedPacket {
     try {
-      return this.handle.prepare(job.bytes);
+      return this.handle.prepare(job.bytes, lowBand);
     } catch (e) {
       throw new DecoderError(`packet ${job.index}: ${message(e)}`);
     }
@@ -292,14 +293,14 @@ export class ParallelDecoder implements VolumeDecoder {
   private pump(): void {
     while (this.queued.length > 0 && !this.error && this.hasRoom()) {
       const job = this.queued[0]!;
-      const p = this.prepare(job);
+      const p = this.prepare(job, true);
       if (p.state !== 'ready') {
         // Decoded meanwhile (it completed a waiting one), or never: nothing to do.
         this.queued.shift();
         this.mark(job.level, -1);
         continue;
       }
-      if (!this.toHelper(job, p.low)) break;
+      if (!p.low || !this.toHelper(job, p.low)) break;
       this.queued.shift();
     }
     if (this.queued.length > 0) this.scheduleMainLane();
@@ -311,10 +312,10 @@ export class ParallelDecoder implements VolumeDecoder {
         still.push(job);
         continue;
       }
-      const p = this.prepare(job);
+      const p = this.prepare(job, this.hasRoom());
       if (p.state === 'ready') {
         this.mark(job.level, 1);
-        if (!this.toHelper(job, p.low)) {
+        if (!p.low || !this.toHelper(job, p.low)) {
           this.queued.push(job);
           this.scheduleMainLane();
         }

@@ -156,6 +156,11 @@ export class ModuleDecoder implements VolumeDecoder {
     return this.handle.availableLevel(roi(b)) ?? -1;
   }
 
+  /** A packet pushed before its coarser ones waits in the module until they arrive. */
+  isDecoded(packetIndex: number): boolean {
+    return this.handle.isDecoded?.(packetIndex) ?? true;
+  }
+
   extract(b: Box, level: number): VoxelArray {
     try {
       // A view, not a copy: the caller packs it into a texture at once.

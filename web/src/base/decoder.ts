@@ -79,7 +79,7 @@ export interface ModuleDecoderHandle {
    * packet needs: held already, nothing (push it here), the low band of
    * its brick (`ready`, with `low`), or a coarser packet not decoded yet.
    */
-  prepare?(bytes: Uint8Array): PreparedPacket;
+  prepare?(bytes: Uint8Array, lowBand?: boolean): PreparedPacket;
   /** Decodes a packet with another decoder's low band, keeping nothing. */
   decodeDetached?(bytes: Uint8Array, low: Int32Array | null): DetachedCoefficients;
   /** Keeps the coefficients a decode worker gave; returns the packet's manifest index. */
@@ -89,7 +89,9 @@ export interface ModuleDecoderHandle {
 }
 
 /** What `ModuleDecoderHandle.prepare` says a packet needs. */
-export type PreparedPacket = { state: 'held' | 'inline' | 'waiting' } | { state: 'ready'; low: Int32Array };
+export type PreparedPacket =
+  | { state: 'held' | 'inline' | 'waiting' }
+  | { state: 'ready'; /** Null when not asked for. */ low: Int32Array | null };
 
 /** A packet's coefficients from `decodeDetached` (width 0, null: all zero). */
 export interface DetachedCoefficients {
