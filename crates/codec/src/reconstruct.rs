@@ -378,14 +378,23 @@ impl Reconstructor {
     /// [`ReconstructError::NotReady`] when a coarser packet it needs has
     /// not been decoded here.
     pub fn low_band_of(&self, h: &PacketHeader) -> Result<Option<Vec<Vec<i32>>>, ReconstructError> {
+        Ok(self.detachable(h)?.then(|| self.low_band(&h.key)))
+    }
+
+    /// [`Reconstructor::low_band_of`] without making the low band: whether
+    /// the packet needs one (and this reconstructor can give it now).
+    ///
+    /// # Errors
+    /// As [`Reconstructor::low_band_of`].
+    pub fn detachable(&self, h: &PacketHeader) -> Result<bool, ReconstructError> {
         self.check_header(h)?;
         if !h.needs_low_band() {
-            return Ok(None);
+            return Ok(false);
         }
         if let Some(needs) = self.first_missing_ancestor(&h.key) {
             return Err(ReconstructError::NotReady { key: h.key, needs });
         }
-        Ok(Some(self.low_band(&h.key)))
+        Ok(true)
     }
 
     /// Decodes a packet with the low band that [`Reconstructor::low_band_of`]

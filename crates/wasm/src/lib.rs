@@ -92,13 +92,14 @@ pub fn low_band(bytes: &[u8], components: usize) -> Result<Option<Vec<Vec<i32>>>
             bytes.len()
         ));
     }
-    let all: Vec<i32> = bytes
-        .chunks_exact(4)
-        .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
     Ok(Some(
-        all.chunks_exact(values / components)
-            .map(<[i32]>::to_vec)
+        bytes
+            .chunks_exact(bytes.len() / components)
+            .map(|c| {
+                c.chunks_exact(4)
+                    .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect()
+            })
             .collect(),
     ))
 }
@@ -415,24 +416,21 @@ mod exports {
             if d.rec.has(&head.key) {
                 return Ok(0);
             }
-            if want_low == 0 {
-                d.low.clear();
-                return Ok(if !head.needs_low_band() {
-                    1
-                } else if d.rec.first_missing_ancestor(&head.key).is_some() {
-                    3
-                } else {
-                    2
-                });
-            }
-            match d.rec.low_band_of(&head) {
-                Ok(None) => Ok(1),
-                Ok(Some(low)) => {
-                    d.low = low.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-                    Ok(2)
-                }
+            d.low.clear();
+            let state = if want_low == 0 {
+                d.rec.detachable(&head).map(|need| if need { 2 } else { 1 })
+            } else {
+                d.rec.low_band_of(&head).map(|low| match low {
+                    None => 1,
+                    Some(low) => {
+                        d.low = low.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+                        2
+                    }
+                })
+            };
+            match state {
                 Err(ReconstructError::NotReady { .. }) => Ok(3),
-                Err(e) => Err(e.to_string()),
+                other => other.map_err(|e| e.to_string()),
             }
         })
     }
@@ -510,15 +508,13 @@ mod exports {
         with_state(-1, |s| {
             let head =
                 PacketHeader::parse(s.buffer(ptr as usize, len)?).map_err(|e| e.to_string())?;
-            let coeffs = if width == 0 {
-                Coeffs::Zero(head.count as usize)
+            // Width 0 (all zero) takes no buffer.
+            let bytes = if width == 0 {
+                &[][..]
             } else {
-                coeffs_from(
-                    s.buffer(coeffs_ptr as usize, coeffs_len)?,
-                    width,
-                    head.count as usize,
-                )?
+                s.buffer(coeffs_ptr as usize, coeffs_len)?
             };
+            let coeffs = coeffs_from(bytes, width, head.count as usize)?;
             let d = s.decoder(h)?;
             let key = d
                 .rec

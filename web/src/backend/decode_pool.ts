@@ -59,6 +59,10 @@ function message(e: unknown): string {
   return e instanceof Error ? e.message : String(e);
 }
 
+function asDecoderError(e: unknown): DecoderError {
+  return e instanceof DecoderError ? e : new DecoderError(message(e));
+}
+
 /**
  * Tasks that run after the messages already queued (a helper's answer is
  * not kept waiting behind the decode worker's own lane) and without the
@@ -143,11 +147,7 @@ export class ParallelDecoder implements VolumeDecoder {
         if (this.isQuiet()) this.changed();
         return;
       case 'ready':
-        this.mark(job.level, 1);
-        if (!p.low || !this.toHelper(job, p.low)) {
-          this.queued.push(job);
-          this.scheduleMainLane();
-        }
+        this.start(job, p.low);
     }
   }
 
@@ -203,9 +203,9 @@ export class ParallelDecoder implements VolumeDecoder {
     this.busyAt.set(level, (this.busyAt.get(level) ?? 0) + by);
   }
 
-  /** Nothing queued or decoding. */
+  /** Nothing queued or decoding (queued packets count in `busyAt` too). */
   private isQuiet(): boolean {
-    return this.queued.length === 0 && [...this.busyAt.values()].every((n) => n === 0);
+    return [...this.busyAt.values()].every((n) => n === 0);
   }
 
   private idle(): boolean {
@@ -215,6 +215,15 @@ export class ParallelDecoder implements VolumeDecoder {
   /** Whether a helper could take a packet now (so that its low band is worth taking). */
   private hasRoom(): boolean {
     return this.helperTotal > 0 && (this.lanes === null || this.lanes.some((h) => h.load < PER_HELPER));
+  }
+
+  /** A packet ready to decode: to a helper with room (given its low band), else queued for a lane. */
+  private start(job: Job, low: Int32Array | null): void {
+    this.mark(job.level, 1);
+    if (!low || !this.toHelper(job, low)) {
+      this.queued.push(job);
+      this.scheduleMainLane();
+    }
   }
 
   /** Hands a packet to the least loaded helper with room; false when none has any. */
@@ -261,7 +270,7 @@ export class ParallelDecoder implements VolumeDecoder {
       try {
         this.inline.push(job.index, job.bytes);
       } catch (e) {
-        this.fail(e instanceof DecoderError ? e : new DecoderError(message(e)));
+        this.fail(asDecoderError(e));
         return;
       }
       this.done(job);
@@ -278,7 +287,7 @@ export class ParallelDecoder implements VolumeDecoder {
     try {
       this.pump();
     } catch (e) {
-      this.fail(e instanceof DecoderError ? e : new DecoderError(message(e)));
+      this.fail(asDecoderError(e));
       return;
     }
     for (const l of this.listeners) l();
@@ -314,11 +323,7 @@ export class ParallelDecoder implements VolumeDecoder {
       }
       const p = this.prepare(job, this.hasRoom());
       if (p.state === 'ready') {
-        this.mark(job.level, 1);
-        if (!p.low || !this.toHelper(job, p.low)) {
-          this.queued.push(job);
-          this.scheduleMainLane();
-        }
+        this.start(job, p.low);
       } else if (p.state === 'inline') {
         this.inline.push(job.index, job.bytes);
       } else if (p.state === 'waiting') {
@@ -326,7 +331,7 @@ export class ParallelDecoder implements VolumeDecoder {
       }
     }
     this.waiting = still;
-    if (this.waiting.length > 0 && [...this.busyAt.values()].every((n) => n === 0)) {
+    if (this.waiting.length > 0 && this.isQuiet()) {
       // Nothing here will give their coarser packets: the reconstructor
       // keeps them and decodes them itself when those arrive.
       for (const job of this.waiting) this.inline.push(job.index, job.bytes);

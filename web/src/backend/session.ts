@@ -324,6 +324,7 @@ export class Session {
     packetsTotal: number,
     done: boolean,
   ): void {
+    const helpers = this.decoder.helpers?.() ?? { workers: 0, decoded: 0 };
     this.post({
       type: 'progress',
       requestId: req.requestId,
@@ -335,8 +336,8 @@ export class Session {
       contextComplete: this.table.completeLevel(fullBox(this.manifest.dims), this.isReady),
       roiComplete: this.table.completeLevel(req.roi, this.isReady),
       done,
-      decodeWorkers: this.decoder.helpers?.().workers ?? 0,
-      decodedByWorkers: this.decoder.helpers?.().decoded ?? 0,
+      decodeWorkers: helpers.workers,
+      decodedByWorkers: helpers.decoded,
     });
   }
 
