@@ -172,6 +172,7 @@ pub fn tendency(b: i32, a: i32, n: i32) -> i32 {
 }
 
 /// Every adaptive model of one packet.
+#[derive(Clone)]
 pub struct Models {
     tok: Vec<Cdf>,
     zero: Vec<Bit>,
@@ -181,8 +182,16 @@ pub struct Models {
 }
 
 impl Models {
-    /// The initial state of every packet's models.
+    /// The initial state of every packet's models: a copy of one built
+    /// once per process (building the 2 000 token models takes about 30
+    /// 000 divisions, which cost a few per cent of a packet's decode).
     pub fn new() -> Models {
+        static INITIAL: std::sync::OnceLock<Models> = std::sync::OnceLock::new();
+        INITIAL.get_or_init(Models::build).clone()
+    }
+
+    /// The initial models, from the tables.
+    fn build() -> Models {
         let widen = |r: Option<&[u16; 16]>| r.map_or([1; 16], |r| r.map(u32::from));
         let tok = (0..NB * NL * NG)
             .map(|i| Cdf::new(&widen(tables::TOKEN_INIT.get(i)), RATE))
