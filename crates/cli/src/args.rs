@@ -156,6 +156,12 @@ pub enum Command {
         /// sub-volumes), in bytes; 0 keeps none.
         #[arg(long, value_name = "BYTES", default_value_t = 256 << 20)]
         decoded_cache_bytes: usize,
+        /// Packet codec of the stores the server encodes, as for `encode
+        /// --codec`: `zstd` serves the fast tier (larger stores that
+        /// decode several times faster, for fast links); a store made
+        /// with another codec is not reused.
+        #[arg(long, value_enum, default_value_t = CodecChoice::Smallest)]
+        codec: CodecChoice,
     },
     /// Fetch a dataset (or its ROI) from a server through the progressive stream.
     Fetch {
@@ -253,7 +259,7 @@ pub fn parse_window(s: &str) -> Result<(f64, f64), String> {
     Ok((lo, hi))
 }
 
-/// `encode --codec`.
+/// `encode --codec` and `serve --codec`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum CodecChoice {
     /// Per packet the smaller of codec 1 and codec 2.

@@ -52,6 +52,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             max_streams,
             max_subvolume_bytes,
             decoded_cache_bytes,
+            codec,
         } => crate::net::serve(crate::net::ServeArgs {
             repo,
             addr,
@@ -61,6 +62,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             max_streams,
             max_subvolume_bytes,
             decoded_cache_bytes,
+            codec,
         }),
         Command::Fetch {
             url,

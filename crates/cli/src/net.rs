@@ -27,6 +27,8 @@ pub struct ServeArgs {
     pub max_subvolume_bytes: u64,
     /// Decoded-packet cache budget.
     pub decoded_cache_bytes: usize,
+    /// Packet codec of the stores it encodes.
+    pub codec: crate::args::CodecChoice,
 }
 
 fn default_web_dir() -> Option<PathBuf> {
@@ -64,7 +66,10 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
             decoded_cache_bytes: a.decoded_cache_bytes,
             ..volstream_server::Limits::default()
         },
-        encode: volstream_store::EncodeOptions::default(),
+        encode: volstream_store::EncodeOptions {
+            codec: a.codec.into(),
+            ..volstream_store::EncodeOptions::default()
+        },
         spill: crate::commands::spill_from_env_telling(|m| tracing::info!("{m}"))?,
     };
     let server =

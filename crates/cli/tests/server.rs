@@ -504,3 +504,40 @@ fn ingest_spills_compressed_inputs_above_the_threshold() {
         "{err}"
     );
 }
+
+/// `serve --codec zstd` serves codec-1 stores (the fast tier), which fetch
+/// exactly; a restart with the default codec does not reuse them.
+#[test]
+fn serve_codec_picks_the_stores_codec() {
+    let dir = tempfile::tempdir().unwrap();
+    let repo = dir.path().join("repo");
+    std::fs::create_dir_all(&repo).unwrap();
+    let src = repo.join("head.nii.gz");
+    std::fs::copy(
+        repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz"),
+        &src,
+    )
+    .unwrap();
+    let cache = dir.path().join("cache");
+    let fetched = dir.path().join("fetched.raw");
+    let want = dir.path().join("want.raw");
+    ok(&["convert", s(&src), s(&want)]);
+    for (codec, id, name) in [("zstd", 1, "zstd-planes"), ("smallest", 2, "ctx-rans")] {
+        let server = start(&repo, &cache, &["--codec", codec]);
+        wait_ready(&server, 1);
+        let m = json(&format!("{}/api/datasets/head", server.url));
+        assert_eq!(m["codec"], id, "--codec {codec}: {m}");
+        assert_eq!(m["codec_name"], name, "--codec {codec}");
+        ok(&["fetch", &server.url, "--dataset", "head", "-o", s(&fetched)]);
+        assert_eq!(
+            std::fs::read(&fetched).unwrap(),
+            std::fs::read(&want).unwrap(),
+            "--codec {codec}: lossless"
+        );
+    }
+    let stores = std::fs::read_dir(&cache)
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().path().is_dir())
+        .count();
+    assert_eq!(stores, 2, "one store per codec");
+}
