@@ -127,6 +127,25 @@ def compare(name, binary, src, want, spacing, affine_ras=None, slope=None, work=
                   and np.allclose(bimg.affine[:3, :3], a[:3, :3], atol=1e-3), f"\n{bimg.affine}\nvs origin {moved}")
     except RuntimeError as e:
         check(f"{name}: extract", False, str(e))
+    # The same box as NRRD: its space origin moves the same way (a sheared
+    # or oblique source included) and its directions stay.
+    if affine_ras is not None:
+        nbox = Path(work) / (Path(str(src)).name.replace("#", "_") + ".box.nrrd")
+        try:
+            run(binary, "extract", src, "--roi", ",".join(str(v) for v in lo + hi), "-o", nbox, *extra)
+            ndata, nheader = nrrd.read(str(nbox))
+            if rgb and ndata.ndim == 4:
+                ndata = np.moveaxis(ndata, 0, -1)
+            bwant = want[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+            check(f"{name}: NRRD extract voxels", ndata.shape == bwant.shape and np.array_equal(ndata, bwant),
+                  f"shape {ndata.shape} vs {bwant.shape}")
+            a = np.asarray(affine_ras, dtype=float)
+            moved = a[:3, 3] + a[:3, :3] @ np.asarray(lo, dtype=float)
+            got_aff = nrrd_affine_ras(nheader)
+            check(f"{name}: NRRD extract origin", got_aff is not None and np.allclose(got_aff[:3, 3], moved, atol=1e-3)
+                  and np.allclose(got_aff[:3, :3], a[:3, :3], atol=1e-3), f"\n{got_aff}\nvs origin {moved}")
+        except RuntimeError as e:
+            check(f"{name}: NRRD extract", False, str(e))
     # The NRRD export carries the same voxels and spacing (pynrrd reads x fastest).
     nout = Path(work) / (Path(str(src)).name.replace("#", "_") + ".nrrd")
     try:
