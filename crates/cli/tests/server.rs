@@ -226,6 +226,27 @@ fn fetch_slices_statuses_and_restart() {
         );
     }
 
+    // An oblique plane with unit steps along y and z is that slice; a
+    // tilted one is a picture of the size asked for.
+    let (status, oblique, _) = http(&format!(
+        "{}/api/datasets/sub~chest/oblique?origin=0,101,0&u=1,0,0&v=0,0,1&size=256,133",
+        server.url
+    ));
+    assert_eq!(status, 200);
+    let (_, sliced, _) = http(&format!(
+        "{}/api/datasets/sub~chest/slice?axis=y&index=101",
+        server.url
+    ));
+    assert_eq!(png_pixels(&oblique), png_pixels(&sliced), "oblique = slice");
+    let (status, tilted, _) = http(&format!(
+        "{}/api/datasets/sub~chest/oblique?origin=-20,0,0&u=0.9,0.3,0.2&v=-0.2,0.8,0.5&size=300,200&window=-100,200",
+        server.url
+    ));
+    assert_eq!(status, 200);
+    let (w, h, pixels) = png_pixels(&tilted);
+    assert_eq!((w, h), (300, 200));
+    assert!(pixels.iter().any(|&p| p > 0), "the plane crosses the chest");
+
     // Sub-volume as raw equals extract.
     let (status, body, _) = http(&format!(
         "{}/api/datasets/head/subvolume?roi=1,2,3,20,21,22&format=raw",
@@ -259,6 +280,22 @@ fn fetch_slices_statuses_and_restart() {
         ("/api/datasets/head/stream?level=2&context=1", 400),
         ("/api/datasets/head/slice?axis=q&index=1", 400),
         ("/api/datasets/head/slice?axis=z&index=93", 400),
+        (
+            "/api/datasets/head/oblique?origin=0,0&u=1,0,0&v=0,1,0&size=4,4",
+            400,
+        ),
+        (
+            "/api/datasets/head/oblique?origin=0,0,0&u=1,0,0&v=0,1,0&size=0,4",
+            400,
+        ),
+        (
+            "/api/datasets/head/oblique?origin=0,0,0&u=1,0,0&v=0,1,0",
+            400,
+        ),
+        (
+            "/api/datasets/head/oblique?origin=0,0,0&u=1,0,0&v=0,1,0&size=4,4&interp=x",
+            400,
+        ),
         ("/api/datasets/head/subvolume?roi=0,0,0,64,64,93", 413),
         ("/api/datasets/broken", 422),
         ("/api/nothing", 404),
@@ -273,6 +310,7 @@ fn fetch_slices_statuses_and_restart() {
     let spec: serde_json::Value = serde_json::from_slice(&body).unwrap();
     assert!(spec["paths"]["/api/datasets/{id}/stream"].is_object());
     assert!(spec["paths"]["/api/status"].is_object());
+    assert!(spec["paths"]["/api/datasets/{id}/oblique"].is_object());
     // The slices above went through the decoded cache: the repeated one
     // found its packets there.
     let st = json(&format!("{u}/api/status"));

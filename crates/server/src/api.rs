@@ -15,7 +15,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use volstream_store::Store;
-use volstream_volume::{Axis, Box3};
+use volstream_volume::{Axis, Box3, Dims, Image2D, Volume};
 
 type Params = Query<HashMap<String, String>>;
 
@@ -448,42 +448,126 @@ pub async fn slice(
         )));
     }
     let level = parse_level_param(&p, "level", &store)?.unwrap_or(0);
-    let window = match p.get("window") {
-        None => None,
-        Some(w) => {
-            Some(parse_window(w).map_err(|e| ApiError::bad_request(format!("window: {e}")))?)
-        }
-    };
+    let window = window_param(&p)?;
     let mut plane = dims.full_box();
     plane.min[axis.index()] = index;
     plane.max[axis.index()] = index + 1;
     let png = blocking(move || {
-        let mut vol = store
+        let vol = store
             .decode(level, Some(plane))
             .map_err(ApiError::internal)?;
-        if let Some((lo, hi)) = window {
-            vol = vol
-                .window_to_u8(lo, hi)
-                .map_err(|e| ApiError::bad_request(format!("window: {e}")))?;
-        }
-        let range = (
-            store.manifest().value_range[0],
-            store.manifest().value_range[1],
-        );
         let image = vol.slice(axis, 0).map_err(ApiError::internal)?;
-        let mut out = Vec::new();
-        volstream_format::png_out::encode(&image, range, &mut out).map_err(ApiError::internal)?;
-        Ok(out)
+        cross_section_png(image, window, &store)
     })
     .await?;
-    Ok((
+    Ok(png_response(png))
+}
+
+/// The `window` parameter, where given.
+fn window_param(p: &HashMap<String, String>) -> Result<Option<(f64, f64)>, ApiError> {
+    p.get("window")
+        .map(|w| parse_window(w).map_err(|e| ApiError::bad_request(format!("window: {e}"))))
+        .transpose()
+}
+
+/// A cross-section as PNG (`docs/api.md`): windowed to 8 bits where asked,
+/// wide types rescaled from the store's value range.
+fn cross_section_png(
+    mut image: Image2D,
+    window: Option<(f64, f64)>,
+    store: &Store,
+) -> Result<Vec<u8>, ApiError> {
+    if let Some((lo, hi)) = window {
+        let dims = Dims::new(image.width, image.height, 1);
+        image = Volume::new(dims, image.voxel, image.data)
+            .map_err(ApiError::internal)?
+            .window_to_u8(lo, hi)
+            .map_err(|e| ApiError::bad_request(format!("window: {e}")))?
+            .slice(Axis::Z, 0)
+            .map_err(ApiError::internal)?;
+    }
+    let [lo, hi] = store.manifest().value_range;
+    let mut out = Vec::new();
+    volstream_format::png_out::encode(&image, (lo, hi), &mut out).map_err(ApiError::internal)?;
+    Ok(out)
+}
+
+fn png_response(png: Vec<u8>) -> Response {
+    (
         [
             (header::CONTENT_TYPE, "image/png"),
             (header::CACHE_CONTROL, "public, max-age=3600"),
         ],
         png,
     )
-        .into_response())
+        .into_response()
+}
+
+/// Three numbers `A,B,C`.
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let bad = || format!("{s:?} is not three numbers A,B,C (finite, below 1e12 in magnitude)");
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| bad())?;
+    match v[..] {
+        [a, b, c] if v.iter().all(|x| x.abs() < 1e12) => Ok([a, b, c]),
+        _ => Err(bad()),
+    }
+}
+
+/// `GET /api/datasets/{id}/oblique?origin=X,Y,Z&u=..&v=..&size=W,H[&level=T][&interp=linear|nearest][&window=LO,HI]`:
+/// a PNG of any plane, pixel `(i, j)` at level-0 voxel coordinates
+/// `origin + i·u + j·v` (row 0 at the top), cut on the server from only the
+/// packets its samples need ([`Store::oblique`]).
+pub async fn oblique(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(p): Params,
+) -> Result<Response, ApiError> {
+    let (_, store) = ready(&state, &id)?;
+    let vec3 = |name: &str| -> Result<[f64; 3], ApiError> {
+        let s = p
+            .get(name)
+            .ok_or_else(|| ApiError::bad_request(format!("{name}: missing; expected A,B,C")))?;
+        parse_vec3(s).map_err(|e| ApiError::bad_request(format!("{name}: {e}")))
+    };
+    let (origin, u, v) = (vec3("origin")?, vec3("u")?, vec3("v")?);
+    let size = p
+        .get("size")
+        .ok_or_else(|| ApiError::bad_request("size: missing; expected W,H"))?;
+    let bad_size =
+        || ApiError::bad_request(format!("size: {size:?} is not W,H (two positive integers)"));
+    let (w, h) = size.split_once(',').ok_or_else(bad_size)?;
+    let width: usize = w.trim().parse().map_err(|_| bad_size())?;
+    let height: usize = h.trim().parse().map_err(|_| bad_size())?;
+    let plane = volstream_store::Plane {
+        origin,
+        u,
+        v,
+        width,
+        height,
+    };
+    plane
+        .check()
+        .map_err(|e| ApiError::bad_request(format!("size: {e}")))?;
+    let level = parse_level_param(&p, "level", &store)?.unwrap_or(0);
+    let interpolation: volstream_store::Interpolation = match p.get("interp") {
+        None => Default::default(),
+        Some(s) => s
+            .parse()
+            .map_err(|e: String| ApiError::bad_request(format!("interp: {e}")))?,
+    };
+    let window = window_param(&p)?;
+    let png = blocking(move || {
+        let image = store
+            .oblique(&plane, level, interpolation)
+            .map_err(ApiError::internal)?;
+        cross_section_png(image, window, &store)
+    })
+    .await?;
+    Ok(png_response(png))
 }
 
 /// `GET /api/datasets/{id}/preview.png[?camera=..][&window=LO,HI]`: a

@@ -267,6 +267,7 @@ pub fn app(state: AppState, web: Option<PathBuf>) -> Router {
         .route("/api/datasets/{id}/packets/{n}", get(api::packet))
         .route("/api/datasets/{id}/packets.bin", get(api::packet_file))
         .route("/api/datasets/{id}/slice", get(api::slice))
+        .route("/api/datasets/{id}/oblique", get(api::oblique))
         .route("/api/datasets/{id}/preview.png", get(api::preview))
         .route("/api/datasets/{id}/subvolume", get(api::subvolume))
         .route("/api/openapi.json", get(api::openapi))

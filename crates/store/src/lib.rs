@@ -27,8 +27,10 @@
 //! decodes there for the next decode.
 
 mod cache;
+mod oblique;
 
 pub use cache::{CacheStats, DecodedCache};
+pub use oblique::{Interpolation, Plane, MAX_PLANE_PIXELS};
 
 use rayon::prelude::*;
 use std::fs::{self, File, OpenOptions};
@@ -113,6 +115,9 @@ pub enum StoreError {
     /// Reconstruction failed.
     #[error(transparent)]
     Reconstruct(#[from] ReconstructError),
+    /// A bad oblique cross-section ([`Plane`]).
+    #[error("plane: {0}")]
+    Plane(String),
 }
 
 impl StoreError {
@@ -135,7 +140,7 @@ impl StoreError {
     /// packet index, option or voxel type, or a source that failed.
     pub fn is_usage(&self) -> bool {
         match self {
-            StoreError::Plan(_) | StoreError::PacketIndex { .. } => true,
+            StoreError::Plan(_) | StoreError::PacketIndex { .. } | StoreError::Plane(_) => true,
             StoreError::Encode(e) => !matches!(e, EncodeError::Sink { .. }),
             StoreError::Reconstruct(e) => {
                 matches!(
