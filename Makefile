@@ -13,7 +13,7 @@ FUZZ_SECONDS ?= 20
 APT_GET := $(shell command -v apt-get 2>/dev/null)
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test setup setup-rust setup-web setup-python build wasm web lint rust-test wasm-test web-test e2e e2e-mock web-bench \
+.PHONY: run test setup setup-rust setup-web setup-python build wasm web lint rust-test python-venv python-test wasm-test web-test e2e e2e-mock web-bench \
         crosscheck-venv crosscheck fuzz loadtest bench demo-files clean
 
 ## Set-up -------------------------------------------------------------------
@@ -82,7 +82,7 @@ demo-files:
 
 ## Tests --------------------------------------------------------------------
 
-test: setup lint rust-test wasm-test web-test e2e
+test: setup lint rust-test python-test wasm-test web-test e2e
 	@echo "make test: all checks passed"
 
 lint:
@@ -112,6 +112,26 @@ $(CROSSCHECK_VENV)/.installed: $(CROSSCHECK_REQ)
 crosscheck: crosscheck-venv
 	$(CARGO) build --release -p volstream-cli
 	$(CROSSCHECK_VENV)/bin/python tests/crosscheck/crosscheck.py $(VOLSTREAM) target/crosscheck-work
+
+# The Python package (crates/python): its wheel built by maturin, installed
+# into target/python-venv with numpy and pytest (pinned), and its tests.
+PYTHON_VENV := target/python-venv
+PYTHON_REQ := crates/python/requirements-test.txt
+
+python-venv: $(PYTHON_VENV)/.installed
+
+$(PYTHON_VENV)/.installed: $(PYTHON_REQ)
+	@$(MAKE) --no-print-directory setup-python
+	@if [ ! -x $(PYTHON_VENV)/bin/python ] || ! $(PYTHON_VENV)/bin/python -c 'import sys' 2>/dev/null; then \
+	  rm -rf $(PYTHON_VENV); $(or $(CROSSCHECK_PY),python3) -m venv $(PYTHON_VENV); fi
+	$(PYTHON_VENV)/bin/python -m pip install -q --disable-pip-version-check -r $(PYTHON_REQ)
+	@touch $@
+
+python-test: python-venv
+	rm -rf target/wheels
+	$(PYTHON_VENV)/bin/maturin build --release -q -m crates/python/Cargo.toml -i $(PYTHON_VENV)/bin/python -o target/wheels
+	$(PYTHON_VENV)/bin/python -m pip install -q --disable-pip-version-check --force-reinstall --no-deps target/wheels/volstream-*.whl
+	$(PYTHON_VENV)/bin/python -m pytest -q -p no:cacheprovider crates/python/tests
 
 wasm-test: wasm
 	$(CARGO) run -q -p volstream-store --example wasm_fixture -- $(WASM_FIXTURE)
