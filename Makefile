@@ -128,10 +128,11 @@ $(PYTHON_VENV)/.installed: $(PYTHON_REQ)
 	@touch $@
 
 python-test: python-venv
+	$(CARGO) build --release -p volstream-cli
 	rm -rf target/wheels
 	$(PYTHON_VENV)/bin/maturin build --release -q -m crates/python/Cargo.toml -i $(PYTHON_VENV)/bin/python -o target/wheels
 	$(PYTHON_VENV)/bin/python -m pip install -q --disable-pip-version-check --force-reinstall --no-deps target/wheels/volstream-*.whl
-	$(PYTHON_VENV)/bin/python -m pytest -q -p no:cacheprovider crates/python/tests
+	VOLSTREAM_BIN=$(VOLSTREAM) $(PYTHON_VENV)/bin/python -m pytest -q -p no:cacheprovider crates/python/tests
 
 wasm-test: wasm
 	$(CARGO) run -q -p volstream-store --example wasm_fixture -- $(WASM_FIXTURE)

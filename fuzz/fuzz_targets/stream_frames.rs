@@ -4,7 +4,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use volstream_server::protocol::FrameParser;
+use volstream_protocol::FrameParser;
 
 fuzz_target!(|data: &[u8]| {
     if data.is_empty() {

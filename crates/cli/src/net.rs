@@ -2,11 +2,8 @@
 
 use crate::commands::prepare_for_output;
 use crate::failure::{Failure, WithPath};
-use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use volstream_codec::{Manifest, PacketKind, Reconstructor};
-use volstream_server::protocol::{Event, FrameParser};
 use volstream_volume::Box3;
 
 /// Options of `volstream serve`.
@@ -87,37 +84,8 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
     })
 }
 
-fn agent() -> ureq::Agent {
-    ureq::Agent::config_builder()
-        .http_status_as_error(false)
-        .build()
-        .into()
-}
-
-fn get(agent: &ureq::Agent, url: &str) -> Result<ureq::http::Response<ureq::Body>, Failure> {
-    let resp = agent
-        .get(url)
-        .call()
-        .map_err(|e| Failure::runtime(format!("{url}: {e}")))?;
-    let status = resp.status();
-    if !status.is_success() {
-        let mut resp = resp;
-        let body = resp.body_mut().read_to_string().unwrap_or_default();
-        let msg = serde_json::from_str::<serde_json::Value>(&body)
-            .ok()
-            .and_then(|v| v["error"].as_str().map(str::to_owned))
-            .unwrap_or(body);
-        let text = format!("{url}: HTTP {}: {}", status.as_u16(), msg.trim());
-        return Err(if status.is_client_error() {
-            Failure::usage(text)
-        } else {
-            Failure::runtime(text)
-        });
-    }
-    Ok(resp)
-}
-
-/// `volstream fetch`.
+/// `volstream fetch`: the client crate's fetch, a line per level as it
+/// completes, then the output file.
 pub fn fetch(
     url: &str,
     dataset: &str,
@@ -126,118 +94,37 @@ pub fn fetch(
     context: Option<u32>,
     output: &Path,
 ) -> Result<(), Failure> {
-    let base = url.trim_end_matches('/');
-    let agent = agent();
     let started = Instant::now();
-    let manifest_url = format!("{base}/api/datasets/{dataset}");
-    let mut resp = get(&agent, &manifest_url)?;
-    let text = resp
-        .body_mut()
-        .with_config()
-        .limit(256 << 20)
-        .read_to_string()
-        .map_err(|e| Failure::runtime(format!("{manifest_url}: {e}")))?;
-    let manifest: Manifest = serde_json::from_str(&text)
-        .map_err(|e| Failure::runtime(format!("{manifest_url}: not a volstream manifest: {e}")))?;
-    manifest
-        .validate()
-        .map_err(|e| Failure::runtime(format!("{manifest_url}: {e}")))?;
-    let roi = roi.unwrap_or_else(|| manifest.dims.full_box());
-    roi.check_within(manifest.dims)
-        .map_err(|e| Failure::usage(format!("{dataset}: roi: {e}")))?;
-    let mut rec = Reconstructor::new(&manifest)
-        .map_err(|e| Failure::runtime(format!("{manifest_url}: {e}")))?;
-    let mut query = format!("roi={roi}&level={level}");
-    if let Some(c) = context {
-        query.push_str(&format!("&context={c}"));
-    }
-    let stream_url = format!("{base}/api/datasets/{dataset}/stream?{query}");
-    let mut resp = get(&agent, &stream_url)?;
-    let max_frame = manifest.packets.iter().map(|p| p.length).max().unwrap_or(0) as u32;
-    let mut parser = FrameParser::new(max_frame);
-    let mut reader = resp.body_mut().as_reader();
-    let mut buf = vec![0u8; 64 << 10];
-    let label_of = |index: u32| {
-        manifest.packets.get(index as usize).map(|e| {
-            let kind = if e.kind == PacketKind::Coarse {
-                "coarse"
-            } else {
-                "detail"
-            };
-            (e.level, kind)
-        })
+    let req = volstream_client::Request {
+        url,
+        dataset,
+        roi,
+        level,
+        context,
     };
-    let mut order: Vec<u32> = Vec::new();
-    let mut pos = 0usize;
-    let mut level_bytes = 0u64;
-    let mut total = 0u64;
-    // A level's line is printed when its last packet (by the header's
-    // order) has arrived and been decoded.
-    let report = |label: (u32, &str), bytes: u64, total: u64| {
-        println!(
-            "level {:>2} {:<7} {:>10} bytes  {:>10} total  {:>8.3} s",
-            label.0,
-            label.1,
-            bytes,
-            total,
-            started.elapsed().as_secs_f64()
-        );
-    };
-    loop {
-        let n = reader
-            .read(&mut buf)
-            .map_err(|e| Failure::runtime(format!("{stream_url}: {e}")))?;
-        if n == 0 {
-            break;
+    let vol = volstream_client::fetch(
+        &req,
+        |h| {
+            eprintln!(
+                "stream: {} packets, {} bytes",
+                h.packets.len(),
+                h.total_bytes
+            )
+        },
+        |l| {
+            println!(
+                "level {:>2} {:<7} {:>10} bytes  {:>10} total  {:>8.3} s",
+                l.level, l.kind, l.bytes, l.total, l.seconds
+            )
+        },
+    )
+    .map_err(|e| {
+        if e.is_usage() {
+            Failure::usage(e.to_string())
+        } else {
+            Failure::runtime(e.to_string())
         }
-        for ev in parser
-            .push(&buf[..n])
-            .map_err(|e| Failure::runtime(format!("{stream_url}: {e}")))?
-        {
-            match ev {
-                Event::Header(h) => {
-                    eprintln!(
-                        "stream: {} packets, {} bytes",
-                        h.packets.len(),
-                        h.total_bytes
-                    );
-                    order = h.packets;
-                }
-                Event::Packet { index, bytes } => {
-                    let label = label_of(index).ok_or_else(|| {
-                        Failure::runtime(format!(
-                            "{stream_url}: packet index {index} is not in the manifest"
-                        ))
-                    })?;
-                    if order.get(pos) != Some(&index) {
-                        return Err(Failure::runtime(format!(
-                            "{stream_url}: packet {index} arrived out of the announced order"
-                        )));
-                    }
-                    rec.push_packet(&bytes).map_err(|e| {
-                        Failure::runtime(format!("{stream_url}: packet {index}: {e}"))
-                    })?;
-                    level_bytes += bytes.len() as u64 + 8;
-                    total += bytes.len() as u64 + 8;
-                    pos += 1;
-                    let next = order.get(pos).and_then(|&i| label_of(i));
-                    if next != Some(label) {
-                        report(label, level_bytes, total);
-                        level_bytes = 0;
-                    }
-                }
-                Event::End => {}
-            }
-        }
-    }
-    if !parser.is_complete() {
-        return Err(Failure::runtime(format!(
-            "{stream_url}: the stream was cut before its end frame"
-        )));
-    }
-    let vol = rec
-        .extract(&roi, level)
-        .map_err(|e| Failure::runtime(format!("{dataset}: reconstruction failed: {e}")))?;
+    })?;
     let vol = prepare_for_output(vol, Path::new(dataset), output, None)?;
     volstream_format::write_path(&vol, output, None).at(output)?;
     println!(

@@ -249,6 +249,75 @@ fn encode(
     Store::open(py, store)
 }
 
+/// `fetch(url, dataset, roi, level, context, progress)`: the ROI of a
+/// dataset on a volstream server at `level`, through its progressive
+/// stream, exactly; `progress`, where given, is called with a dict for each
+/// level as it completes (`level`, `kind`, `bytes`, `total`, `seconds`).
+/// Returns the voxels, spacing, origin and voxel type name.
+#[pyfunction]
+#[pyo3(signature = (url, dataset, roi=None, level=0, context=None, progress=None))]
+#[allow(clippy::type_complexity)]
+fn fetch<'py>(
+    py: Python<'py>,
+    url: &str,
+    dataset: &str,
+    roi: Option<[usize; 6]>,
+    level: u32,
+    context: Option<u32>,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<(
+    Bound<'py, PyAny>,
+    Option<[f64; 3]>,
+    Option<[f64; 3]>,
+    &'static str,
+)> {
+    let req = volstream_client::Request {
+        url,
+        dataset,
+        roi: roi.map(|r| Box3::new([r[0], r[1], r[2]], [r[3], r[4], r[5]])),
+        level,
+        context,
+    };
+    // The first error the callback raises, raised once the fetch is done.
+    let mut raised: Option<PyErr> = None;
+    let vol = py
+        .detach(|| {
+            volstream_client::fetch(
+                &req,
+                |_| {},
+                |l| {
+                    let Some(cb) = &progress else { return };
+                    if raised.is_some() {
+                        return;
+                    }
+                    Python::attach(|py| {
+                        let d = pyo3::types::PyDict::new(py);
+                        let r = d
+                            .set_item("level", l.level)
+                            .and_then(|_| d.set_item("kind", l.kind))
+                            .and_then(|_| d.set_item("bytes", l.bytes))
+                            .and_then(|_| d.set_item("total", l.total))
+                            .and_then(|_| d.set_item("seconds", l.seconds))
+                            .and_then(|_| cb.call1(py, (d,)).map(|_| ()));
+                        if let Err(e) = r {
+                            raised = Some(e);
+                        }
+                    });
+                },
+            )
+        })
+        .map_err(error)?;
+    if let Some(e) = raised {
+        return Err(e);
+    }
+    Ok((
+        volume_array(py, &vol)?,
+        vol.spacing(),
+        vol.origin(),
+        vol.voxel().name(),
+    ))
+}
+
 /// A volstream store: its manifest, and any level, region, slice or
 /// oblique plane of its volume decoded from only the packets it needs.
 #[pyclass(frozen, module = "volstream._native")]
@@ -430,6 +499,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read, m)?)?;
     m.add_function(wrap_pyfunction!(write, m)?)?;
     m.add_function(wrap_pyfunction!(encode, m)?)?;
+    m.add_function(wrap_pyfunction!(fetch, m)?)?;
     m.add_class::<Store>()?;
     m.add("VolstreamError", m.py().get_type::<VolstreamError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -4,7 +4,10 @@ stores in a temporary folder."""
 import gzip
 import json
 import math
+import os
+import shutil
 import struct
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -209,3 +212,70 @@ def test_manifest_is_the_stores_json(tmp_path):
     m = store.manifest
     for key in ("dims", "voxel", "levels", "brick", "codec", "compressed_bytes", "packet_lengths"):
         assert m[key] == on_disk[key], key
+
+
+@pytest.fixture
+def server(tmp_path):
+    """`volstream serve` (VOLSTREAM_BIN, else the release build) on a
+    repository holding the bundled head CT, on an ephemeral loopback port;
+    its URL once the dataset is ready."""
+    binary = os.environ.get("VOLSTREAM_BIN", str(ROOT / "target/release/volstream"))
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    shutil.copy(HEAD, repo / "head.nii.gz")
+    proc = subprocess.Popen(
+        [binary, "serve", str(repo), "--addr", "127.0.0.1:0", "--cache", str(tmp_path / "cache")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        url = proc.stdout.readline().strip().rsplit(" ", 1)[-1].rstrip("/")
+        assert url.startswith("http://127.0.0.1:"), url
+        for _ in range(600):
+            try:
+                volstream.fetch(url, "head", roi=(0, 0, 0, 1, 1, 1))
+                break
+            except volstream.VolstreamError as e:
+                assert "503" in str(e), e
+                import time
+
+                time.sleep(0.1)
+        yield url
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_fetch_from_a_server_is_exact(server):
+    want = volstream.read(HEAD).array
+    levels = []
+    got = volstream.fetch(server, "head", roi=(3, 5, 7, 40, 33, 90), progress=levels.append)
+    np.testing.assert_array_equal(got.array, want[7:90, 5:33, 3:40])
+    assert got.voxel == "i16"
+    assert got.spacing == pytest.approx((3.2, 3.2, 1.5))
+    assert [l["kind"] for l in levels][0] == "coarse" and levels[-1]["level"] == 1
+    assert levels[-1]["total"] > 0 and all(l["bytes"] > 0 for l in levels)
+    whole = volstream.fetch(server, "head")
+    np.testing.assert_array_equal(whole.array, want)
+    half = volstream.fetch(server, "head", level=1)
+    assert half.array.shape == (47, 32, 32)
+    with_context = volstream.fetch(server, "head", roi=(16, 16, 20, 48, 48, 60), context=1)
+    np.testing.assert_array_equal(with_context.array, want[20:60, 16:48, 16:48])
+
+
+def test_fetch_errors_name_the_request(server):
+    with pytest.raises(volstream.VolstreamError, match="404.*nope"):
+        volstream.fetch(server, "nope")
+    with pytest.raises(volstream.VolstreamError, match="roi"):
+        volstream.fetch(server, "head", roi=(0, 0, 0, 65, 1, 1))
+    with pytest.raises(volstream.VolstreamError, match="level"):
+        volstream.fetch(server, "head", level=9)
+
+    def fails(_):
+        raise KeyError("from the callback")
+
+    with pytest.raises(KeyError, match="from the callback"):
+        volstream.fetch(server, "head", progress=fails)
+    with pytest.raises(volstream.VolstreamError, match="127.0.0.1:9"):
+        volstream.fetch("http://127.0.0.1:9", "head")

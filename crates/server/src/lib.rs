@@ -18,7 +18,8 @@ mod api;
 mod error;
 mod ingest;
 mod preview;
-pub mod protocol;
+/// The stream's framing (the `volstream-protocol` crate).
+pub use volstream_protocol as protocol;
 mod repo;
 
 pub use error::ApiError;

@@ -24,22 +24,24 @@ True
 >>> roi = store.decode(roi=(10, 10, 20, 40, 40, 60))
 >>> axial = store.slice("z", 46)
 >>> tilted = store.oblique(origin=(0, 0, 46), u=(1, 0, 0.2), v=(0, 1, 0), size=(64, 64))
+>>> remote = volstream.fetch("http://127.0.0.1:8080", "head", roi=(16, 16, 20, 48, 48, 60))
 """
 
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Optional, Sequence, Tuple, Union
+from typing import Callable, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from ._native import Store, VolstreamError, __version__
 from ._native import encode as _encode
+from ._native import fetch as _fetch
 from ._native import read as _read
 from ._native import write as _write
 
-__all__ = ["Image", "Store", "VolstreamError", "encode", "read", "write", "__version__"]
+__all__ = ["Image", "Store", "VolstreamError", "encode", "fetch", "read", "write", "__version__"]
 
 Vec3 = Tuple[float, float, float]
 PathLike = Union[str, "os.PathLike[str]"]
@@ -99,6 +101,28 @@ def encode(
     return _encode(
         source, os.fspath(store), codec, levels, brick, fit_model, _triple(spacing), _triple(origin)
     )
+
+
+def fetch(
+    url: str,
+    dataset: str,
+    *,
+    roi: Optional[Sequence[int]] = None,
+    level: int = 0,
+    context: Optional[int] = None,
+    progress: Optional[Callable[[dict], None]] = None,
+) -> Image:
+    """Fetches ``dataset`` from the volstream server at ``url`` through its
+    progressive stream: the ROI ``(x0, y0, z0, x1, y1, z1)`` (level-0 voxels,
+    end exclusive; the whole volume by default) at ``level``, exactly, with
+    only the packets it needs (``context``: a coarser whole-volume level sent
+    first). ``progress`` is called with a dict (``level``, ``kind``,
+    ``bytes``, ``total``, ``seconds``) as each level completes."""
+    box = None if roi is None else tuple(int(v) for v in roi)
+    if box is not None and len(box) != 6:
+        raise VolstreamError(f"roi: expected (x0, y0, z0, x1, y1, z1), got {len(box)} numbers")
+    array, spacing, origin, voxel = _fetch(url, dataset, box, level, context, progress)
+    return Image(array, _vec(spacing), _vec(origin), voxel)
 
 
 def _vec(v: Optional[Sequence[float]]) -> Optional[Vec3]:
