@@ -593,3 +593,43 @@ describe('viewer against volstream serve', () => {
     expect(sp.take()).toEqual([]);
   });
 });
+
+describe('access tokens (serve --tokens)', () => {
+  it('opens a dataset that needs a token only with the page URL’s token, preview included', async (ctx) => {
+    if (externalUrl || !head || cache === null) return ctx.skip();
+    const token = 'e2e-token-0123456789abcdef';
+    const tokens = join(tmpdir(), `volstream-e2e-tokens-${process.pid}`);
+    writeFileSync(tokens, `${token} ct_head*\n- ct_chest*\n`);
+    // The same cache: the stores are there, nothing is encoded again.
+    const srv = await startVolstream(volstreamBinary(), SAMPLES, {
+      cache,
+      extra: ['--tokens', tokens],
+    });
+    try {
+      const own = new Pages(browser, srv.url);
+      // Without the token the dataset is unknown: the page says so, in no list.
+      own.allow(/404/);
+      const denied = await own.open(`dataset=${head}&mode=mip&${SEED}&quality=0.5`);
+      await waitState(denied, 'error');
+      expect(await denied.textContent('#notices')).toMatch(/404.*no dataset/);
+      expect(await denied.locator('#dataset-list button').count()).toBe(1);
+      await denied.close();
+      // With it, the page streams to lossless, its list shows both, and the
+      // preview (an <img>, which cannot send a header) carried it too.
+      const previews: number[] = [];
+      const page = await browser.context.newPage();
+      page.on('response', (r) => {
+        if (r.url().includes('/preview.png')) previews.push(r.status());
+      });
+      await page.goto(`${srv.url}/?dataset=${head}&mode=mip&token=${token}&${SEED}&quality=0.5`);
+      await settle(page);
+      await expect.poll(() => page.textContent('#fidelity'), { timeout: 20_000 }).toBe('LOSSLESS');
+      expect(await page.locator('#dataset-list button').count()).toBe(2);
+      expect(previews).toEqual([200]);
+      await page.close();
+    } finally {
+      await srv.close();
+      rmSync(tokens, { force: true });
+    }
+  });
+});

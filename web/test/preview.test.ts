@@ -18,7 +18,14 @@ describe('the preview plan', () => {
       dataset: 'ct_chest',
       api: 'http://127.0.0.1:8080/api',
       query: '',
+      token: null,
     });
+    // The page's access token goes to preview.png in its query.
+    const t = planPreview('?dataset=d&token=abc-123_XYZ.456~789', BASE)!;
+    expect(t.token).toBe('abc-123_XYZ.456~789');
+    expect(previewUrl(t, 'd')).toBe(
+      'http://127.0.0.1:8080/api/datasets/d/preview.png?token=abc-123_XYZ.456~789',
+    );
     expect(planPreview('', BASE)?.dataset).toBeNull();
     // The page's base, not the site root; api= elsewhere.
     expect(planPreview('', 'http://h/viewer/index.html')?.api).toBe('http://h/viewer/api');

@@ -125,6 +125,24 @@ describe('withRetry', () => {
   });
 });
 
+describe('HttpSource with an access token', () => {
+  afterEach(() => vi.unstubAllGlobals());
+
+  it('sends it as a bearer header with every request', async () => {
+    const seen: (string | null)[] = [];
+    vi.stubGlobal(
+      'fetch',
+      vi.fn((_url: string, init?: RequestInit) => {
+        seen.push(new Headers(init?.headers).get('authorization'));
+        return Promise.resolve(new Response('[]', { status: 200 }));
+      }),
+    );
+    await new HttpSource('/api', 'tok-0123456789abcdef').listDatasets();
+    await new HttpSource('/api').listDatasets();
+    expect(seen).toEqual(['Bearer tok-0123456789abcdef', null]);
+  });
+});
+
 describe('HttpSource on 503', () => {
   afterEach(() => vi.unstubAllGlobals());
 

@@ -14,6 +14,13 @@ describe('URL state', () => {
     expect(state.roi).toEqual([1, 2, 3, 40, 50, 60]);
   });
 
+  it('keeps an access token through a round trip', () => {
+    const { state } = parseUrlState('?dataset=d&token=abc-123_XYZ.456~789');
+    expect(state.token).toBe('abc-123_XYZ.456~789');
+    expect(parseUrlState(`?${formatUrlState(state)}`).state.token).toBe('abc-123_XYZ.456~789');
+    expect(parseUrlState('?token=').state.token).toBeNull();
+  });
+
   it('ignores unknown parameters silently', () => {
     const { state, notices } = parseUrlState('?foo=bar&mode=mip&utm_source=x');
     expect(notices).toEqual([]);

@@ -162,6 +162,12 @@ pub enum Command {
         /// with another codec is not reused.
         #[arg(long, value_enum, default_value_t = CodecChoice::Smallest)]
         codec: CodecChoice,
+        /// Per-dataset access tokens: one rule per line, a token (16 or more
+        /// of A-Z a-z 0-9 . _ ~ -, or `-` for everyone) and the dataset ids
+        /// it opens (`*` matches any characters); a dataset no rule opens to
+        /// a request is answered as unknown (docs/api.md).
+        #[arg(long, value_name = "FILE")]
+        tokens: Option<PathBuf>,
     },
     /// Fetch a dataset (or its ROI) from a server through the progressive stream.
     Fetch {
@@ -179,6 +185,15 @@ pub enum Command {
         /// Whole-volume context level C (> T).
         #[arg(long, value_name = "C")]
         context: Option<u32>,
+        /// Access token of the dataset (sent as `Authorization: Bearer`);
+        /// default: the environment variable VOLSTREAM_TOKEN.
+        #[arg(
+            long,
+            value_name = "TOKEN",
+            env = "VOLSTREAM_TOKEN",
+            hide_env_values = true
+        )]
+        token: Option<String>,
         /// Output file; format by extension as for convert.
         #[arg(short = 'o', long = "output", value_name = "OUT")]
         output: PathBuf,

@@ -53,6 +53,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             max_subvolume_bytes,
             decoded_cache_bytes,
             codec,
+            tokens,
         } => crate::net::serve(crate::net::ServeArgs {
             repo,
             addr,
@@ -63,6 +64,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             max_subvolume_bytes,
             decoded_cache_bytes,
             codec,
+            tokens,
         }),
         Command::Fetch {
             url,
@@ -70,8 +72,19 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             roi,
             level,
             context,
+            token,
             output,
-        } => crate::net::fetch(&url, &dataset, roi, level, context, &output),
+        } => crate::net::fetch(
+            &volstream_client::Request {
+                url: &url,
+                dataset: &dataset,
+                roi,
+                level,
+                context,
+                token: token.as_deref(),
+            },
+            &output,
+        ),
         Command::Convert {
             input,
             output,

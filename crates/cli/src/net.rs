@@ -4,7 +4,6 @@ use crate::commands::prepare_for_output;
 use crate::failure::{Failure, WithPath};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use volstream_volume::Box3;
 
 /// Options of `volstream serve`.
 pub struct ServeArgs {
@@ -26,6 +25,8 @@ pub struct ServeArgs {
     pub decoded_cache_bytes: usize,
     /// Packet codec of the stores it encodes.
     pub codec: crate::args::CodecChoice,
+    /// The tokens file.
+    pub tokens: Option<PathBuf>,
 }
 
 fn default_web_dir() -> Option<PathBuf> {
@@ -68,6 +69,10 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
             ..volstream_store::EncodeOptions::default()
         },
         spill: crate::commands::spill_from_env_telling(|m| tracing::info!("{m}"))?,
+        access: match &a.tokens {
+            None => volstream_server::Access::open(),
+            Some(path) => volstream_server::Access::load(path).map_err(Failure::usage)?,
+        },
     };
     let server =
         volstream_server::Server::new(config).map_err(|e| Failure::usage(e.to_string()))?;
@@ -86,24 +91,11 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
 
 /// `volstream fetch`: the client crate's fetch, a line per level as it
 /// completes, then the output file.
-pub fn fetch(
-    url: &str,
-    dataset: &str,
-    roi: Option<Box3>,
-    level: u32,
-    context: Option<u32>,
-    output: &Path,
-) -> Result<(), Failure> {
+pub fn fetch(req: &volstream_client::Request<'_>, output: &Path) -> Result<(), Failure> {
     let started = Instant::now();
-    let req = volstream_client::Request {
-        url,
-        dataset,
-        roi,
-        level,
-        context,
-    };
+    let dataset = req.dataset;
     let vol = volstream_client::fetch(
-        &req,
+        req,
         |h| {
             eprintln!(
                 "stream: {} packets, {} bytes",

@@ -579,3 +579,137 @@ fn serve_codec_picks_the_stores_codec() {
         .count();
     assert_eq!(stores, 2, "one store per codec");
 }
+
+/// `serve --tokens`: a dataset needs a token that opens it (as a bearer
+/// header or a `token` query parameter); without one it is answered as an
+/// unknown id and left out of the list; a public rule opens a dataset to
+/// everyone; `fetch --token` and VOLSTREAM_TOKEN present it.
+#[test]
+fn access_tokens_guard_their_datasets() {
+    const TOKEN: &str = "cli-test-token-0123456789";
+    let dir = tempfile::tempdir().unwrap();
+    let repo = make_repo(dir.path());
+    let tokens = dir.path().join("tokens");
+    std::fs::write(&tokens, format!("# test\n{TOKEN} head broken\n- sub~*\n")).unwrap();
+    let server = start(&repo, &dir.path().join("cache"), &["--tokens", s(&tokens)]);
+    let u = &server.url;
+    let with = |path: &str| {
+        format!(
+            "{u}{path}{}token={TOKEN}",
+            if path.contains('?') { '&' } else { '?' }
+        )
+    };
+    // Wait for ingest as the token holder, who sees all three.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let list = json(&with("/api/datasets"));
+        let arr = list.as_array().unwrap();
+        if arr.len() == 3
+            && arr
+                .iter()
+                .all(|d| d["status"] == "ready" || d["status"] == "failed")
+        {
+            break;
+        }
+        assert!(Instant::now() < deadline, "not ready: {list}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let ids = |v: serde_json::Value| -> Vec<String> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|d| d["id"].as_str().unwrap().to_owned())
+            .collect()
+    };
+    assert_eq!(ids(json(&format!("{u}/api/datasets"))), ["sub~chest"]);
+    let (status, unknown, _) = http(&format!("{u}/api/datasets/nope"));
+    assert_eq!(status, 404);
+    for path in [
+        "/api/datasets/head",
+        "/api/datasets/head/packets/0",
+        "/api/datasets/head/slice?axis=z&index=3",
+        "/api/datasets/head/stream",
+    ] {
+        let (status, body, _) = http(&format!("{u}{path}"));
+        assert_eq!(status, 404, "{path} without a token");
+        assert_eq!(
+            String::from_utf8_lossy(&body).replace("head", "nope"),
+            String::from_utf8_lossy(&unknown),
+            "{path}: answered as an unknown id"
+        );
+        let (status, _, _) = http(&format!(
+            "{u}{path}{}token={TOKEN}x",
+            if path.contains('?') { '&' } else { '?' }
+        ));
+        assert_eq!(status, 404, "{path} with a wrong token");
+        let (status, _, _) = http(&with(path));
+        assert_eq!(status, 200, "{path} with the token");
+    }
+    // As a bearer header; and what needs a token is not for shared caches.
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .build()
+        .into();
+    let resp = agent
+        .get(&format!("{u}/api/datasets/head/packets/0"))
+        .header("Authorization", &format!("Bearer {TOKEN}"))
+        .call()
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 200);
+    let cc = resp.headers()["cache-control"].to_str().unwrap().to_owned();
+    assert!(cc.starts_with("private"), "{cc}");
+    let (status, _, _) = http(&format!("{u}/api/datasets/sub~chest/packets/0"));
+    assert_eq!(status, 200, "public rule");
+    // fetch: refused without the token, exact with it (flag or environment).
+    let out = dir.path().join("f.raw");
+    let want = dir.path().join("want.raw");
+    ok(&["convert", s(&repo.join("head.nii.gz")), s(&want)]);
+    let denied = Command::new(bin())
+        .args(["fetch", u, "--dataset", "head", "-o", s(&out)])
+        .env_remove("VOLSTREAM_TOKEN")
+        .output()
+        .unwrap();
+    assert_eq!(
+        denied.status.code(),
+        Some(2),
+        "a refused request is a usage error"
+    );
+    assert!(String::from_utf8_lossy(&denied.stderr).contains("404"));
+    assert!(!out.exists(), "nothing written");
+    ok(&[
+        "fetch",
+        u,
+        "--dataset",
+        "head",
+        "--token",
+        TOKEN,
+        "-o",
+        s(&out),
+    ]);
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&want).unwrap());
+    std::fs::remove_file(&out).unwrap();
+    let by_env = Command::new(bin())
+        .args(["fetch", u, "--dataset", "head", "-o", s(&out)])
+        .env("VOLSTREAM_TOKEN", TOKEN)
+        .output()
+        .unwrap();
+    assert!(
+        by_env.status.success(),
+        "{}",
+        String::from_utf8_lossy(&by_env.stderr)
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&want).unwrap());
+    // A bad tokens file stops the server at start, naming the line.
+    std::fs::write(&tokens, "short head\n").unwrap();
+    let bad = run(&[
+        "serve",
+        s(&repo),
+        "--addr",
+        "127.0.0.1:0",
+        "--tokens",
+        s(&tokens),
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("tokens") && err.contains("line 1"), "{err}");
+}

@@ -91,6 +91,9 @@ pub struct Request<'a> {
     pub level: u32,
     /// Level of a whole-volume context, coarser than `level`.
     pub context: Option<u32>,
+    /// The dataset's access token, where it needs one (sent as
+    /// `Authorization: Bearer`).
+    pub token: Option<&'a str>,
 }
 
 /// One level of the stream, complete: all its packets arrived and decoded.
@@ -130,7 +133,7 @@ pub fn fetch(
         url: url.to_owned(),
         detail,
     };
-    let mut resp = get(&agent, &manifest_url)?;
+    let mut resp = get(&agent, &manifest_url, req.token)?;
     let text = resp
         .body_mut()
         .with_config()
@@ -154,7 +157,7 @@ pub fn fetch(
         query.push_str(&format!("&context={c}"));
     }
     let stream_url = format!("{base}/api/datasets/{dataset}/stream?{query}");
-    let mut resp = get(&agent, &stream_url)?;
+    let mut resp = get(&agent, &stream_url, req.token)?;
     let max_frame = manifest.packets.iter().map(|p| p.length).max().unwrap_or(0);
     let mut parser = FrameParser::new(max_frame);
     let mut reader = resp.body_mut().as_reader();
@@ -246,8 +249,16 @@ fn transport(url: &str, e: impl std::fmt::Display) -> ClientError {
 
 /// GET `url`; a status other than 2xx becomes an error with the server's
 /// message (its JSON `error`, else the body).
-fn get(agent: &ureq::Agent, url: &str) -> Result<ureq::http::Response<ureq::Body>, ClientError> {
-    let mut resp = agent.get(url).call().map_err(|e| transport(url, e))?;
+fn get(
+    agent: &ureq::Agent,
+    url: &str,
+    token: Option<&str>,
+) -> Result<ureq::http::Response<ureq::Body>, ClientError> {
+    let mut request = agent.get(url);
+    if let Some(t) = token {
+        request = request.header("Authorization", &format!("Bearer {t}"));
+    }
+    let mut resp = request.call().map_err(|e| transport(url, e))?;
     let status = resp.status();
     if status.is_success() {
         return Ok(resp);

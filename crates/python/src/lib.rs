@@ -255,8 +255,8 @@ fn encode(
 /// level as it completes (`level`, `kind`, `bytes`, `total`, `seconds`).
 /// Returns the voxels, spacing, origin and voxel type name.
 #[pyfunction]
-#[pyo3(signature = (url, dataset, roi=None, level=0, context=None, progress=None))]
-#[allow(clippy::type_complexity)]
+#[pyo3(signature = (url, dataset, roi=None, level=0, context=None, progress=None, token=None))]
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
 fn fetch<'py>(
     py: Python<'py>,
     url: &str,
@@ -265,6 +265,7 @@ fn fetch<'py>(
     level: u32,
     context: Option<u32>,
     progress: Option<Py<PyAny>>,
+    token: Option<&str>,
 ) -> PyResult<(
     Bound<'py, PyAny>,
     Option<[f64; 3]>,
@@ -277,6 +278,7 @@ fn fetch<'py>(
         roi: roi.map(|r| Box3::new([r[0], r[1], r[2]], [r[3], r[4], r[5]])),
         level,
         context,
+        token,
     };
     // The first error the callback raises, raised once the fetch is done.
     let mut raised: Option<PyErr> = None;

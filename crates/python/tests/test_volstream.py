@@ -8,6 +8,7 @@ import os
 import shutil
 import struct
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -214,34 +215,56 @@ def test_manifest_is_the_stores_json(tmp_path):
         assert m[key] == on_disk[key], key
 
 
-@pytest.fixture
-def server(tmp_path):
-    """`volstream serve` (VOLSTREAM_BIN, else the release build) on a
-    repository holding the bundled head CT, on an ephemeral loopback port;
-    its URL once the dataset is ready."""
+TOKEN = "py-test-token-0123456789"
+
+
+def serve(tmp_path, *extra, token=None):
+    """Starts `volstream serve` (VOLSTREAM_BIN, else the release build) on a
+    repository holding the bundled head CT, on an ephemeral loopback port,
+    and waits until the dataset is ready; the process and its URL."""
     binary = os.environ.get("VOLSTREAM_BIN", str(ROOT / "target/release/volstream"))
     repo = tmp_path / "repo"
     repo.mkdir()
     shutil.copy(HEAD, repo / "head.nii.gz")
     proc = subprocess.Popen(
-        [binary, "serve", str(repo), "--addr", "127.0.0.1:0", "--cache", str(tmp_path / "cache")],
+        [binary, "serve", str(repo), "--addr", "127.0.0.1:0", "--cache", str(tmp_path / "cache"), *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
     )
-    try:
-        url = proc.stdout.readline().strip().rsplit(" ", 1)[-1].rstrip("/")
-        assert url.startswith("http://127.0.0.1:"), url
-        for _ in range(600):
-            try:
-                volstream.fetch(url, "head", roi=(0, 0, 0, 1, 1, 1))
-                break
-            except volstream.VolstreamError as e:
-                assert "503" in str(e), e
-                import time
+    url = proc.stdout.readline().strip().rsplit(" ", 1)[-1].rstrip("/")
+    assert url.startswith("http://127.0.0.1:"), url
+    for _ in range(600):
+        try:
+            volstream.fetch(url, "head", roi=(0, 0, 0, 1, 1, 1), token=token)
+            break
+        except volstream.VolstreamError as e:
+            assert "503" in str(e), e
+            time.sleep(0.1)
+    return proc, url
 
-                time.sleep(0.1)
+
+@pytest.fixture
+def server(tmp_path):
+    proc, url = serve(tmp_path)
+    try:
         yield url
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_fetch_with_an_access_token(tmp_path):
+    tokens = tmp_path / "tokens"
+    tokens.write_text(f"{TOKEN} head\n")
+    proc, url = serve(tmp_path, "--tokens", str(tokens), token=TOKEN)
+    try:
+        with pytest.raises(volstream.VolstreamError, match="404"):
+            volstream.fetch(url, "head")
+        with pytest.raises(volstream.VolstreamError, match="404"):
+            volstream.fetch(url, "head", token=TOKEN + "x")
+        got = volstream.fetch(url, "head", roi=(3, 5, 7, 40, 33, 90), token=TOKEN)
+        np.testing.assert_array_equal(got.array, volstream.read(HEAD).array[7:90, 5:33, 3:40])
     finally:
         proc.kill()
         proc.wait()

@@ -1,5 +1,6 @@
 //! The HTTP handlers (documented in `docs/api.md` and `openapi.json`).
 
+use crate::access::Token;
 use crate::error::ApiError;
 use crate::ingest::{Dataset, Status};
 use crate::preview;
@@ -19,16 +20,23 @@ use volstream_volume::{Axis, Box3, Dims, Image2D, Volume};
 
 type Params = Query<HashMap<String, String>>;
 
-fn dataset(state: &AppState, id: &str) -> Result<Arc<Dataset>, ApiError> {
+/// The dataset `id`, where the request's token may see it (else it is
+/// answered as an unknown id: docs/api.md, access tokens).
+fn dataset(state: &AppState, id: &str, token: &Token) -> Result<Arc<Dataset>, ApiError> {
     state
         .datasets
         .get(id)
+        .filter(|_| state.access.allows(id, token))
         .cloned()
         .ok_or_else(|| ApiError::not_found(format!("no dataset with id {id:?}")))
 }
 
-fn ready(state: &AppState, id: &str) -> Result<(Arc<Dataset>, Arc<Store>), ApiError> {
-    let d = dataset(state, id)?;
+fn ready(
+    state: &AppState,
+    id: &str,
+    token: &Token,
+) -> Result<(Arc<Dataset>, Arc<Store>), ApiError> {
+    let d = dataset(state, id, token)?;
     if let Some(store) = d.ready_store() {
         return Ok((d, store));
     }
@@ -74,14 +82,30 @@ pub fn dataset_json(d: &Dataset) -> serde_json::Value {
 }
 
 /// `GET /api/datasets`.
-pub async fn list(State(state): State<AppState>) -> Json<serde_json::Value> {
+pub async fn list(State(state): State<AppState>, token: Token) -> Json<serde_json::Value> {
     Json(serde_json::Value::Array(
-        state
-            .order
-            .iter()
+        visible(&state, &token)
             .map(|id| dataset_json(&state.datasets[id]))
             .collect(),
     ))
+}
+
+/// The ids the request's token may see, in repository order.
+fn visible<'a>(state: &'a AppState, token: &'a Token) -> impl Iterator<Item = &'a String> {
+    state
+        .order
+        .iter()
+        .filter(move |id| state.access.allows(id, token))
+}
+
+/// `Cache-Control` scope of a dataset's answers: `private` where a token
+/// is needed, so that no shared cache hands them to others.
+fn scope(state: &AppState, id: &str) -> &'static str {
+    if state.access.is_public(id) {
+        "public"
+    } else {
+        "private"
+    }
 }
 
 /// `GET /api/status`: what the server is doing: streams being sent, and
@@ -106,8 +130,9 @@ pub async fn status(State(state): State<AppState>) -> Json<serde_json::Value> {
 pub async fn manifest(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    token: Token,
 ) -> Result<Response, ApiError> {
-    let (_, store) = ready(&state, &id)?;
+    let (_, store) = ready(&state, &id, &token)?;
     let body = serde_json::to_vec(store.manifest()).map_err(ApiError::internal)?;
     Ok((
         [
@@ -123,12 +148,11 @@ fn etag(store: &Store, what: &str) -> String {
     format!("\"{}-{what}\"", store.manifest().checksum)
 }
 
-fn immutable_headers(resp: &mut Response, tag: &str) {
+fn immutable_headers(resp: &mut Response, tag: &str, scope: &str) {
     let h = resp.headers_mut();
-    h.insert(
-        header::CACHE_CONTROL,
-        HeaderValue::from_static("public, max-age=31536000, immutable"),
-    );
+    if let Ok(v) = HeaderValue::from_str(&format!("{scope}, max-age=31536000, immutable")) {
+        h.insert(header::CACHE_CONTROL, v);
+    }
     if let Ok(v) = HeaderValue::from_str(tag) {
         h.insert(header::ETAG, v);
     }
@@ -145,9 +169,10 @@ fn not_modified(headers: &HeaderMap, tag: &str) -> bool {
 pub async fn packet(
     State(state): State<AppState>,
     Path((id, n)): Path<(String, String)>,
+    token: Token,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let (_, store) = ready(&state, &id)?;
+    let (_, store) = ready(&state, &id, &token)?;
     let count = store.manifest().packets.len();
     let n: usize = n.parse().ok().filter(|&n| n < count).ok_or_else(|| {
         ApiError::not_found(format!("dataset {id:?} has packets 0..{count}, not {n:?}"))
@@ -155,12 +180,12 @@ pub async fn packet(
     let tag = etag(&store, &format!("p{n}"));
     if not_modified(&headers, &tag) {
         let mut resp = StatusCode::NOT_MODIFIED.into_response();
-        immutable_headers(&mut resp, &tag);
+        immutable_headers(&mut resp, &tag, scope(&state, &id));
         return Ok(resp);
     }
     let bytes = blocking(move || store.read_packet(n).map_err(ApiError::internal)).await?;
     let mut resp = ([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response();
-    immutable_headers(&mut resp, &tag);
+    immutable_headers(&mut resp, &tag, scope(&state, &id));
     Ok(resp)
 }
 
@@ -169,14 +194,15 @@ pub async fn packet(
 pub async fn packet_file(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    token: Token,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let (_, store) = ready(&state, &id)?;
+    let (_, store) = ready(&state, &id, &token)?;
     let total = store.manifest().compressed_bytes;
     let tag = etag(&store, "all");
     if not_modified(&headers, &tag) {
         let mut resp = StatusCode::NOT_MODIFIED.into_response();
-        immutable_headers(&mut resp, &tag);
+        immutable_headers(&mut resp, &tag, scope(&state, &id));
         return Ok(resp);
     }
     let range = match headers.get(header::RANGE).and_then(|v| v.to_str().ok()) {
@@ -218,7 +244,7 @@ pub async fn packet_file(
             resp.headers_mut().insert(header::CONTENT_RANGE, v);
         }
     }
-    immutable_headers(&mut resp, &tag);
+    immutable_headers(&mut resp, &tag, scope(&state, &id));
     Ok(resp)
 }
 
@@ -293,9 +319,10 @@ fn parse_level_param(
 pub async fn stream(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    token: Token,
     Query(p): Params,
 ) -> Result<Response, ApiError> {
-    let (_, store) = ready(&state, &id)?;
+    let (_, store) = ready(&state, &id, &token)?;
     let roi = parse_roi_param(&p, &store)?;
     let level = parse_level_param(&p, "level", &store)?.unwrap_or(0);
     let context = parse_level_param(&p, "context", &store)?;
@@ -427,9 +454,10 @@ async fn blocking<T: Send + 'static>(
 pub async fn slice(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    token: Token,
     Query(p): Params,
 ) -> Result<Response, ApiError> {
-    let (_, store) = ready(&state, &id)?;
+    let (_, store) = ready(&state, &id, &token)?;
     let axis: Axis = p
         .get("axis")
         .ok_or_else(|| ApiError::bad_request("axis: missing; expected x, y or z"))?
@@ -460,7 +488,7 @@ pub async fn slice(
         cross_section_png(image, window, &store)
     })
     .await?;
-    Ok(png_response(png))
+    Ok(png_response(png, scope(&state, &id)))
 }
 
 /// The `window` parameter, where given.
@@ -492,15 +520,12 @@ fn cross_section_png(
     Ok(out)
 }
 
-fn png_response(png: Vec<u8>) -> Response {
-    (
-        [
-            (header::CONTENT_TYPE, "image/png"),
-            (header::CACHE_CONTROL, "public, max-age=3600"),
-        ],
-        png,
-    )
-        .into_response()
+fn png_response(png: Vec<u8>, scope: &str) -> Response {
+    let mut resp = ([(header::CONTENT_TYPE, "image/png")], png).into_response();
+    if let Ok(v) = HeaderValue::from_str(&format!("{scope}, max-age=3600")) {
+        resp.headers_mut().insert(header::CACHE_CONTROL, v);
+    }
+    resp
 }
 
 /// Three numbers `A,B,C`.
@@ -524,9 +549,10 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
 pub async fn oblique(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    token: Token,
     Query(p): Params,
 ) -> Result<Response, ApiError> {
-    let (_, store) = ready(&state, &id)?;
+    let (_, store) = ready(&state, &id, &token)?;
     let vec3 = |name: &str| -> Result<[f64; 3], ApiError> {
         let s = p
             .get(name)
@@ -567,7 +593,7 @@ pub async fn oblique(
         cross_section_png(image, window, &store)
     })
     .await?;
-    Ok(png_response(png))
+    Ok(png_response(png, scope(&state, &id)))
 }
 
 /// `GET /api/datasets/{id}/preview.png[?camera=..][&window=LO,HI]`: a
@@ -577,10 +603,11 @@ pub async fn oblique(
 pub async fn preview(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    token: Token,
     Query(p): Params,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let (d, store) = ready(&state, &id)?;
+    let (d, store) = ready(&state, &id, &token)?;
     let camera = match p.get("camera") {
         None => None,
         Some(c) => Some(
@@ -657,9 +684,10 @@ fn parse_window(s: &str) -> Result<(f64, f64), String> {
 pub async fn subvolume(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    token: Token,
     Query(p): Params,
 ) -> Result<Response, ApiError> {
-    let (_, store) = ready(&state, &id)?;
+    let (_, store) = ready(&state, &id, &token)?;
     let roi = match p.get("roi") {
         Some(_) => parse_roi_param(&p, &store)?,
         None => {
@@ -727,9 +755,9 @@ pub async fn openapi() -> Response {
 }
 
 /// `GET /` when no web client is built: a plain page listing the datasets.
-pub async fn index_page(State(state): State<AppState>) -> Html<String> {
+pub async fn index_page(State(state): State<AppState>, token: Token) -> Html<String> {
     let mut rows = String::new();
-    for id in state.order.iter() {
+    for id in visible(&state, &token) {
         let j = dataset_json(&state.datasets[id]);
         rows.push_str(&format!(
             "<tr><td><code>{}</code></td><td>{}</td><td>{}</td><td>{}</td></tr>",

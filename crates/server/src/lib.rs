@@ -14,6 +14,7 @@
 //! packet, sub-volumes and ranges have size limits); a stream stops as soon
 //! as its client goes away; concurrent streams are capped (503 beyond).
 
+mod access;
 mod api;
 mod error;
 mod ingest;
@@ -22,6 +23,7 @@ mod preview;
 pub use volstream_protocol as protocol;
 mod repo;
 
+pub use access::{Access, Token};
 pub use error::ApiError;
 pub use ingest::Status;
 pub use repo::{id_for, scan, Entry};
@@ -82,6 +84,8 @@ pub struct Config {
     /// Where ingest decodes volumes that cannot be read in place (a large
     /// `.nii.gz`, DICOM series ...) instead of holding them in memory.
     pub spill: volstream_format::Spill,
+    /// Which datasets need which token (`--tokens`; open by default).
+    pub access: Access,
 }
 
 /// Errors that stop the server from starting.
@@ -126,6 +130,7 @@ pub struct AppState {
     streams: Arc<tokio::sync::Semaphore>,
     active_streams: Arc<AtomicUsize>,
     decoded: Arc<volstream_store::DecodedCache>,
+    access: Arc<Access>,
 }
 
 impl AppState {
@@ -202,6 +207,7 @@ impl Server {
             limits: Arc::new(config.limits.clone()),
             active_streams: Arc::new(AtomicUsize::new(0)),
             decoded,
+            access: Arc::new(config.access.clone()),
         };
         Ok(Self {
             state,

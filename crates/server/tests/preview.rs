@@ -26,6 +26,7 @@ fn serve(repo: &Path, cache: &Path) -> SocketAddr {
         limits: Limits::default(),
         encode: volstream_store::EncodeOptions::default(),
         spill: volstream_format::Spill::default(),
+        access: volstream_server::Access::open(),
     })
     .unwrap();
     let (tx, rx) = std::sync::mpsc::channel();

@@ -67,21 +67,33 @@ async function failure(r: Response, what: string): Promise<ServerError> {
 }
 
 export class HttpSource implements VolumeSource {
-  /** `base` is the API root, e.g. "/api" or "http://127.0.0.1:8080/api". */
-  constructor(private readonly base: string) {}
+  /**
+   * `base` is the API root, e.g. "/api" or "http://127.0.0.1:8080/api";
+   * `token` the datasets' access token, sent as `Authorization: Bearer`.
+   */
+  constructor(
+    private readonly base: string,
+    private readonly token: string | null = null,
+  ) {}
 
   private url(path: string): string {
     return `${this.base.replace(/\/+$/, '')}${path}`;
   }
 
+  private init(signal?: AbortSignal): RequestInit {
+    const init: RequestInit = signal ? { signal } : {};
+    if (this.token !== null) init.headers = { Authorization: `Bearer ${this.token}` };
+    return init;
+  }
+
   async listDatasets(signal?: AbortSignal): Promise<DatasetSummary[]> {
-    const r = await fetch(this.url('/datasets'), signal ? { signal } : {});
+    const r = await fetch(this.url('/datasets'), this.init(signal));
     if (!r.ok) throw await failure(r, 'listing datasets');
     return parseDatasetList(await r.json());
   }
 
   async manifest(id: string, signal?: AbortSignal): Promise<Manifest> {
-    const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}`), signal ? { signal } : {});
+    const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}`), this.init(signal));
     if (!r.ok) throw await failure(r, `opening dataset ${id}`);
     return parseManifestText(await r.text(), id);
   }
@@ -95,14 +107,17 @@ export class HttpSource implements VolumeSource {
   ): Promise<ReadableStream<Uint8Array>> {
     // `context` only when coarser than the ROI level (the protocol's T < C).
     const q = `roi=${formatBox(roi)}&level=${level}${context > level ? `&context=${context}` : ''}`;
-    const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}/stream?${q}`), { signal });
+    const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}/stream?${q}`), this.init(signal));
     if (!r.ok) throw await failure(r, `streaming dataset ${id}`);
     if (!r.body) throw new ServerError('streaming: the response has no body', r.status);
     return r.body;
   }
 
   async packet(id: string, index: number, signal: AbortSignal): Promise<Uint8Array> {
-    const r = await fetch(this.url(`/datasets/${encodeURIComponent(id)}/packets/${index}`), { signal });
+    const r = await fetch(
+      this.url(`/datasets/${encodeURIComponent(id)}/packets/${index}`),
+      this.init(signal),
+    );
     if (!r.ok) throw await failure(r, `fetching packet ${index} of ${id}`);
     return new Uint8Array(await r.arrayBuffer());
   }

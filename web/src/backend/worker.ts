@@ -43,7 +43,7 @@ self.onmessage = (ev: MessageEvent<ToWorker>): void => {
       const abort = new AbortController();
       openAbort = abort;
       const gen = ++generation;
-      const source = new HttpSource(msg.apiBase);
+      const source = new HttpSource(msg.apiBase, msg.token);
       // The decoder compiles while the manifest is fetched.
       loadDecoderModule(msg.decoderUrl).catch(() => undefined);
       opening = (async () => {

@@ -17,6 +17,8 @@ export type ToWorker =
       readonly datasetId: string;
       /** API base, e.g. "/api" or "http://host:port/api". */
       readonly apiBase: string;
+      /** The datasets' access token, if the page has one. */
+      readonly token: string | null;
       /** URL of the decoder ES module. */
       readonly decoderUrl: string;
     }

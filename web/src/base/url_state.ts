@@ -54,6 +54,8 @@ export interface ViewState {
   readonly seed: number;
   /** Where the data comes from: the API base URL (default same origin). */
   readonly api: string | null;
+  /** The datasets' access token (`volstream serve --tokens`), sent with every request. */
+  readonly token: string | null;
   /** URL of the decoder ES module (default: the bundled WASM decoder). */
   readonly decoder: string | null;
   /** Caps MAX_3D_TEXTURE_SIZE below the device's (testing the multi-resolution path). */
@@ -82,6 +84,7 @@ export const DEFAULT_STATE: ViewState = {
   oblique: [30, 20],
   seed: 1,
   api: null,
+  token: null,
   decoder: null,
   maxTexture: null,
   budget: null,
@@ -234,6 +237,8 @@ export function parseUrlState(search: string): ParsedState {
   }
   const api = get('api');
   if (api !== null && api !== '') s.api = api;
+  const token = get('token');
+  if (token !== null && token !== '') s.token = token;
   const dec = get('decoder');
   if (dec !== null && dec !== '') s.decoder = dec;
   const mt = get('maxtex');
@@ -280,6 +285,7 @@ export function formatUrlState(s: ViewState): string {
   }
   if (s.seed !== d.seed) q.set('seed', String(s.seed));
   if (s.api !== null) q.set('api', s.api);
+  if (s.token !== null) q.set('token', s.token);
   if (s.decoder !== null) q.set('decoder', s.decoder);
   if (s.maxTexture !== null) q.set('maxtex', String(s.maxTexture));
   if (s.budget !== null) q.set('budget', String(s.budget));

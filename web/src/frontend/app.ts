@@ -118,7 +118,7 @@ export class App {
       };
     parsed.notices.forEach((n) => this.notice(n, false, 20_000));
     const apiBase = this.state.api ?? new URL('api', document.baseURI).href;
-    this.source = new HttpSource(apiBase);
+    this.source = new HttpSource(apiBase, this.state.token);
     this.worker = new Worker(new URL('../backend/worker.ts', import.meta.url), { type: 'module' });
     this.worker.onmessage = (e: MessageEvent<FromWorker>) => this.onWorker(e.data);
     this.worker.onerror = (e) => this.fatal(`worker failed: ${e.message}`);
@@ -326,7 +326,7 @@ export class App {
     const decoderUrl = this.decoderUrl();
     performance.mark('volstream:open');
     const apiBase = this.state.api ?? new URL('api', document.baseURI).href;
-    this.post({ type: 'open', datasetId: id, apiBase, decoderUrl });
+    this.post({ type: 'open', datasetId: id, apiBase, token: this.state.token, decoderUrl });
     this.syncPreview();
     this.setStatus('loading');
     this.scheduleUrl();

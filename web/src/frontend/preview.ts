@@ -31,8 +31,10 @@ export interface PreviewPlan {
   readonly dataset: string | null;
   /** The API root, without a trailing slash. */
   readonly api: string;
-  /** The query of preview.png (the URL's camera and window), possibly empty. */
+  /** The query of preview.png (the URL's camera and window, and token), possibly empty. */
   readonly query: string;
+  /** The datasets' access token, if the page has one. */
+  readonly token: string | null;
 }
 
 /**
@@ -51,10 +53,13 @@ export function planPreview(search: string, baseUri: string): PreviewPlan | null
   const q = new URLSearchParams();
   if (state.camera) q.set('camera', formatCamera(state.camera));
   if (state.windowLevel) q.set('window', windowBounds(state.windowLevel).join(','));
+  // An <img> cannot send a header: the token goes in the query.
+  if (state.token) q.set('token', state.token);
   return {
     dataset: state.dataset,
     api: new URL(state.api ?? 'api', baseUri).href.replace(/\/+$/, ''),
-    query: q.toString().replace(/%2C/gi, ','),
+    query: q.toString().replace(/%2C/gi, ',').replace(/%7E/gi, '~'),
+    token: state.token,
   };
 }
 
@@ -182,7 +187,10 @@ export function domEffects(doc: Document, plan: PreviewPlan): PreviewEffects {
   img.setAttribute('elementtiming', 'volstream-preview');
   return {
     listDatasets: async () => {
-      const r = await fetch(`${plan.api}/datasets`);
+      const r = await fetch(
+        `${plan.api}/datasets`,
+        plan.token ? { headers: { Authorization: `Bearer ${plan.token}` } } : {},
+      );
       if (!r.ok) throw new Error(`listing datasets: HTTP ${r.status}`);
       return (await r.json()) as unknown;
     },

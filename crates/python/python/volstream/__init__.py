@@ -111,17 +111,20 @@ def fetch(
     level: int = 0,
     context: Optional[int] = None,
     progress: Optional[Callable[[dict], None]] = None,
+    token: Optional[str] = None,
 ) -> Image:
     """Fetches ``dataset`` from the volstream server at ``url`` through its
     progressive stream: the ROI ``(x0, y0, z0, x1, y1, z1)`` (level-0 voxels,
     end exclusive; the whole volume by default) at ``level``, exactly, with
     only the packets it needs (``context``: a coarser whole-volume level sent
     first). ``progress`` is called with a dict (``level``, ``kind``,
-    ``bytes``, ``total``, ``seconds``) as each level completes."""
+    ``bytes``, ``total``, ``seconds``) as each level completes. ``token``
+    is the dataset's access token where the server asks for one
+    (``volstream serve --tokens``)."""
     box = None if roi is None else tuple(int(v) for v in roi)
     if box is not None and len(box) != 6:
         raise VolstreamError(f"roi: expected (x0, y0, z0, x1, y1, z1), got {len(box)} numbers")
-    array, spacing, origin, voxel = _fetch(url, dataset, box, level, context, progress)
+    array, spacing, origin, voxel = _fetch(url, dataset, box, level, context, progress, token)
     return Image(array, _vec(spacing), _vec(origin), voxel)
 
 

@@ -34,6 +34,7 @@ def fetch(
     level: int = ...,
     context: Optional[int] = ...,
     progress: Optional[Callable[[dict], Any]] = ...,
+    token: Optional[str] = ...,
 ) -> Tuple[np.ndarray, Optional[Vec3], Optional[Vec3], str]: ...
 
 class Store:
