@@ -96,16 +96,21 @@ lint:
 rust-test: crosscheck-venv
 	$(CARGO) test --workspace
 
-# target/crosscheck-venv with nibabel, pydicom, pynrrd, tifffile (pinned);
-# a stamp keeps it quick when already there and current.
+# target/crosscheck-venv with nibabel, pydicom, pynrrd, tifffile (pinned).
 crosscheck-venv: $(CROSSCHECK_VENV)/.installed
 
-$(CROSSCHECK_VENV)/.installed: $(CROSSCHECK_REQ)
+# A virtual environment $(1) with the pinned packages of $(2); its stamp
+# keeps it quick when already there and current.
+define make_venv
 	@$(MAKE) --no-print-directory setup-python
-	@if [ ! -x $(CROSSCHECK_VENV)/bin/python ] || ! $(CROSSCHECK_VENV)/bin/python -c 'import sys' 2>/dev/null; then \
-	  rm -rf $(CROSSCHECK_VENV); $(or $(CROSSCHECK_PY),python3) -m venv $(CROSSCHECK_VENV); fi
-	$(CROSSCHECK_VENV)/bin/python -m pip install -q --disable-pip-version-check -r $(CROSSCHECK_REQ)
-	@touch $@
+	@if [ ! -x $(1)/bin/python ] || ! $(1)/bin/python -c 'import sys' 2>/dev/null; then \
+	  rm -rf $(1); $(or $(CROSSCHECK_PY),python3) -m venv $(1); fi
+	$(1)/bin/python -m pip install -q --disable-pip-version-check -r $(2)
+	@touch $(1)/.installed
+endef
+
+$(CROSSCHECK_VENV)/.installed: $(CROSSCHECK_REQ)
+	$(call make_venv,$(CROSSCHECK_VENV),$(CROSSCHECK_REQ))
 
 # nibabel, pydicom, pynrrd and tifffile against `volstream convert`, on
 # ../shared/data and generated inputs of every format.
@@ -121,11 +126,7 @@ PYTHON_REQ := crates/python/requirements-test.txt
 python-venv: $(PYTHON_VENV)/.installed
 
 $(PYTHON_VENV)/.installed: $(PYTHON_REQ)
-	@$(MAKE) --no-print-directory setup-python
-	@if [ ! -x $(PYTHON_VENV)/bin/python ] || ! $(PYTHON_VENV)/bin/python -c 'import sys' 2>/dev/null; then \
-	  rm -rf $(PYTHON_VENV); $(or $(CROSSCHECK_PY),python3) -m venv $(PYTHON_VENV); fi
-	$(PYTHON_VENV)/bin/python -m pip install -q --disable-pip-version-check -r $(PYTHON_REQ)
-	@touch $@
+	$(call make_venv,$(PYTHON_VENV),$(PYTHON_REQ))
 
 python-test: python-venv
 	$(CARGO) build --release -p volstream-cli

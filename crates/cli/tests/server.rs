@@ -94,6 +94,18 @@ fn wait_ready(server: &Server, n: usize) -> serde_json::Value {
     }
 }
 
+/// A repository holding only the bundled head CT, as `head.nii.gz`.
+fn head_repo(dir: &Path) -> PathBuf {
+    let repo = dir.join("repo");
+    std::fs::create_dir_all(&repo).unwrap();
+    std::fs::copy(
+        repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz"),
+        repo.join("head.nii.gz"),
+    )
+    .unwrap();
+    repo
+}
+
 /// A repository with the bundled head CT, the chest CT in a subfolder as
 /// VOL V2, and a broken file.
 fn make_repo(dir: &Path) -> PathBuf {
@@ -377,13 +389,7 @@ fn status_line(s: &mut TcpStream) -> String {
 #[test]
 fn disconnect_frees_the_stream_and_concurrency_is_capped() {
     let dir = tempfile::tempdir().unwrap();
-    let repo = dir.path().join("repo");
-    std::fs::create_dir_all(&repo).unwrap();
-    std::fs::copy(
-        repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz"),
-        repo.join("head.nii.gz"),
-    )
-    .unwrap();
+    let repo = head_repo(dir.path());
     // 20 kB/s: the whole head takes many seconds to stream.
     let server = start(
         &repo,
@@ -413,14 +419,8 @@ fn disconnect_frees_the_stream_and_concurrency_is_capped() {
 #[test]
 fn thirty_two_concurrent_fetches_are_exact() {
     let dir = tempfile::tempdir().unwrap();
-    let repo = dir.path().join("repo");
-    std::fs::create_dir_all(&repo).unwrap();
+    let repo = head_repo(dir.path());
     let src = repo.join("head.nii.gz");
-    std::fs::copy(
-        repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz"),
-        &src,
-    )
-    .unwrap();
     let server = start(&repo, &dir.path().join("cache"), &[]);
     wait_ready(&server, 1);
     let rois: Vec<String> = (0..32)
@@ -548,14 +548,8 @@ fn ingest_spills_compressed_inputs_above_the_threshold() {
 #[test]
 fn serve_codec_picks_the_stores_codec() {
     let dir = tempfile::tempdir().unwrap();
-    let repo = dir.path().join("repo");
-    std::fs::create_dir_all(&repo).unwrap();
+    let repo = head_repo(dir.path());
     let src = repo.join("head.nii.gz");
-    std::fs::copy(
-        repo_root().join("data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz"),
-        &src,
-    )
-    .unwrap();
     let cache = dir.path().join("cache");
     let fetched = dir.path().join("fetched.raw");
     let want = dir.path().join("want.raw");

@@ -154,28 +154,32 @@ fn volume_of(
         .with_origin(origin))
 }
 
-/// `read(path)`: the voxels, spacing, origin and voxel type name of a
-/// volume file (any format volstream reads).
-#[pyfunction]
-#[allow(clippy::type_complexity)]
-fn read(
-    py: Python<'_>,
-    path: PathBuf,
-) -> PyResult<(
-    Bound<'_, PyAny>,
+/// What `read` and `fetch` return: the voxels, spacing, origin and voxel
+/// type name.
+type ImageTuple<'py> = (
+    Bound<'py, PyAny>,
     Option<[f64; 3]>,
     Option<[f64; 3]>,
     &'static str,
-)> {
-    let vol = py
-        .detach(|| volstream_format::read_path(&path))
-        .map_err(|e| error(format!("{}: {e}", path.display())))?;
+);
+
+fn image_tuple<'py>(py: Python<'py>, vol: &Volume) -> PyResult<ImageTuple<'py>> {
     Ok((
-        volume_array(py, &vol)?,
+        volume_array(py, vol)?,
         vol.spacing(),
         vol.origin(),
         vol.voxel().name(),
     ))
+}
+
+/// `read(path)`: the voxels, spacing, origin and voxel type name of a
+/// volume file (any format volstream reads).
+#[pyfunction]
+fn read(py: Python<'_>, path: PathBuf) -> PyResult<ImageTuple<'_>> {
+    let vol = py
+        .detach(|| volstream_format::read_path(&path))
+        .map_err(|e| error(format!("{}: {e}", path.display())))?;
+    image_tuple(py, &vol)
 }
 
 /// `write(path, array, spacing, origin)`: a volume file in the format the
@@ -256,7 +260,7 @@ fn encode(
 /// Returns the voxels, spacing, origin and voxel type name.
 #[pyfunction]
 #[pyo3(signature = (url, dataset, roi=None, level=0, context=None, progress=None, token=None))]
-#[allow(clippy::type_complexity, clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments)]
 fn fetch<'py>(
     py: Python<'py>,
     url: &str,
@@ -266,12 +270,7 @@ fn fetch<'py>(
     context: Option<u32>,
     progress: Option<Py<PyAny>>,
     token: Option<&str>,
-) -> PyResult<(
-    Bound<'py, PyAny>,
-    Option<[f64; 3]>,
-    Option<[f64; 3]>,
-    &'static str,
-)> {
+) -> PyResult<ImageTuple<'py>> {
     let req = volstream_client::Request {
         url,
         dataset,
@@ -312,12 +311,7 @@ fn fetch<'py>(
     if let Some(e) = raised {
         return Err(e);
     }
-    Ok((
-        volume_array(py, &vol)?,
-        vol.spacing(),
-        vol.origin(),
-        vol.voxel().name(),
-    ))
+    image_tuple(py, &vol)
 }
 
 /// A volstream store: its manifest, and any level, region, slice or
