@@ -125,6 +125,37 @@ pub enum Command {
         #[arg(long, value_name = "LO,HI", value_parser = parse_window)]
         window: Option<(f64, f64)>,
     },
+    /// Cut any plane through a store's volume (an oblique cross-section)
+    /// into a PNG: pixel (i, j) samples level-0 voxel coordinates
+    /// ORIGIN + i·U + j·V, decoded from only the packets it needs.
+    Oblique {
+        /// The store folder.
+        store: PathBuf,
+        /// Level-0 voxel coordinates of the top-left pixel.
+        #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, allow_hyphen_values = true)]
+        origin: [f64; 3],
+        /// Step from one pixel of a row to the next, in level-0 voxels.
+        #[arg(long, value_name = "UX,UY,UZ", value_parser = parse_vec3, allow_hyphen_values = true)]
+        u: [f64; 3],
+        /// Step from one row to the next (downwards), in level-0 voxels.
+        #[arg(long, value_name = "VX,VY,VZ", value_parser = parse_vec3, allow_hyphen_values = true)]
+        v: [f64; 3],
+        /// Pixels per row and rows.
+        #[arg(long, value_name = "W,H", value_parser = parse_size)]
+        size: (usize, usize),
+        /// Level T to sample.
+        #[arg(long, value_name = "T", default_value_t = 0)]
+        level: u32,
+        /// linear (trilinear) or nearest (the stored values).
+        #[arg(long, value_name = "linear|nearest", default_value = "linear")]
+        interp: String,
+        /// Map LO..HI to 8-bit grey instead of writing the stored values.
+        #[arg(long, value_name = "LO,HI", value_parser = parse_window)]
+        window: Option<(f64, f64)>,
+        /// Output PNG.
+        #[arg(short = 'o', long = "output", value_name = "OUT.png")]
+        output: PathBuf,
+    },
     /// Check every CRC and the index of a store; exit 2 on damage.
     Verify {
         /// The store folder.
@@ -260,6 +291,27 @@ fn parse_dims(s: &str) -> Result<Dims, String> {
 }
 
 /// Parses `LO,HI` with LO < HI.
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("{s:?} is not three numbers A,B,C"))?;
+    match v[..] {
+        [a, b, c] if v.iter().all(|x| x.is_finite()) => Ok([a, b, c]),
+        _ => Err(format!("{s:?} is not three finite numbers A,B,C")),
+    }
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("{s:?} is not W,H (two positive integers)");
+    let (w, h) = s.split_once(',').ok_or_else(bad)?;
+    Ok((
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    ))
+}
+
 pub fn parse_window(s: &str) -> Result<(f64, f64), String> {
     let parts: Vec<&str> = s.split(',').collect();
     let bad = || format!("window {s:?} is malformed: expected LO,HI with LO < HI");

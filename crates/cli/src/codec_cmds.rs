@@ -144,6 +144,36 @@ impl From<Failure> for SlabFailure {
     }
 }
 
+/// `volstream oblique`.
+pub fn oblique(
+    store_path: &Path,
+    plane: &volstream_store::Plane,
+    level: u32,
+    interp: &str,
+    window: Option<(f64, f64)>,
+    output: &Path,
+) -> Result<(), Failure> {
+    let interpolation: volstream_store::Interpolation = interp
+        .parse()
+        .map_err(|e| Failure::usage(format!("--interp: {e}")))?;
+    plane
+        .check()
+        .map_err(|e| Failure::usage(format!("--size: {e}")))?;
+    let store = Store::open(store_path).map_err(|e| store_failure(store_path, e))?;
+    let mut image = store
+        .oblique(plane, level, interpolation)
+        .map_err(|e| store_failure(store_path, e))?;
+    if let Some((lo, hi)) = window {
+        let dims = volstream_volume::Dims::new(image.width, image.height, 1);
+        image = volstream_volume::Volume::new(dims, image.voxel, image.data)
+            .and_then(|v| v.window_to_u8(lo, hi))
+            .and_then(|v| v.slice(volstream_volume::Axis::Z, 0))
+            .map_err(|e| Failure::usage(format!("{}: {e}", store_path.display())))?;
+    }
+    let [lo, hi] = store.manifest().value_range;
+    volstream_format::png_out::write(&image, (lo, hi), output).at(output)
+}
+
 /// `volstream verify`.
 pub fn verify(store_path: &Path) -> Result<(), Failure> {
     let store = Store::open(store_path).map_err(|e| store_failure(store_path, e))?;

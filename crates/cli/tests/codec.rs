@@ -419,3 +419,89 @@ fn spilled_inputs_encode_like_whole_ones() {
         "{err}"
     );
 }
+
+/// `volstream oblique`: an axis-aligned plane with unit steps is the
+/// file's slice, PNG for PNG; a tilted one (negative coordinates included)
+/// is a picture of the size asked for; bad options are usage errors.
+#[test]
+fn oblique_planes_of_a_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = sample("ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let store = dir.path().join("head.store");
+    ok(&["encode", s(&src), "-o", s(&store)]);
+    let a = dir.path().join("a.png");
+    let b = dir.path().join("b.png");
+    ok(&[
+        "oblique",
+        s(&store),
+        "--origin",
+        "0,0,46",
+        "--u",
+        "1,0,0",
+        "--v",
+        "0,1,0",
+        "--size",
+        "64,64",
+        "-o",
+        s(&a),
+    ]);
+    ok(&[
+        "slice",
+        s(&src),
+        "--axis",
+        "z",
+        "--index",
+        "46",
+        "-o",
+        s(&b),
+    ]);
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    ok(&[
+        "oblique",
+        s(&store),
+        "--origin",
+        "-5,3.5,10",
+        "--u",
+        "0.8,0.3,0.45",
+        "--v",
+        "-0.2,0.7,0.6",
+        "--size",
+        "90,70",
+        "--interp",
+        "nearest",
+        "--window",
+        "0,2000",
+        "-o",
+        s(&a),
+    ]);
+    let png = std::fs::read(&a).unwrap();
+    assert_eq!(
+        &png[16..24],
+        &[0, 0, 0, 90, 0, 0, 0, 70],
+        "IHDR width and height"
+    );
+    for (args, what) in [
+        (vec!["--size", "0,4"], "--size"),
+        (vec!["--size", "4,4", "--interp", "cubic"], "--interp"),
+        (vec!["--size", "4,4", "--level", "9"], "level"),
+    ] {
+        let mut all = vec![
+            "oblique",
+            s(&store),
+            "--origin",
+            "0,0,0",
+            "--u",
+            "1,0,0",
+            "--v",
+            "0,1,0",
+        ];
+        all.extend(args);
+        all.extend(["-o", s(&b)]);
+        let out = run(&all);
+        assert_eq!(out.status.code(), Some(2), "{all:?}");
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains(what),
+            "{all:?}"
+        );
+    }
+}
