@@ -132,13 +132,13 @@ pub enum Command {
         /// The store folder.
         store: PathBuf,
         /// Level-0 voxel coordinates of the top-left pixel.
-        #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, allow_hyphen_values = true)]
+        #[arg(long, value_name = "X,Y,Z", value_parser = volstream_store::parse_vec3, allow_hyphen_values = true)]
         origin: [f64; 3],
         /// Step from one pixel of a row to the next, in level-0 voxels.
-        #[arg(long, value_name = "UX,UY,UZ", value_parser = parse_vec3, allow_hyphen_values = true)]
+        #[arg(long, value_name = "UX,UY,UZ", value_parser = volstream_store::parse_vec3, allow_hyphen_values = true)]
         u: [f64; 3],
         /// Step from one row to the next (downwards), in level-0 voxels.
-        #[arg(long, value_name = "VX,VY,VZ", value_parser = parse_vec3, allow_hyphen_values = true)]
+        #[arg(long, value_name = "VX,VY,VZ", value_parser = volstream_store::parse_vec3, allow_hyphen_values = true)]
         v: [f64; 3],
         /// Pixels per row and rows.
         #[arg(long, value_name = "W,H", value_parser = parse_size)]
@@ -291,18 +291,6 @@ fn parse_dims(s: &str) -> Result<Dims, String> {
 }
 
 /// Parses `LO,HI` with LO < HI.
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|t| t.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| format!("{s:?} is not three numbers A,B,C"))?;
-    match v[..] {
-        [a, b, c] if v.iter().all(|x| x.is_finite()) => Ok([a, b, c]),
-        _ => Err(format!("{s:?} is not three finite numbers A,B,C")),
-    }
-}
-
 fn parse_size(s: &str) -> Result<(usize, usize), String> {
     let bad = || format!("{s:?} is not W,H (two positive integers)");
     let (w, h) = s.split_once(',').ok_or_else(bad)?;

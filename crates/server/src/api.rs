@@ -528,20 +528,6 @@ fn png_response(png: Vec<u8>, scope: &str) -> Response {
     resp
 }
 
-/// Three numbers `A,B,C`.
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let bad = || format!("{s:?} is not three numbers A,B,C (finite, below 1e12 in magnitude)");
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|t| t.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| bad())?;
-    match v[..] {
-        [a, b, c] if v.iter().all(|x| x.abs() < 1e12) => Ok([a, b, c]),
-        _ => Err(bad()),
-    }
-}
-
 /// `GET /api/datasets/{id}/oblique?origin=X,Y,Z&u=..&v=..&size=W,H[&level=T][&interp=linear|nearest][&window=LO,HI]`:
 /// a PNG of any plane, pixel `(i, j)` at level-0 voxel coordinates
 /// `origin + i·u + j·v` (row 0 at the top), cut on the server from only the
@@ -557,7 +543,7 @@ pub async fn oblique(
         let s = p
             .get(name)
             .ok_or_else(|| ApiError::bad_request(format!("{name}: missing; expected A,B,C")))?;
-        parse_vec3(s).map_err(|e| ApiError::bad_request(format!("{name}: {e}")))
+        volstream_store::parse_vec3(s).map_err(|e| ApiError::bad_request(format!("{name}: {e}")))
     };
     let (origin, u, v) = (vec3("origin")?, vec3("u")?, vec3("v")?);
     let size = p

@@ -30,7 +30,7 @@ mod cache;
 mod oblique;
 
 pub use cache::{CacheStats, DecodedCache};
-pub use oblique::{Interpolation, Plane, MAX_PLANE_PIXELS};
+pub use oblique::{parse_vec3, Interpolation, Plane, MAX_PLANE_PIXELS};
 
 use rayon::prelude::*;
 use std::fs::{self, File, OpenOptions};

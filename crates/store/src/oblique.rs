@@ -64,6 +64,24 @@ impl std::str::FromStr for Interpolation {
     }
 }
 
+/// Three numbers `A,B,C` (a plane's origin or step, as the server's query
+/// and the command line write them): finite and below 1e12 in magnitude.
+///
+/// # Errors
+/// A message quoting the text.
+pub fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let bad = || format!("{s:?} is not three numbers A,B,C (finite, below 1e12 in magnitude)");
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| bad())?;
+    match v[..] {
+        [a, b, c] if v.iter().all(|x| x.abs() < 1e12) => Ok([a, b, c]),
+        _ => Err(bad()),
+    }
+}
+
 impl Plane {
     /// Checks the numbers: finite, and at least one and at most
     /// [`MAX_PLANE_PIXELS`] pixels.
