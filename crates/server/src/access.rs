@@ -278,6 +278,28 @@ mod tests {
     }
 
     proptest::proptest! {
+        /// Any text parses or is refused naming a line; what parses opens
+        /// a dataset to a token only through a rule naming both.
+        #[test]
+        fn any_text_parses_or_names_its_line(
+            text in "[a-z0-9_*#\\- \n]{0,120}",
+            id in "[a-z_]{0,6}",
+            t in "[a-z0-9_-]{0,20}",
+        ) {
+            match Access::parse(&text) {
+                Err(e) => proptest::prop_assert!(e.starts_with("line "), "{}", e),
+                Ok(a) => {
+                    let token = Token(Some(t.clone()));
+                    let want = text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).any(|l| {
+                        let mut w = l.split_whitespace();
+                        let tok = w.next().unwrap_or_default();
+                        (tok == "-" || tok == t) && w.any(|p| matches(p, &id))
+                    });
+                    proptest::prop_assert_eq!(a.allows(&id, &token), want);
+                }
+            }
+        }
+
         /// The matcher agrees with a plain recursive definition.
         #[test]
         fn wildcard_matching_follows_the_definition(p in "[ab*]{0,6}", s in "[ab]{0,8}") {
