@@ -491,6 +491,15 @@ pub async fn slice(
     Ok(png_response(png, scope(&state, &id)))
 }
 
+/// Sets its flag when dropped.
+struct SetOnDrop(Arc<std::sync::atomic::AtomicBool>);
+
+impl Drop for SetOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
 /// The `window` parameter, where given.
 fn window_param(p: &HashMap<String, String>) -> Result<Option<(f64, f64)>, ApiError> {
     p.get("window")
@@ -572,9 +581,14 @@ pub async fn oblique(
             .map_err(|e: String| ApiError::bad_request(format!("interp: {e}")))?,
     };
     let window = window_param(&p)?;
+    // Set when this handler is dropped, as it is when the client goes
+    // away: the decode stops before its next layer of tiles.
+    let gone = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let _gone_on_drop = SetOnDrop(gone.clone());
     let png = blocking(move || {
+        let stop = || gone.load(std::sync::atomic::Ordering::Relaxed);
         let image = store
-            .oblique(&plane, level, interpolation)
+            .oblique_until(&plane, level, interpolation, &stop)
             .map_err(ApiError::internal)?;
         cross_section_png(image, window, &store)
     })

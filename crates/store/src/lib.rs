@@ -118,6 +118,9 @@ pub enum StoreError {
     /// A bad oblique cross-section ([`Plane`]).
     #[error("plane: {0}")]
     Plane(String),
+    /// The caller asked to stop (its client went away).
+    #[error("cancelled: the request was given up")]
+    Cancelled,
 }
 
 impl StoreError {

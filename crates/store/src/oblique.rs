@@ -174,6 +174,22 @@ impl Store {
         level: u32,
         interpolation: Interpolation,
     ) -> Result<Image2D, StoreError> {
+        self.oblique_until(plane, level, interpolation, &|| false)
+    }
+
+    /// [`Store::oblique`] that gives up with [`StoreError::Cancelled`] as
+    /// soon as `stop` says so, which it asks before each layer of tiles
+    /// (the server's answer when its client has gone away).
+    ///
+    /// # Errors
+    /// As [`Store::oblique`], and [`StoreError::Cancelled`].
+    pub fn oblique_until(
+        &self,
+        plane: &Plane,
+        level: u32,
+        interpolation: Interpolation,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Image2D, StoreError> {
         plane.check().map_err(StoreError::Plane)?;
         let full = self.geom.dims.full_box();
         // Checks the level (and that the volume is not empty).
@@ -227,6 +243,9 @@ impl Store {
             let layer = tz * tiles[0] * tiles[1]..(tz + 1) * tiles[0] * tiles[1];
             if starts[layer.start] == starts[layer.end] {
                 continue;
+            }
+            if stop() {
+                return Err(StoreError::Cancelled);
             }
             // Each tile with samples, one voxel more on its upper faces,
             // as a level-0 box.
@@ -524,6 +543,37 @@ mod tests {
             st.misses
         );
         assert_eq!(st.misses as usize, st.entries, "each packet decoded once");
+    }
+
+    /// A stop asked for before a layer ends the work there.
+    #[test]
+    fn a_stopped_plane_is_cancelled() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = store_of(&ramp(Dims::new(40, 40, 100)), dir.path());
+        let plane = Plane {
+            origin: [0.0, 20.0, 0.0],
+            u: [1.0, 0.0, 0.0],
+            v: [0.0, 0.0, 1.0],
+            width: 40,
+            height: 100,
+        };
+        let asked = std::cell::Cell::new(0);
+        let stop_second = || {
+            asked.set(asked.get() + 1);
+            asked.get() >= 2
+        };
+        assert!(matches!(
+            store.oblique_until(&plane, 0, Interpolation::Linear, &stop_second),
+            Err(StoreError::Cancelled)
+        ));
+        assert_eq!(
+            asked.get(),
+            2,
+            "asked before each layer, stopped at the second"
+        );
+        assert!(store
+            .oblique_until(&plane, 0, Interpolation::Linear, &|| false)
+            .is_ok());
     }
 
     #[test]
