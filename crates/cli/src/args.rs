@@ -141,7 +141,7 @@ pub enum Command {
         #[arg(long, value_name = "VX,VY,VZ", value_parser = volstream_store::parse_vec3, allow_hyphen_values = true)]
         v: [f64; 3],
         /// Pixels per row and rows.
-        #[arg(long, value_name = "W,H", value_parser = parse_size)]
+        #[arg(long, value_name = "W,H", value_parser = volstream_store::parse_size)]
         size: (usize, usize),
         /// Level T to sample.
         #[arg(long, value_name = "T", default_value_t = 0)]
@@ -291,15 +291,6 @@ fn parse_dims(s: &str) -> Result<Dims, String> {
 }
 
 /// Parses `LO,HI` with LO < HI.
-fn parse_size(s: &str) -> Result<(usize, usize), String> {
-    let bad = || format!("{s:?} is not W,H (two positive integers)");
-    let (w, h) = s.split_once(',').ok_or_else(bad)?;
-    Ok((
-        w.trim().parse().map_err(|_| bad())?,
-        h.trim().parse().map_err(|_| bad())?,
-    ))
-}
-
 pub fn parse_window(s: &str) -> Result<(f64, f64), String> {
     let parts: Vec<&str> = s.split(',').collect();
     let bad = || format!("window {s:?} is malformed: expected LO,HI with LO < HI");

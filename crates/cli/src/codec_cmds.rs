@@ -164,10 +164,8 @@ pub fn oblique(
         .oblique(plane, level, interpolation)
         .map_err(|e| store_failure(store_path, e))?;
     if let Some((lo, hi)) = window {
-        let dims = volstream_volume::Dims::new(image.width, image.height, 1);
-        image = volstream_volume::Volume::new(dims, image.voxel, image.data)
-            .and_then(|v| v.window_to_u8(lo, hi))
-            .and_then(|v| v.slice(volstream_volume::Axis::Z, 0))
+        image = image
+            .window_to_u8(lo, hi)
             .map_err(|e| Failure::usage(format!("{}: {e}", store_path.display())))?;
     }
     let [lo, hi] = store.manifest().value_range;

@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use volstream_store::Store;
-use volstream_volume::{Axis, Box3, Dims, Image2D, Volume};
+use volstream_volume::{Axis, Box3, Image2D};
 
 type Params = Query<HashMap<String, String>>;
 
@@ -515,13 +515,9 @@ fn cross_section_png(
     store: &Store,
 ) -> Result<Vec<u8>, ApiError> {
     if let Some((lo, hi)) = window {
-        let dims = Dims::new(image.width, image.height, 1);
-        image = Volume::new(dims, image.voxel, image.data)
-            .map_err(ApiError::internal)?
+        image = image
             .window_to_u8(lo, hi)
-            .map_err(|e| ApiError::bad_request(format!("window: {e}")))?
-            .slice(Axis::Z, 0)
-            .map_err(ApiError::internal)?;
+            .map_err(|e| ApiError::bad_request(format!("window: {e}")))?;
     }
     let [lo, hi] = store.manifest().value_range;
     let mut out = Vec::new();
@@ -558,11 +554,8 @@ pub async fn oblique(
     let size = p
         .get("size")
         .ok_or_else(|| ApiError::bad_request("size: missing; expected W,H"))?;
-    let bad_size =
-        || ApiError::bad_request(format!("size: {size:?} is not W,H (two positive integers)"));
-    let (w, h) = size.split_once(',').ok_or_else(bad_size)?;
-    let width: usize = w.trim().parse().map_err(|_| bad_size())?;
-    let height: usize = h.trim().parse().map_err(|_| bad_size())?;
+    let (width, height) = volstream_store::parse_size(size)
+        .map_err(|e| ApiError::bad_request(format!("size: {e}")))?;
     let plane = volstream_store::Plane {
         origin,
         u,
@@ -615,12 +608,7 @@ pub async fn preview(
                 .map_err(|e| ApiError::bad_request(format!("camera: {e}")))?,
         ),
     };
-    let window = match p.get("window") {
-        None => None,
-        Some(w) => {
-            Some(parse_window(w).map_err(|e| ApiError::bad_request(format!("window: {e}")))?)
-        }
-    };
+    let window = window_param(&p)?;
     // The picture depends on the store, the parameters and the renderer.
     let key = format!("{}{camera:?}{window:?}", preview::VERSION);
     let tag = etag(

@@ -30,7 +30,7 @@ mod cache;
 mod oblique;
 
 pub use cache::{CacheStats, DecodedCache};
-pub use oblique::{parse_vec3, Interpolation, Plane, MAX_PLANE_PIXELS};
+pub use oblique::{parse_size, parse_vec3, Interpolation, Plane, MAX_PLANE_PIXELS};
 
 use rayon::prelude::*;
 use std::fs::{self, File, OpenOptions};
@@ -752,28 +752,46 @@ impl Store {
             slab.min[2] = roi.min[2].max(z << level);
             slab.max[2] = roi.max[2].min(z_end << level);
             let indices = self.plan(Some(slab), level, None)?;
-            self.load_into(&mut rec, &indices)?;
-            held.extend(indices);
-            held.sort_unstable();
-            held.dedup();
+            self.load_held(&mut rec, &mut held, indices)?;
             sink(rec.extract(&slab, level).map_err(StoreError::from)?)?;
-            // Packets whose bricks end (in level-0 planes) before the next
-            // slab starts are not needed again.
-            let next = slab.max[2];
-            held.retain(|&i| {
-                let key = self.manifest.packets[i].key();
-                let k = key.level;
-                let end = self.geom.brick_box(&key).max[2] << k;
-                if end <= next {
-                    rec.forget(&key);
-                    false
-                } else {
-                    true
-                }
-            });
+            self.forget_before(&mut rec, &mut held, slab.max[2]);
             z = z_end;
         }
         Ok(())
+    }
+
+    /// Loads the packets `indices` (each once, however often listed) into
+    /// `rec` for a walk along z, and records them in `held` (sorted, once
+    /// each) for [`Store::forget_before`].
+    fn load_held(
+        &self,
+        rec: &mut Reconstructor,
+        held: &mut Vec<usize>,
+        mut indices: Vec<usize>,
+    ) -> Result<(), StoreError> {
+        indices.sort_unstable();
+        indices.dedup();
+        self.load_into(rec, &indices)?;
+        held.extend(indices);
+        held.sort_unstable();
+        held.dedup();
+        Ok(())
+    }
+
+    /// Drops from `rec` and `held` the packets whose bricks end (in level-0
+    /// planes) at or before plane `z`, which a walk along z that goes on
+    /// from `z` needs no more: memory then holds about one slab's packets.
+    fn forget_before(&self, rec: &mut Reconstructor, held: &mut Vec<usize>, z: usize) {
+        held.retain(|&i| {
+            let key = self.manifest.packets[i].key();
+            let end = self.geom.brick_box(&key).max[2] << key.level;
+            if end <= z {
+                rec.forget(&key);
+                false
+            } else {
+                true
+            }
+        });
     }
 
     /// Checks every packet: its CRC, that its header is the packet the

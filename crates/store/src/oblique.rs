@@ -22,6 +22,9 @@ use volstream_volume::{Box3, Image2D, Volume};
 /// Tile edge, in level-`T` voxels.
 const TILE: usize = 32;
 
+/// Bound on the magnitude of a plane's coordinates and steps.
+const MAX_COORD: f64 = 1e12;
+
 /// Most samples of one cross-section (4096 × 4096; the request then
 /// holds 8 bytes per sample besides the image).
 pub const MAX_PLANE_PIXELS: usize = 1 << 24;
@@ -70,16 +73,30 @@ impl std::str::FromStr for Interpolation {
 /// # Errors
 /// A message quoting the text.
 pub fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let bad = || format!("{s:?} is not three numbers A,B,C (finite, below 1e12 in magnitude)");
+    let bad =
+        || format!("{s:?} is not three numbers A,B,C (finite, below {MAX_COORD:e} in magnitude)");
     let v: Vec<f64> = s
         .split(',')
         .map(|t| t.trim().parse::<f64>())
         .collect::<Result<_, _>>()
         .map_err(|_| bad())?;
     match v[..] {
-        [a, b, c] if v.iter().all(|x| x.abs() < 1e12) => Ok([a, b, c]),
+        [a, b, c] if v.iter().all(|x| x.abs() < MAX_COORD) => Ok([a, b, c]),
         _ => Err(bad()),
     }
+}
+
+/// Two counts `W,H` (a plane's width and height in pixels).
+///
+/// # Errors
+/// A message quoting the text.
+pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("{s:?} is not W,H (two positive integers)");
+    let (w, h) = s.split_once(',').ok_or_else(bad)?;
+    Ok((
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    ))
 }
 
 impl Plane {
@@ -89,7 +106,7 @@ impl Plane {
     /// # Errors
     /// A message naming what is wrong.
     pub fn check(&self) -> Result<(), String> {
-        let finite = |a: &[f64; 3]| a.iter().all(|v| v.is_finite() && v.abs() < 1e12);
+        let finite = |a: &[f64; 3]| a.iter().all(|v| v.abs() < MAX_COORD);
         if !finite(&self.origin) || !finite(&self.u) || !finite(&self.v) {
             return Err("origin, u and v must be finite numbers".into());
         }
@@ -266,12 +283,7 @@ impl Store {
             for (_, b) in &boxes {
                 indices.extend(self.plan(Some(*b), level, None)?);
             }
-            indices.sort_unstable();
-            indices.dedup();
-            self.load_into(&mut rec, &indices)?;
-            held.extend(indices);
-            held.sort_unstable();
-            held.dedup();
+            self.load_held(&mut rec, &mut held, indices)?;
             for (t, b) in &boxes {
                 let tile = rec.extract(b, level)?;
                 let min = b.at_level(level).min;
@@ -286,19 +298,9 @@ impl Store {
                     write_sample(&tile, at, s.frac, interpolation, out);
                 }
             }
-            // Packets whose bricks end (in level-0 planes) before the next
-            // layer's tiles start are not needed again.
+            // The next layer's tiles start at this plane.
             let next = (((tz + 1) * TILE) << level).min(full.max[2]);
-            held.retain(|&i| {
-                let key = self.manifest.packets[i].key();
-                let end = self.geom.brick_box(&key).max[2] << key.level;
-                if end <= next {
-                    rec.forget(&key);
-                    false
-                } else {
-                    true
-                }
-            });
+            self.forget_before(&mut rec, &mut held, next);
         }
         Ok(Image2D {
             width: plane.width,

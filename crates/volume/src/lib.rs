@@ -168,6 +168,19 @@ pub struct Image2D {
     pub data: Vec<u8>,
 }
 
+impl Image2D {
+    /// [`Volume::window_to_u8`] of the image's pixels.
+    ///
+    /// # Errors
+    /// As [`Volume::window_to_u8`]; [`VolumeError`] where the bytes do not
+    /// hold `width * height` pixels.
+    pub fn window_to_u8(self, lo: f64, hi: f64) -> Result<Image2D, VolumeError> {
+        Volume::new(Dims::new(self.width, self.height, 1), self.voxel, self.data)?
+            .window_to_u8(lo, hi)?
+            .slice(Axis::Z, 0)
+    }
+}
+
 /// The origin and metadata of the box that starts at voxel `min` of a
 /// volume with these: the origin moved `min` voxels along the axis
 /// directions, NIfTI's transforms shifted by `min` (what [`Volume::crop`]
