@@ -391,6 +391,7 @@ impl Coeffs {
         }
     }
     /// Copies coefficients `start .. start + dst.len()` into `dst`.
+    #[inline(always)]
     pub fn copy_to(&self, start: usize, dst: &mut [i32]) {
         let end = start + dst.len();
         match self {

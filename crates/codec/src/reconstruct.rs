@@ -6,7 +6,7 @@ use crate::manifest::{Manifest, ManifestError};
 use crate::packet::{
     decode_payload_low, Coeffs, DecodedPacket, DetailContext, PacketError, PacketHeader,
 };
-use crate::transform::{inv_x, inverse_x_rows, inverse_zy};
+use crate::transform::{inv_x, inverse_zy};
 use crate::voxels::write_row;
 use crate::CodecError;
 use std::sync::Arc;
@@ -19,6 +19,13 @@ pub const TILE: usize = 64;
 /// Tiles are this much longer along x: rows of the last inverse cycle go
 /// straight to the output, and longer rows spread its per-row work.
 const TILE_X: usize = 4 * TILE;
+
+/// Packets a tile reads besides those the reconstructor holds: the finest
+/// ones that [`Reconstructor::extract_fetching`] fetched for it.
+type Overlay = [(PacketKey, Arc<Coeffs>)];
+
+/// The fetch of [`Reconstructor::extract`], which has none.
+type NoFetch = dyn Fn(&PacketKey) -> Result<Arc<Coeffs>, ReconstructError> + Sync;
 
 /// Errors of reconstruction.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -750,48 +757,143 @@ impl Reconstructor {
     /// [`ReconstructError::Roi`], [`ReconstructError::Level`], or
     /// [`ReconstructError::Missing`] naming the first packet not received.
     pub fn extract(&self, roi: &Box3, level: u32) -> Result<Volume, ReconstructError> {
+        self.extract_with(roi, level, None::<&NoFetch>)
+    }
+
+    /// [`Reconstructor::extract`] where the packets of the finest detail
+    /// level the box needs (level `level + 1`) need not have been received:
+    /// each tile of the output asks `fetch` for those it reads that this
+    /// reconstructor does not hold, reconstructs, and drops them. The tiles
+    /// are aligned to those packets' bricks, so each is fetched once.
+    ///
+    /// That level is seven eighths of the coefficients: decoded tile by
+    /// tile, they are read back from the cache the decoder left them in,
+    /// not from memory, and they are never all held at once.
+    ///
+    /// # Errors
+    /// As [`Reconstructor::extract`] (a missing packet of a coarser level),
+    /// and the first error of `fetch`.
+    pub fn extract_fetching<E>(
+        &self,
+        roi: &Box3,
+        level: u32,
+        fetch: &(dyn Fn(&PacketKey) -> Result<Arc<Coeffs>, E> + Sync),
+    ) -> Result<Volume, E>
+    where
+        E: From<ReconstructError> + Send,
+    {
+        self.extract_with(roi, level, Some(fetch))
+    }
+
+    fn extract_with<E, F>(&self, roi: &Box3, level: u32, fetch: Option<&F>) -> Result<Volume, E>
+    where
+        E: From<ReconstructError> + Send,
+        F: Fn(&PacketKey) -> Result<Arc<Coeffs>, E> + Sync + ?Sized,
+    {
         self.check_roi(roi)?;
         if level > self.geom.levels {
             return Err(ReconstructError::Level {
                 level,
                 levels: self.geom.levels,
-            });
+            }
+            .into());
         }
-        if self.first_missing(roi, level).is_some() {
-            return Err(self.missing_error(roi, level));
+        // With a fetch, the finest detail level comes from it.
+        let held_from = if fetch.is_some() && level < self.geom.levels {
+            level + 1
+        } else {
+            level
+        };
+        if self.first_missing(roi, held_from).is_some() {
+            return Err(self.missing_error(roi, held_from).into());
         }
         let region = roi.at_level(level);
         let od = region.dims();
         let bpv = self.voxel.bytes_per_voxel();
-        let plane = od.x * od.y * bpv;
-        let mut data = vec![0u8; plane * od.z];
-        // One scratch per slab (a rayon task): its buffers are reused by
-        // every tile and level of the slab, so that reconstruction does not
-        // page-fault fresh allocations of a few MiB per tile.
-        let slab = |(i, chunk): (usize, &mut [u8])| {
-            let mut scratch = Scratch::default();
-            let z0 = region.min[2] + i * TILE;
-            let z1 = (z0 + TILE).min(region.max[2]);
-            let mut y0 = region.min[1];
-            while y0 < region.max[1] {
-                let y1 = (y0 + TILE).min(region.max[1]);
-                let mut x0 = region.min[0];
-                while x0 < region.max[0] {
-                    let x1 = (x0 + TILE_X).min(region.max[0]);
-                    let tile = Box3::new([x0, y0, z0], [x1, y1, z1]);
-                    self.write_tile(&tile, level, &region, z0, chunk, &mut scratch);
-                    x0 = x1;
-                }
-                y0 = y1;
+        let mut data = vec![0u8; od.x * od.y * od.z * bpv];
+        // Tiles on a grid of level-`level` positions aligned to the bricks
+        // of level `level + 1` (two positions per coefficient), so that a
+        // fetched packet serves one tile.
+        let b = 2 * self.geom.brick as usize;
+        let step = |n: usize| n.div_ceil(b).max(1) * b;
+        let grid = |a: usize, step: usize| -> Vec<(usize, usize)> {
+            let mut out = Vec::new();
+            let mut v = region.min[a];
+            while v < region.max[a] {
+                let end = ((v / step + 1) * step).min(region.max[a]);
+                out.push((v, end));
+                v = end;
             }
+            out
         };
+        let (xs, ys, zs) = (
+            grid(0, step(TILE_X)),
+            grid(1, step(TILE)),
+            grid(2, step(TILE)),
+        );
+        let mut tiles: Vec<(Box3, Vec<&mut [u8]>)> =
+            Vec::with_capacity(xs.len() * ys.len() * zs.len());
+        for &(z0, z1) in &zs {
+            for &(y0, y1) in &ys {
+                for &(x0, x1) in &xs {
+                    tiles.push((Box3::new([x0, y0, z0], [x1, y1, z1]), Vec::new()));
+                }
+            }
+        }
+        // Each output row cut at the tiles' x bounds, the pieces handed to
+        // their tiles: tiles are then independent, for any shape of box.
+        let (mut zi, mut yi) = (0, 0);
+        for (r, row) in data.chunks_exact_mut((od.x * bpv).max(1)).enumerate() {
+            let (y, z) = (region.min[1] + r % od.y, region.min[2] + r / od.y);
+            if y == region.min[1] {
+                yi = 0;
+                if z >= zs[zi].1 {
+                    zi += 1;
+                }
+            } else if y >= ys[yi].1 {
+                yi += 1;
+            }
+            let mut rest = row;
+            for (xi, &(x0, x1)) in xs.iter().enumerate() {
+                let (piece, tail) = std::mem::take(&mut rest).split_at_mut((x1 - x0) * bpv);
+                tiles[(zi * ys.len() + yi) * xs.len() + xi].1.push(piece);
+                rest = tail;
+            }
+        }
+        let fetched = fetch.is_some() && level < self.geom.levels;
+        let one_tile =
+            |scratch: &mut Scratch, (tile, mut rows): (Box3, Vec<&mut [u8]>)| -> Result<(), E> {
+                let mut overlay = Vec::new();
+                if let (Some(fetch), true) = (fetch, fetched) {
+                    let finest = tile.at_level(1);
+                    for key in self
+                        .geom
+                        .bricks_intersecting(PacketKind::Detail, level + 1, &finest)
+                    {
+                        if !self.is_decoded(&key) {
+                            overlay.push((key, fetch(&key)?));
+                        }
+                    }
+                }
+                write_tile_fast(self, &tile, level, &mut rows, scratch, &overlay);
+                Ok(())
+            };
         #[cfg(feature = "parallel")]
         {
             use rayon::prelude::*;
-            data.par_chunks_mut(plane * TILE).enumerate().for_each(slab);
+            // One scratch per rayon task, reused by each tile it takes, so
+            // that reconstruction does not page-fault fresh buffers.
+            tiles
+                .into_par_iter()
+                .try_for_each_init(Scratch::default, one_tile)?;
         }
         #[cfg(not(feature = "parallel"))]
-        data.chunks_mut(plane * TILE).enumerate().for_each(slab);
+        {
+            let mut scratch = Scratch::default();
+            tiles
+                .into_iter()
+                .try_for_each(|t| one_tile(&mut scratch, t))?;
+        }
 
         let scale = f64::from(1u32 << level.min(31));
         let spacing = self.spacing.map(|s| s.map(|v| v * scale));
@@ -807,34 +909,36 @@ impl Reconstructor {
             )),
             (o, _) => o,
         };
-        let mut volume = Volume::new(od, self.voxel, data)?
+        let mut volume = Volume::new(od, self.voxel, data)
+            .map_err(ReconstructError::from)?
             .with_spacing(spacing)
             .with_origin(origin);
         volume.metadata_mut().orientation = self.orientation;
         Ok(volume)
     }
 
-    /// Reconstructs one tile (level-`t` coordinates) and writes it into the
-    /// output slab that starts at level-`t` plane `slab_z0`.
+    /// Reconstructs one tile (level-`t` coordinates) into its output rows
+    /// (`rows[(z - tile.min[2]) * ny + (y - tile.min[1])]`, each the
+    /// tile's x range of voxels).
+    #[inline(always)]
     fn write_tile(
         &self,
         tile: &Box3,
         t: u32,
-        region: &Box3,
-        slab_z0: usize,
-        out: &mut [u8],
+        rows: &mut [&mut [u8]],
         scratch: &mut Scratch,
+        overlay: &Overlay,
     ) {
-        let od = region.dims();
-        let bpv = self.voxel.bytes_per_voxel();
-        let ox = tile.min[0] - region.min[0];
         for c in 0..self.geom.components {
-            self.reconstruct_rows(c, tile, t, scratch, |y, z, row| {
-                let oz = z - slab_z0;
-                let oy = y - region.min[1];
-                let start = ((oz * od.y + oy) * od.x + ox) * bpv;
-                write_row(self.voxel, c, row, &mut out[start..start + row.len() * bpv]);
-            });
+            let mut sink = VoxelRows {
+                voxel: self.voxel,
+                component: c,
+                rows: &mut *rows,
+                y0: tile.min[1],
+                z0: tile.min[2],
+                ny: tile.dims().y,
+            };
+            self.reconstruct_rows(c, tile, t, scratch, overlay, &mut sink);
         }
     }
 
@@ -843,11 +947,12 @@ impl Reconstructor {
     fn reconstruct(&self, c: usize, tile: &Box3, t: u32, scratch: &mut Scratch) {
         let q = tile.dims();
         let mut band = std::mem::take(&mut scratch.spare);
-        refill(&mut band, q.x * q.y * q.z);
-        self.reconstruct_rows(c, tile, t, scratch, |y, z, row| {
-            let at = ((z - tile.min[2]) * q.y + (y - tile.min[1])) * q.x;
-            band[at..at + row.len()].copy_from_slice(row);
-        });
+        resize_for_overwrite(&mut band, q.x * q.y * q.z);
+        let mut sink = BandRows {
+            band: &mut band,
+            region: *tile,
+        };
+        self.reconstruct_rows(c, tile, t, scratch, &[], &mut sink);
         scratch.spare = std::mem::replace(&mut scratch.low, band);
     }
 
@@ -860,13 +965,15 @@ impl Reconstructor {
     /// The levels above `t + 1` are inverted into `scratch.low`; the last
     /// one, seven eighths of the work, goes straight from the packets'
     /// coefficients to the sink, row by row through buffers that stay in L1.
+    #[inline(always)]
     fn reconstruct_rows(
         &self,
         c: usize,
         tile: &Box3,
         t: u32,
         scratch: &mut Scratch,
-        mut sink: impl FnMut(usize, usize, &[i32]),
+        overlay: &Overlay,
+        sink: &mut impl RowSink,
     ) {
         let l = self.geom.levels;
         let region_at = |k: u32| tile.at_level(k - t);
@@ -877,7 +984,7 @@ impl Reconstructor {
             for z in 0..q.z {
                 for y in 0..q.y {
                     let row = &scratch.low[(z * q.y + y) * q.x..][..q.x];
-                    sink(top.min[1] + y, top.min[2] + z, row);
+                    sink.row(top.min[1] + y, top.min[2] + z, row);
                 }
             }
             return;
@@ -886,7 +993,7 @@ impl Reconstructor {
             let next = region_at(k - 1);
             let nd = next.dims();
             let mut band = std::mem::take(&mut scratch.spare);
-            refill(&mut band, nd.x * nd.y * nd.z);
+            resize_for_overwrite(&mut band, nd.x * nd.y * nd.z);
             let low = std::mem::take(&mut scratch.low);
             self.inverse_level(
                 c,
@@ -895,9 +1002,10 @@ impl Reconstructor {
                 &low,
                 &next,
                 &mut scratch.rows,
-                |y, z, row| {
-                    let at = ((z - next.min[2]) * nd.y + (y - next.min[1])) * nd.x;
-                    band[at..at + row.len()].copy_from_slice(row);
+                overlay,
+                &mut BandRows {
+                    band: &mut band,
+                    region: next,
                 },
             );
             scratch.spare = low;
@@ -911,6 +1019,7 @@ impl Reconstructor {
             &low,
             tile,
             &mut scratch.rows,
+            overlay,
             sink,
         );
         scratch.low = low;
@@ -921,6 +1030,7 @@ impl Reconstructor {
     /// detail subbands come from the level-`k` packets, and each output row
     /// inside `next` (level `k - 1`) goes to `sink(y, z, row)`.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn inverse_level(
         &self,
         c: usize,
@@ -929,7 +1039,8 @@ impl Reconstructor {
         low: &[i32],
         next: &Box3,
         rows: &mut RowBuffers,
-        mut sink: impl FnMut(usize, usize, &[i32]),
+        overlay: &Overlay,
+        sink: &mut impl RowSink,
     ) {
         let parent = self.geom.band_dims(k - 1);
         let h = r.dims();
@@ -938,7 +1049,7 @@ impl Reconstructor {
         let x0 = 2 * r.min[0];
         let nx = (2 * r.max[0]).min(parent[0]) - x0;
         let keep = next.min[0] - x0..next.max[0] - x0;
-        let sources = self.subband_sources(c, k, r);
+        let sources = self.subband_sources(c, k, r, overlay);
         rows.prepare(m, nx);
         for kz in r.min[2]..r.max[2] {
             let z1 = 2 * kz + 1 < parent[2];
@@ -951,24 +1062,21 @@ impl Reconstructor {
                     fill_row(&sources[s], ky, kz, r.min[0], o);
                 }
                 inverse_zy([&mut *o0, o1, o2, o3, o4, o5, o6, o7], y1, z1);
+                // The x steps of the (up to) four output rows of the cell
+                // row, as `inverse_x_rows` orders them; written out so that
+                // the sink is inlined into the AVX2 clone of the caller.
                 let out = &mut rows.out;
-                inverse_x_rows(
-                    [o0, o1, o2, o3, o4, o5, o6, o7],
-                    ky,
-                    kz,
-                    y1,
-                    z1,
-                    |y, z, l, hh| {
-                        if next.min[1] <= y
-                            && y < next.max[1]
-                            && next.min[2] <= z
-                            && z < next.max[2]
-                        {
-                            inv_x(l, hh, out);
-                            sink(y, z, &out[keep.clone()]);
-                        }
-                    },
-                );
+                let (y, z) = (2 * ky, 2 * kz);
+                emit_row(sink, next, &keep, out, y, z, o0, o1);
+                if y1 {
+                    emit_row(sink, next, &keep, out, y + 1, z, o2, o3);
+                }
+                if z1 {
+                    emit_row(sink, next, &keep, out, y, z + 1, o4, o5);
+                    if y1 {
+                        emit_row(sink, next, &keep, out, y + 1, z + 1, o6, o7);
+                    }
+                }
             }
         }
     }
@@ -976,10 +1084,19 @@ impl Reconstructor {
     /// Where detail subbands `1..8` of component `c` of the level-`k`
     /// packets that meet `r` lie: one entry per subband, listing each
     /// received packet's part of it.
-    fn subband_sources(&self, c: usize, k: u32, r: &Box3) -> [Vec<SubbandPart<'_>>; 7] {
-        let mut out: [Vec<SubbandPart<'_>>; 7] = Default::default();
+    fn subband_sources<'a>(
+        &'a self,
+        c: usize,
+        k: u32,
+        r: &Box3,
+        overlay: &'a Overlay,
+    ) -> [Vec<SubbandPart<'a>>; 7] {
+        let mut out: [Vec<SubbandPart<'a>>; 7] = Default::default();
         for key in self.geom.bricks_intersecting(PacketKind::Detail, k, r) {
-            let Some(coeffs) = self.coeffs(&key) else {
+            let Some(coeffs) = self
+                .coeffs(&key)
+                .or_else(|| overlay.iter().find(|(k, _)| *k == key).map(|(_, c)| &**c))
+            else {
                 continue;
             };
             let bb = self.geom.brick_box(&key);
@@ -1034,6 +1151,84 @@ impl Reconstructor {
     }
 }
 
+/// Where reconstructed rows go, one x row at a time: a trait rather than a
+/// closure so that each sink is inlined into the kernels' AVX2 clone.
+trait RowSink {
+    /// Takes the values of row `(y, z)` (the positions of the region the
+    /// rows are made for).
+    fn row(&mut self, y: usize, z: usize, values: &[i32]);
+}
+
+/// Rows into a low band laid over `region` (x fastest).
+struct BandRows<'a> {
+    band: &'a mut [i32],
+    region: Box3,
+}
+
+impl RowSink for BandRows<'_> {
+    #[inline(always)]
+    fn row(&mut self, y: usize, z: usize, values: &[i32]) {
+        let d = self.region.dims();
+        let at = ((z - self.region.min[2]) * d.y + (y - self.region.min[1])) * d.x;
+        self.band[at..at + values.len()].copy_from_slice(values);
+    }
+}
+
+/// Rows of one component into a tile's output rows (see
+/// [`Reconstructor::write_tile`]).
+struct VoxelRows<'a, 'b> {
+    voxel: VoxelType,
+    component: usize,
+    rows: &'a mut [&'b mut [u8]],
+    y0: usize,
+    z0: usize,
+    ny: usize,
+}
+
+impl RowSink for VoxelRows<'_, '_> {
+    #[inline(always)]
+    fn row(&mut self, y: usize, z: usize, values: &[i32]) {
+        let out = &mut self.rows[(z - self.z0) * self.ny + (y - self.y0)];
+        write_row(self.voxel, self.component, values, out);
+    }
+}
+
+/// The inverse x step of output row `(y, z)` from its low and high x
+/// bands, the part `keep` of it to `sink`; rows outside `next` are skipped.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn emit_row(
+    sink: &mut impl RowSink,
+    next: &Box3,
+    keep: &std::ops::Range<usize>,
+    out: &mut [i32],
+    y: usize,
+    z: usize,
+    low: &[i32],
+    high: &[i32],
+) {
+    if next.min[1] <= y && y < next.max[1] && next.min[2] <= z && z < next.max[2] {
+        inv_x(low, high, out);
+        sink.row(y, z, &out[keep.clone()]);
+    }
+}
+
+/// [`Reconstructor::write_tile`], compiled once more for AVX2 and chosen
+/// at run time where the CPU has it: the inverse cycles, the widening of
+/// the packets' coefficients and the narrowing to voxels, all inlined into
+/// it, run on twice as wide vectors as the baseline x86-64 build allows.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn write_tile_fast(
+    rec: &Reconstructor,
+    tile: &Box3,
+    t: u32,
+    rows: &mut [&mut [u8]],
+    scratch: &mut Scratch,
+    overlay: &Overlay,
+) {
+    rec.write_tile(tile, t, rows, scratch, overlay);
+}
+
 /// The part of one detail subband of one packet that an inverse cycle
 /// reads.
 struct SubbandPart<'a> {
@@ -1048,6 +1243,7 @@ struct SubbandPart<'a> {
 
 /// Fills `row` (level-`k` positions `x0 .. x0 + row.len()` of row
 /// `(y, z)`) with one subband's coefficients; zero where no part covers.
+#[inline(always)]
 fn fill_row(parts: &[SubbandPart<'_>], y: usize, z: usize, x0: usize, row: &mut [i32]) {
     let mut covered = 0;
     for p in parts {
@@ -1106,8 +1302,9 @@ struct Scratch {
     rows: RowBuffers,
 }
 
-/// Makes `v` hold `n` zeros, reusing its allocation.
-fn refill(v: &mut Vec<i32>, n: usize) {
-    v.clear();
+/// Makes `v` hold `n` values, reusing its allocation and leaving what it
+/// held: its callers write every position before reading it, and zeroing
+/// a low band first cost a pass over it.
+fn resize_for_overwrite(v: &mut Vec<i32>, n: usize) {
     v.resize(n, 0);
 }

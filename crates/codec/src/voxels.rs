@@ -66,6 +66,7 @@ pub(crate) fn component_value(voxel: VoxelType, v: i32) -> i64 {
 
 /// Writes component `comp` of a run of voxels (`values`, one per voxel)
 /// into canonical bytes `row` (`values.len()` voxels).
+#[inline(always)]
 pub(crate) fn write_row(voxel: VoxelType, comp: usize, values: &[i32], row: &mut [u8]) {
     match voxel {
         VoxelType::U8 | VoxelType::I8 => {

@@ -4,9 +4,10 @@ mod common;
 
 use common::{encode_all, pick_roi};
 use proptest::prelude::*;
+use std::sync::{Arc, Mutex};
 use volstream_codec::{
-    decode_packet, encode, plan_keys, CodecPolicy, EncodeOptions, Geometry, PacketKind,
-    Reconstructor,
+    decode_packet, encode, plan_keys, CodecPolicy, Coeffs, EncodeOptions, Geometry, PacketHeader,
+    PacketKey, PacketKind, ReconstructError, Reconstructor,
 };
 use volstream_volume::{Box3, Dims, Volume, VoxelType};
 
@@ -220,6 +221,30 @@ fn check_roi_decode(case: &RoiCase) -> Result<(), TestCaseError> {
     let got = rec.extract(&roi, target).unwrap();
     prop_assert_eq!(got.dims(), roi.at_level(target).dims());
     prop_assert_eq!(as_i64(&got), expected(&vol, target, &roi));
+
+    // The same box with the finest level fetched tile by tile: each of
+    // those packets once, the same voxels.
+    let finest = |k: &PacketKey| k.kind == PacketKind::Detail && k.level == target + 1;
+    let mut held = s.reconstructor();
+    for &i in &order {
+        if !finest(&packets[i].key) {
+            held.push_packet(&packets[i].bytes).unwrap();
+        }
+    }
+    let fetched = Mutex::new(Vec::new());
+    let fetch = |key: &PacketKey| -> Result<Arc<Coeffs>, ReconstructError> {
+        fetched.lock().unwrap().push(*key);
+        let bytes = &packets[g.key_index(key).unwrap()].bytes;
+        let h = PacketHeader::parse(bytes)?;
+        Ok(Arc::new(held.decode(&h, bytes)?.coeffs))
+    };
+    let streamed = held.extract_fetching(&roi, target, &fetch).unwrap();
+    prop_assert_eq!(&streamed, &got);
+    let mut fetched = fetched.into_inner().unwrap();
+    fetched.sort();
+    let mut wanted: Vec<PacketKey> = keys.iter().copied().filter(|k| finest(k)).collect();
+    wanted.sort();
+    prop_assert_eq!(fetched, wanted);
 
     // Everything: level 0 of the whole volume is the original.
     for p in &packets {

@@ -714,10 +714,47 @@ impl Store {
     /// for a damaged packet (CRC), [`StoreError::Io`].
     pub fn decode(&self, level: u32, roi: Option<Box3>) -> Result<Volume, StoreError> {
         let roi = roi.unwrap_or_else(|| self.geom.dims.full_box());
-        let indices = self.plan(Some(roi), level, None)?;
+        let mut indices = self.plan(Some(roi), level, None)?;
         let mut rec = self.reconstructor();
+        if self.cache.is_some() {
+            // Every packet goes through the cache, for the next request.
+            self.load_into(&mut rec, &indices)?;
+            return Ok(rec.extract(&roi, level)?);
+        }
+        // The finest level is decoded tile by tile as the extraction needs
+        // it, and dropped after (Reconstructor::extract_fetching).
+        indices.retain(|&i| !self.is_finest(i, level));
         self.load_into(&mut rec, &indices)?;
-        Ok(rec.extract(&roi, level)?)
+        rec.extract_fetching(&roi, level, &|key| self.fetch(&rec, key, &roi, level))
+    }
+
+    /// True when packet `index` is a detail packet of level `level + 1`:
+    /// the finest that a decode at `level` reads.
+    fn is_finest(&self, index: usize, level: u32) -> bool {
+        self.manifest
+            .packets
+            .get(index)
+            .is_some_and(|e| e.kind == PacketKind::Detail && e.level == level + 1)
+    }
+
+    /// Reads and decodes the packet `key` for `rec`, for an extraction of
+    /// `roi` at `level`.
+    fn fetch(
+        &self,
+        rec: &Reconstructor,
+        key: &PacketKey,
+        roi: &Box3,
+        level: u32,
+    ) -> Result<Arc<volstream_codec::Coeffs>, StoreError> {
+        let index = self
+            .manifest
+            .index_of(key)
+            .ok_or(ReconstructError::Missing {
+                key: *key,
+                level,
+                roi: *roi,
+            })?;
+        Ok(Arc::new(self.load(rec, index)?.coeffs))
     }
 
     /// [`Store::decode`] in slabs: the volume at `level` on `roi` (all of
@@ -751,9 +788,17 @@ impl Store {
             let mut slab = roi;
             slab.min[2] = roi.min[2].max(z << level);
             slab.max[2] = roi.max[2].min(z_end << level);
-            let indices = self.plan(Some(slab), level, None)?;
-            self.load_held(&mut rec, &mut held, indices)?;
-            sink(rec.extract(&slab, level).map_err(StoreError::from)?)?;
+            let mut indices = self.plan(Some(slab), level, None)?;
+            let part = if self.cache.is_some() {
+                self.load_held(&mut rec, &mut held, indices)?;
+                rec.extract(&slab, level).map_err(StoreError::from)?
+            } else {
+                // As in Store::decode, the finest level tile by tile.
+                indices.retain(|&i| !self.is_finest(i, level));
+                self.load_held(&mut rec, &mut held, indices)?;
+                rec.extract_fetching(&slab, level, &|key| self.fetch(&rec, key, &slab, level))?
+            };
+            sink(part)?;
             self.forget_before(&mut rec, &mut held, slab.max[2]);
             z = z_end;
         }
