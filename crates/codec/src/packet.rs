@@ -393,18 +393,27 @@ impl Coeffs {
     /// Copies coefficients `start .. start + dst.len()` into `dst`.
     #[inline(always)]
     pub fn copy_to(&self, start: usize, dst: &mut [i32]) {
+        self.copy_to_lanes(start, dst);
+    }
+    /// [`Coeffs::copy_to`] into the lanes of an inverse kernel (narrowing,
+    /// wrapping, to `i16` where the caller knows the values fit).
+    #[inline(always)]
+    pub(crate) fn copy_to_lanes<T: crate::transform::Lane>(&self, start: usize, dst: &mut [T]) {
         let end = start + dst.len();
         match self {
-            Coeffs::Zero(_) => dst.fill(0),
+            Coeffs::Zero(_) => dst.fill(T::default()),
             Coeffs::I8(v) => dst
                 .iter_mut()
                 .zip(&v[start..end])
-                .for_each(|(d, &s)| *d = s.into()),
+                .for_each(|(d, &s)| *d = T::from_i8(s)),
             Coeffs::I16(v) => dst
                 .iter_mut()
                 .zip(&v[start..end])
-                .for_each(|(d, &s)| *d = s.into()),
-            Coeffs::I32(v) => dst.copy_from_slice(&v[start..end]),
+                .for_each(|(d, &s)| *d = T::from_i16(s)),
+            Coeffs::I32(v) => dst
+                .iter_mut()
+                .zip(&v[start..end])
+                .for_each(|(d, &s)| *d = T::from_i32(s)),
         }
     }
     /// The narrowest representation of `v`.

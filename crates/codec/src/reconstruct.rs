@@ -6,7 +6,7 @@ use crate::manifest::{Manifest, ManifestError};
 use crate::packet::{
     decode_payload_low, Coeffs, DecodedPacket, DetailContext, PacketError, PacketHeader,
 };
-use crate::transform::{inv_x, inverse_zy};
+use crate::transform::{inv_x, inverse_zy, Lane};
 use crate::voxels::write_row;
 use crate::CodecError;
 use std::sync::Arc;
@@ -135,6 +135,26 @@ pub struct Reconstructor {
     /// The same per detail level (index `k - 1`).
     pending_at: Vec<usize>,
     heap: usize,
+    /// The last inverse cycle runs on `i16` lanes: every value of a cycle
+    /// fits (see [`narrow_lanes`]).
+    narrow: bool,
+}
+
+/// True when every value an inverse cycle of these voxels passes through
+/// fits `i16`. With voxels in `[lo, hi]` and `R = hi - lo`, a cycle's
+/// low bands stay in `[lo, hi]` and its details in `[-4R, 4R]` (`R` after
+/// the x step, `2R` after y, `4R` after z, as the inverse retraces them):
+/// 8-bit components always, 16-bit ones whose range (the manifest's) spans
+/// at most 8191, e.g. 12-bit CT and MR. Values outside it (a damaged
+/// store) wrap, as all the inverse arithmetic does, and cannot panic.
+fn narrow_lanes(voxel: VoxelType, range: Option<[f64; 2]>) -> bool {
+    match voxel {
+        VoxelType::U8 | VoxelType::I8 | VoxelType::Rgba8 => true,
+        VoxelType::U16 | VoxelType::I16 => range.is_some_and(|[lo, hi]| {
+            lo >= f64::from(i16::MIN) && hi <= f64::from(i16::MAX) && hi - lo <= 8191.0
+        }),
+        _ => false,
+    }
 }
 
 impl Reconstructor {
@@ -151,8 +171,9 @@ impl Reconstructor {
     /// A reconstructor for a manifest already validated to describe `geom`
     /// ([`Manifest::validate`]): its voxel type, placement and weights.
     pub fn for_manifest(geom: Geometry, manifest: &Manifest) -> Self {
-        Self::from_geometry(geom, manifest.voxel)
-            .with_spacing(manifest.spacing)
+        let mut rec = Self::from_geometry(geom, manifest.voxel);
+        rec.narrow = narrow_lanes(manifest.voxel, Some(manifest.value_range));
+        rec.with_spacing(manifest.spacing)
             .with_origin(manifest.origin)
             .with_orientation(manifest.orientation)
             .with_model(manifest.ctx_model())
@@ -177,6 +198,7 @@ impl Reconstructor {
             pending: 0,
             pending_at: vec![0; geom.levels as usize],
             heap: 0,
+            narrow: narrow_lanes(voxel, None),
         }
     }
 
@@ -938,7 +960,11 @@ impl Reconstructor {
                 z0: tile.min[2],
                 ny: tile.dims().y,
             };
-            self.reconstruct_rows(c, tile, t, scratch, overlay, &mut sink);
+            if self.narrow {
+                self.reconstruct_rows::<i16, _>(c, tile, t, scratch, overlay, &mut sink);
+            } else {
+                self.reconstruct_rows::<i32, _>(c, tile, t, scratch, overlay, &mut sink);
+            }
         }
     }
 
@@ -952,7 +978,7 @@ impl Reconstructor {
             band: &mut band,
             region: *tile,
         };
-        self.reconstruct_rows(c, tile, t, scratch, &[], &mut sink);
+        self.reconstruct_rows::<i32, _>(c, tile, t, scratch, &[], &mut sink);
         scratch.spare = std::mem::replace(&mut scratch.low, band);
     }
 
@@ -966,14 +992,14 @@ impl Reconstructor {
     /// one, seven eighths of the work, goes straight from the packets'
     /// coefficients to the sink, row by row through buffers that stay in L1.
     #[inline(always)]
-    fn reconstruct_rows(
+    fn reconstruct_rows<T: ScratchLane, S: RowSink<T> + RowSink<i32>>(
         &self,
         c: usize,
         tile: &Box3,
         t: u32,
         scratch: &mut Scratch,
         overlay: &Overlay,
-        sink: &mut impl RowSink,
+        sink: &mut S,
     ) {
         let l = self.geom.levels;
         let region_at = |k: u32| tile.at_level(k - t);
@@ -984,7 +1010,7 @@ impl Reconstructor {
             for z in 0..q.z {
                 for y in 0..q.y {
                     let row = &scratch.low[(z * q.y + y) * q.x..][..q.x];
-                    sink.row(top.min[1] + y, top.min[2] + z, row);
+                    RowSink::<i32>::row(sink, top.min[1] + y, top.min[2] + z, row);
                 }
             }
             return;
@@ -995,7 +1021,7 @@ impl Reconstructor {
             let mut band = std::mem::take(&mut scratch.spare);
             resize_for_overwrite(&mut band, nd.x * nd.y * nd.z);
             let low = std::mem::take(&mut scratch.low);
-            self.inverse_level(
+            self.inverse_level::<i32>(
                 c,
                 k,
                 &region_at(k),
@@ -1012,13 +1038,13 @@ impl Reconstructor {
             scratch.low = band;
         }
         let low = std::mem::take(&mut scratch.low);
-        self.inverse_level(
+        self.inverse_level::<T>(
             c,
             t + 1,
             &region_at(t + 1),
             &low,
             tile,
-            &mut scratch.rows,
+            T::rows(scratch),
             overlay,
             sink,
         );
@@ -1031,16 +1057,16 @@ impl Reconstructor {
     /// inside `next` (level `k - 1`) goes to `sink(y, z, row)`.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn inverse_level(
+    fn inverse_level<T: Lane>(
         &self,
         c: usize,
         k: u32,
         r: &Box3,
         low: &[i32],
         next: &Box3,
-        rows: &mut RowBuffers,
+        rows: &mut RowBuffers<T>,
         overlay: &Overlay,
-        sink: &mut impl RowSink,
+        sink: &mut impl RowSink<T>,
     ) {
         let parent = self.geom.band_dims(k - 1);
         let h = r.dims();
@@ -1057,7 +1083,9 @@ impl Reconstructor {
                 let y1 = 2 * ky + 1 < parent[1];
                 let [o0, o1, o2, o3, o4, o5, o6, o7] = &mut rows.bands;
                 let at = ((kz - r.min[2]) * h.y + (ky - r.min[1])) * m;
-                o0.copy_from_slice(&low[at..at + m]);
+                o0.iter_mut()
+                    .zip(&low[at..at + m])
+                    .for_each(|(o, &v)| *o = T::from_i32(v));
                 for (s, o) in [&mut *o1, o2, o3, o4, o5, o6, o7].into_iter().enumerate() {
                     fill_row(&sources[s], ky, kz, r.min[0], o);
                 }
@@ -1153,10 +1181,10 @@ impl Reconstructor {
 
 /// Where reconstructed rows go, one x row at a time: a trait rather than a
 /// closure so that each sink is inlined into the kernels' AVX2 clone.
-trait RowSink {
+trait RowSink<T> {
     /// Takes the values of row `(y, z)` (the positions of the region the
     /// rows are made for).
-    fn row(&mut self, y: usize, z: usize, values: &[i32]);
+    fn row(&mut self, y: usize, z: usize, values: &[T]);
 }
 
 /// Rows into a low band laid over `region` (x fastest).
@@ -1165,7 +1193,7 @@ struct BandRows<'a> {
     region: Box3,
 }
 
-impl RowSink for BandRows<'_> {
+impl RowSink<i32> for BandRows<'_> {
     #[inline(always)]
     fn row(&mut self, y: usize, z: usize, values: &[i32]) {
         let d = self.region.dims();
@@ -1185,9 +1213,9 @@ struct VoxelRows<'a, 'b> {
     ny: usize,
 }
 
-impl RowSink for VoxelRows<'_, '_> {
+impl<T: Lane> RowSink<T> for VoxelRows<'_, '_> {
     #[inline(always)]
-    fn row(&mut self, y: usize, z: usize, values: &[i32]) {
+    fn row(&mut self, y: usize, z: usize, values: &[T]) {
         let out = &mut self.rows[(z - self.z0) * self.ny + (y - self.y0)];
         write_row(self.voxel, self.component, values, out);
     }
@@ -1197,15 +1225,15 @@ impl RowSink for VoxelRows<'_, '_> {
 /// bands, the part `keep` of it to `sink`; rows outside `next` are skipped.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn emit_row(
-    sink: &mut impl RowSink,
+fn emit_row<T: Lane>(
+    sink: &mut impl RowSink<T>,
     next: &Box3,
     keep: &std::ops::Range<usize>,
-    out: &mut [i32],
+    out: &mut [T],
     y: usize,
     z: usize,
-    low: &[i32],
-    high: &[i32],
+    low: &[T],
+    high: &[T],
 ) {
     if next.min[1] <= y && y < next.max[1] && next.min[2] <= z && z < next.max[2] {
         inv_x(low, high, out);
@@ -1244,7 +1272,7 @@ struct SubbandPart<'a> {
 /// Fills `row` (level-`k` positions `x0 .. x0 + row.len()` of row
 /// `(y, z)`) with one subband's coefficients; zero where no part covers.
 #[inline(always)]
-fn fill_row(parts: &[SubbandPart<'_>], y: usize, z: usize, x0: usize, row: &mut [i32]) {
+fn fill_row<T: Lane>(parts: &[SubbandPart<'_>], y: usize, z: usize, x0: usize, row: &mut [T]) {
     let mut covered = 0;
     for p in parts {
         let m = &p.meet;
@@ -1258,32 +1286,49 @@ fn fill_row(parts: &[SubbandPart<'_>], y: usize, z: usize, x0: usize, row: &mut 
             + (m.min[0] - p.sub.min[0]);
         let d = m.min[0] - x0;
         if covered == 0 && len < row.len() {
-            row.fill(0);
+            row.fill(T::default());
         }
-        p.coeffs.copy_to(src, &mut row[d..d + len]);
+        p.coeffs.copy_to_lanes(src, &mut row[d..d + len]);
         covered += len;
     }
     if covered == 0 {
-        row.fill(0);
+        row.fill(T::default());
     }
 }
 
 /// The L1-sized rows of one inverse cycle.
 #[derive(Default)]
-struct RowBuffers {
+struct RowBuffers<T> {
     /// One row of each of the eight subbands.
-    bands: [Vec<i32>; 8],
+    bands: [Vec<T>; 8],
     /// One output row.
-    out: Vec<i32>,
+    out: Vec<T>,
 }
 
-impl RowBuffers {
+impl<T: Lane> RowBuffers<T> {
     /// Sizes the subband rows to `m` positions and the output row to `n`.
     fn prepare(&mut self, m: usize, n: usize) {
         for b in &mut self.bands {
-            b.resize(m, 0);
+            b.resize(m, T::default());
         }
-        self.out.resize(n, 0);
+        self.out.resize(n, T::default());
+    }
+}
+
+/// The lanes of a last inverse cycle, with its row buffers in a scratch.
+trait ScratchLane: Lane {
+    fn rows(scratch: &mut Scratch) -> &mut RowBuffers<Self>;
+}
+
+impl ScratchLane for i32 {
+    fn rows(scratch: &mut Scratch) -> &mut RowBuffers<i32> {
+        &mut scratch.rows
+    }
+}
+
+impl ScratchLane for i16 {
+    fn rows(scratch: &mut Scratch) -> &mut RowBuffers<i16> {
+        &mut scratch.rows16
     }
 }
 
@@ -1299,7 +1344,9 @@ struct Scratch {
     /// The buffer the next level's low band is written into.
     spare: Vec<i32>,
     /// The rows of one inverse cycle.
-    rows: RowBuffers,
+    rows: RowBuffers<i32>,
+    /// The same on `i16` lanes, for a last cycle that fits them.
+    rows16: RowBuffers<i16>,
 }
 
 /// Makes `v` hold `n` values, reusing its allocation and leaving what it

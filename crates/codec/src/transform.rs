@@ -35,12 +35,94 @@ fn fwd_pair(lo: &mut [i32], hi: &mut [i32]) {
     }
 }
 
+/// The integers the inverse kernels run on: `i32`, and `i16` where every
+/// value of a cycle fits 16 bits (the reconstructor decides), for twice as
+/// many lanes per vector. Arithmetic wraps.
+pub(crate) trait Lane: Copy + Default + Send + Sync + 'static {
+    /// `self - other`, wrapping.
+    fn sub(self, other: Self) -> Self;
+    /// `self + other`, wrapping.
+    fn add(self, other: Self) -> Self;
+    /// `floor(self / 2)`.
+    fn half(self) -> Self;
+    /// The low bits of `v` (wrapping where it does not fit).
+    fn from_i32(v: i32) -> Self;
+    /// `v` (wrapping where it does not fit).
+    fn from_i16(v: i16) -> Self;
+    /// `v`.
+    fn from_i8(v: i8) -> Self;
+    /// The value, widened.
+    fn to_i32(self) -> i32;
+}
+
+impl Lane for i32 {
+    #[inline(always)]
+    fn sub(self, other: Self) -> Self {
+        self.wrapping_sub(other)
+    }
+    #[inline(always)]
+    fn add(self, other: Self) -> Self {
+        self.wrapping_add(other)
+    }
+    #[inline(always)]
+    fn half(self) -> Self {
+        self >> 1
+    }
+    #[inline(always)]
+    fn from_i32(v: i32) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn from_i16(v: i16) -> Self {
+        v.into()
+    }
+    #[inline(always)]
+    fn from_i8(v: i8) -> Self {
+        v.into()
+    }
+    #[inline(always)]
+    fn to_i32(self) -> i32 {
+        self
+    }
+}
+
+impl Lane for i16 {
+    #[inline(always)]
+    fn sub(self, other: Self) -> Self {
+        self.wrapping_sub(other)
+    }
+    #[inline(always)]
+    fn add(self, other: Self) -> Self {
+        self.wrapping_add(other)
+    }
+    #[inline(always)]
+    fn half(self) -> Self {
+        self >> 1
+    }
+    #[inline(always)]
+    fn from_i32(v: i32) -> Self {
+        v as i16
+    }
+    #[inline(always)]
+    fn from_i16(v: i16) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn from_i8(v: i8) -> Self {
+        v.into()
+    }
+    #[inline(always)]
+    fn to_i32(self) -> i32 {
+        self.into()
+    }
+}
+
 #[inline(always)]
-fn inv_pair(lo: &mut [i32], hi: &mut [i32]) {
+fn inv_pair<T: Lane>(lo: &mut [T], hi: &mut [T]) {
     for (s, d) in lo.iter_mut().zip(hi.iter_mut()) {
-        let a = s.wrapping_sub(*d >> 1);
+        let a = s.sub(d.half());
         *s = a;
-        *d = a.wrapping_add(*d);
+        *d = a.add(*d);
     }
 }
 
@@ -68,7 +150,7 @@ fn fwd_x<T: Copy + Into<i32>>(row: &[T], l: &mut [i32], h: &mut [i32]) {
 /// subband rows (index = subband); `y1`, `z1`: the cells have a second
 /// sample along y, z (false on the last cell of an odd extent).
 #[inline(always)]
-pub(crate) fn inverse_zy(o: [&mut [i32]; 8], y1: bool, z1: bool) {
+pub(crate) fn inverse_zy<T: Lane>(o: [&mut [T]; 8], y1: bool, z1: bool) {
     let [o0, o1, o2, o3, o4, o5, o6, o7] = o;
     if z1 {
         inv_pair(o0, o4);
@@ -114,16 +196,16 @@ pub(crate) fn inverse_x_rows(
 
 /// The inverse x step of one row.
 #[inline(always)]
-pub(crate) fn inv_x(l: &[i32], h: &[i32], row: &mut [i32]) {
+pub(crate) fn inv_x<T: Lane>(l: &[T], h: &[T], row: &mut [T]) {
     let fx = row.len() / 2;
     for ((p, lo), hi) in row
         .chunks_exact_mut(2)
         .zip(l[..fx].iter())
         .zip(h[..fx].iter())
     {
-        let a = lo.wrapping_sub(hi >> 1);
+        let a = lo.sub(hi.half());
         p[0] = a;
-        p[1] = a.wrapping_add(*hi);
+        p[1] = a.add(*hi);
     }
     if row.len() % 2 == 1 {
         row[2 * fx] = l[fx];

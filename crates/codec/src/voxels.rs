@@ -67,29 +67,36 @@ pub(crate) fn component_value(voxel: VoxelType, v: i32) -> i64 {
 /// Writes component `comp` of a run of voxels (`values`, one per voxel)
 /// into canonical bytes `row` (`values.len()` voxels).
 #[inline(always)]
-pub(crate) fn write_row(voxel: VoxelType, comp: usize, values: &[i32], row: &mut [u8]) {
+pub(crate) fn write_row<T: crate::transform::Lane>(
+    voxel: VoxelType,
+    comp: usize,
+    values: &[T],
+    row: &mut [u8],
+) {
     match voxel {
         VoxelType::U8 | VoxelType::I8 => {
-            row.iter_mut().zip(values).for_each(|(o, &v)| *o = v as u8);
+            row.iter_mut()
+                .zip(values)
+                .for_each(|(o, &v)| *o = v.to_i32() as u8);
         }
         VoxelType::I32 => row
             .chunks_exact_mut(4)
             .zip(values)
-            .for_each(|(o, &v)| o.copy_from_slice(&v.to_le_bytes())),
+            .for_each(|(o, &v)| o.copy_from_slice(&v.to_i32().to_le_bytes())),
         VoxelType::U32 => row
             .chunks_exact_mut(4)
             .zip(values)
-            .for_each(|(o, &v)| o.copy_from_slice(&((v as u32) ^ U32_FLIP).to_le_bytes())),
+            .for_each(|(o, &v)| o.copy_from_slice(&((v.to_i32() as u32) ^ U32_FLIP).to_le_bytes())),
         VoxelType::I16 | VoxelType::U16 => row
             .chunks_exact_mut(2)
             .zip(values)
-            .for_each(|(o, &v)| o.copy_from_slice(&(v as u16).to_le_bytes())),
+            .for_each(|(o, &v)| o.copy_from_slice(&(v.to_i32() as u16).to_le_bytes())),
         VoxelType::Rgba8 => row
             .chunks_exact_mut(4)
             .zip(values)
-            .for_each(|(o, &v)| o[comp] = v as u8),
+            .for_each(|(o, &v)| o[comp] = v.to_i32() as u8),
         _ => row.chunks_exact_mut(10).zip(values).for_each(|(o, &v)| {
-            o[2 * comp..2 * comp + 2].copy_from_slice(&(v as u16).to_le_bytes())
+            o[2 * comp..2 * comp + 2].copy_from_slice(&(v.to_i32() as u16).to_le_bytes())
         }),
     }
 }

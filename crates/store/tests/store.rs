@@ -620,3 +620,67 @@ fn a_decoded_cache_serves_later_decodes_alike() {
         assert!(s.bytes <= 20_000 && s.entries > 0, "{s:?}");
     }
 }
+
+/// Voxels that are each `lo` or `hi` at random: details as large as a
+/// range allows (`±R`, `±2R`, `±4R`), the worst case of the last inverse
+/// cycle's 16-bit lanes.
+fn two_valued(dims: Dims, voxel: VoxelType, lo: i32, hi: i32, seed: u64) -> Volume {
+    let mut s = seed | 1;
+    let mut data = Vec::new();
+    for _ in 0..dims.voxel_count().unwrap() {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        let v = if s & 1 == 0 { lo } else { hi };
+        match voxel {
+            VoxelType::U8 | VoxelType::I8 => data.push(v as u8),
+            _ => data.extend_from_slice(&(v as u16).to_le_bytes()),
+        }
+    }
+    Volume::new(dims, voxel, data).unwrap()
+}
+
+#[test]
+fn ranges_at_the_bound_of_16_bit_lanes_decode_exactly() {
+    // (voxel, lo, hi): the 16-bit ones span 8191 (16-bit lanes) or 8192
+    // (32-bit lanes), at both ends of the type.
+    let cases = [
+        (VoxelType::U8, 0, 255),
+        (VoxelType::I8, -128, 127),
+        (VoxelType::U16, 0, 8191),
+        (VoxelType::U16, 24576, 32767),
+        (VoxelType::U16, 0, 8192),
+        (VoxelType::U16, 57344, 65535),
+        (VoxelType::I16, -32768, -24577),
+        (VoxelType::I16, -4096, 4095),
+        (VoxelType::I16, 24575, 32767),
+    ];
+    for (i, &(voxel, lo, hi)) in cases.iter().enumerate() {
+        let tmp = tempfile::tempdir().unwrap();
+        let vol = two_valued(Dims::new(37, 21, 19), voxel, lo, hi, i as u64 + 7);
+        encode_to_store(&vol, tmp.path(), &small_opts(), &|_, _| {}).unwrap();
+        let store = Store::open(tmp.path()).unwrap();
+        let what = format!("{voxel} in [{lo}, {hi}]");
+        // (assert!, not assert_eq!: a mismatch would print 30 KB of voxels)
+        assert!(
+            store.decode(0, None).unwrap().data() == vol.data(),
+            "{what}"
+        );
+        // Coarser levels and a box, against a reconstructor built from the
+        // bare geometry (32-bit lanes for 16-bit voxels).
+        let m = store.manifest();
+        let mut wide =
+            Reconstructor::from_geometry(*store.geometry(), m.voxel).with_model(m.ctx_model());
+        for p in 0..m.packets.len() {
+            wide.push_packet(&store.read_packet(p).unwrap()).unwrap();
+        }
+        let roi = Box3::new([3, 5, 2], [30, 20, 17]);
+        for level in 0..=2 {
+            assert!(
+                store.decode(level, Some(roi)).unwrap().data()
+                    == wide.extract(&roi, level).unwrap().data(),
+                "{what}, level {level}"
+            );
+        }
+    }
+}
