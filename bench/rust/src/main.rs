@@ -5,7 +5,7 @@
 //! the codec's transform and `Reconstructor`), checks the round trip bit
 //! for bit and prints one JSON object on stdout. Timings are wall-clock
 //! seconds per run; the caller takes medians. `codec` times the decode
-//! that follows an untimed one in the same process (warm, as the peers'
+//! that follows two untimed ones in the same process (warm, as the peers'
 //! decoders in the long-lived benchmark process are).
 //!
 //! ```text
@@ -107,13 +107,18 @@ fn codec(a: &[String]) -> Res<Value> {
         let t = Instant::now();
         pool.install(|| encode_to_store(&vol, &dir, &opts, &|_, _| {}))?;
         enc.push(secs(t));
-        // One untimed decode first: the peers' decoders run in the
+        // Two untimed decodes first: the peers' decoders run in the
         // long-lived benchmark process, with their allocator's memory and
-        // the caches warm, and so is this one when it is timed. (A fresh
-        // process first-touches every page it allocates, which on these
-        // virtual machines costs about as much as the decode itself; the
+        // the caches warm, and so is this one when it is timed. Two,
+        // because of glibc's dynamic mmap threshold: the first decode's
+        // multi-MiB output is mapped and given back on free, the second
+        // grows the heap, the third reuses it. (A fresh process
+        // first-touches every page it allocates, which on these virtual
+        // machines costs about as much as the decode itself; the
         // `volstream CLI (process)` row times that case.)
-        drop(pool.install(|| Store::open(&dir).and_then(|s| s.decode(0, None)))?);
+        for _ in 0..2 {
+            drop(pool.install(|| Store::open(&dir).and_then(|s| s.decode(0, None)))?);
+        }
         let t = Instant::now();
         let out = pool.install(|| Store::open(&dir).and_then(|s| s.decode(0, None)))?;
         dec.push(secs(t));
