@@ -55,67 +55,47 @@ pub(crate) trait Lane: Copy + Default + Send + Sync + 'static {
     fn to_i32(self) -> i32;
 }
 
-impl Lane for i32 {
-    #[inline(always)]
-    fn sub(self, other: Self) -> Self {
-        self.wrapping_sub(other)
-    }
-    #[inline(always)]
-    fn add(self, other: Self) -> Self {
-        self.wrapping_add(other)
-    }
-    #[inline(always)]
-    fn half(self) -> Self {
-        self >> 1
-    }
-    #[inline(always)]
-    fn from_i32(v: i32) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn from_i16(v: i16) -> Self {
-        v.into()
-    }
-    #[inline(always)]
-    fn from_i8(v: i8) -> Self {
-        v.into()
-    }
-    #[inline(always)]
-    fn to_i32(self) -> i32 {
-        self
-    }
+/// The same impl for each lane type: `as` widens, or keeps the low bits.
+macro_rules! lane {
+    ($t:ty) => {
+        impl Lane for $t {
+            #[inline(always)]
+            fn sub(self, other: Self) -> Self {
+                self.wrapping_sub(other)
+            }
+            #[inline(always)]
+            fn add(self, other: Self) -> Self {
+                self.wrapping_add(other)
+            }
+            #[inline(always)]
+            fn half(self) -> Self {
+                self >> 1
+            }
+            #[inline(always)]
+            #[allow(clippy::unnecessary_cast)]
+            fn from_i32(v: i32) -> Self {
+                v as $t
+            }
+            #[inline(always)]
+            #[allow(clippy::unnecessary_cast)]
+            fn from_i16(v: i16) -> Self {
+                v as $t
+            }
+            #[inline(always)]
+            fn from_i8(v: i8) -> Self {
+                v.into()
+            }
+            #[inline(always)]
+            #[allow(clippy::unnecessary_cast)]
+            fn to_i32(self) -> i32 {
+                self as i32
+            }
+        }
+    };
 }
 
-impl Lane for i16 {
-    #[inline(always)]
-    fn sub(self, other: Self) -> Self {
-        self.wrapping_sub(other)
-    }
-    #[inline(always)]
-    fn add(self, other: Self) -> Self {
-        self.wrapping_add(other)
-    }
-    #[inline(always)]
-    fn half(self) -> Self {
-        self >> 1
-    }
-    #[inline(always)]
-    fn from_i32(v: i32) -> Self {
-        v as i16
-    }
-    #[inline(always)]
-    fn from_i16(v: i16) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn from_i8(v: i8) -> Self {
-        v.into()
-    }
-    #[inline(always)]
-    fn to_i32(self) -> i32 {
-        self.into()
-    }
-}
+lane!(i32);
+lane!(i16);
 
 #[inline(always)]
 fn inv_pair<T: Lane>(lo: &mut [T], hi: &mut [T]) {
