@@ -853,34 +853,13 @@ impl Reconstructor {
             grid(1, step(TILE)),
             grid(2, step(TILE)),
         );
-        let mut tiles: Vec<(Box3, Vec<&mut [u8]>)> =
-            Vec::with_capacity(xs.len() * ys.len() * zs.len());
+        let plane = od.x * od.y * bpv;
+        let mut slabs = Vec::with_capacity(zs.len());
+        let mut rest = data.as_mut_slice();
         for &(z0, z1) in &zs {
-            for &(y0, y1) in &ys {
-                for &(x0, x1) in &xs {
-                    tiles.push((Box3::new([x0, y0, z0], [x1, y1, z1]), Vec::new()));
-                }
-            }
-        }
-        // Each output row cut at the tiles' x bounds, the pieces handed to
-        // their tiles: tiles are then independent, for any shape of box.
-        let (mut zi, mut yi) = (0, 0);
-        for (r, row) in data.chunks_exact_mut((od.x * bpv).max(1)).enumerate() {
-            let (y, z) = (region.min[1] + r % od.y, region.min[2] + r / od.y);
-            if y == region.min[1] {
-                yi = 0;
-                if z >= zs[zi].1 {
-                    zi += 1;
-                }
-            } else if y >= ys[yi].1 {
-                yi += 1;
-            }
-            let mut rest = row;
-            for (xi, &(x0, x1)) in xs.iter().enumerate() {
-                let (piece, tail) = std::mem::take(&mut rest).split_at_mut((x1 - x0) * bpv);
-                tiles[(zi * ys.len() + yi) * xs.len() + xi].1.push(piece);
-                rest = tail;
-            }
+            let (head, tail) = std::mem::take(&mut rest).split_at_mut((z1 - z0) * plane);
+            slabs.push((z0, z1, head));
+            rest = tail;
         }
         let fetched = fetch.is_some() && level < self.geom.levels;
         let one_tile =
@@ -903,18 +882,24 @@ impl Reconstructor {
         #[cfg(feature = "parallel")]
         {
             use rayon::prelude::*;
-            // One scratch per rayon task, reused by each tile it takes, so
-            // that reconstruction does not page-fault fresh buffers.
-            tiles
-                .into_par_iter()
-                .try_for_each_init(Scratch::default, one_tile)?;
+            // Slabs and, inside each, tiles in parallel (a thin volume has
+            // one slab); one scratch per rayon task, reused by each tile it
+            // takes, so that reconstruction does not page-fault fresh
+            // buffers.
+            slabs.into_par_iter().try_for_each(|(z0, z1, chunk)| {
+                slab_tiles(chunk, z0, z1, &xs, &ys, &region, bpv)
+                    .into_par_iter()
+                    .try_for_each_init(Scratch::default, one_tile)
+            })?;
         }
         #[cfg(not(feature = "parallel"))]
         {
             let mut scratch = Scratch::default();
-            tiles
-                .into_iter()
-                .try_for_each(|t| one_tile(&mut scratch, t))?;
+            for (z0, z1, chunk) in slabs {
+                for t in slab_tiles(chunk, z0, z1, &xs, &ys, &region, bpv) {
+                    one_tile(&mut scratch, t)?;
+                }
+            }
         }
 
         let scale = f64::from(1u32 << level.min(31));
@@ -1177,6 +1162,45 @@ impl Reconstructor {
             fill_row(&parts, y, z, top.min[0], row);
         }
     }
+}
+
+/// The tiles of the slab of planes `z0..z1` of `region` (whose output
+/// `chunk` holds), on the tile bounds `xs`, `ys`, each with its pieces of
+/// the slab's output rows, cut at the tiles' x bounds: tiles are then
+/// independent, for any shape of box. Made slab by slab, so that this
+/// bookkeeping is a slab's, not the volume's.
+fn slab_tiles<'a>(
+    chunk: &'a mut [u8],
+    z0: usize,
+    z1: usize,
+    xs: &[(usize, usize)],
+    ys: &[(usize, usize)],
+    region: &Box3,
+    bpv: usize,
+) -> Vec<(Box3, Vec<&'a mut [u8]>)> {
+    let od = region.dims();
+    let mut tiles: Vec<(Box3, Vec<&'a mut [u8]>)> = Vec::with_capacity(xs.len() * ys.len());
+    for &(y0, y1) in ys {
+        for &(x0, x1) in xs {
+            tiles.push((Box3::new([x0, y0, z0], [x1, y1, z1]), Vec::new()));
+        }
+    }
+    let mut yi = 0;
+    for (r, row) in chunk.chunks_exact_mut((od.x * bpv).max(1)).enumerate() {
+        let y = region.min[1] + r % od.y;
+        if y == region.min[1] {
+            yi = 0;
+        } else if y >= ys[yi].1 {
+            yi += 1;
+        }
+        let mut rest = row;
+        for (xi, &(x0, x1)) in xs.iter().enumerate() {
+            let (piece, tail) = std::mem::take(&mut rest).split_at_mut((x1 - x0) * bpv);
+            tiles[yi * xs.len() + xi].1.push(piece);
+            rest = tail;
+        }
+    }
+    tiles
 }
 
 /// Where reconstructed rows go, one x row at a time: a trait rather than a
