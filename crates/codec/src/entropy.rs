@@ -64,7 +64,9 @@ pub fn split_planes(coeffs: &[i32], planes: u8, out: &mut Vec<u8>) {
 }
 
 /// Joins `planes` byte planes of `count` values back into coefficients.
-/// `raw.len()` must be `count * planes`.
+/// `raw.len()` must be `count * planes`. Compiled for AVX2 too, chosen at
+/// run time.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
 pub fn join_planes(raw: &[u8], count: usize, planes: usize) -> Coeffs {
     debug_assert_eq!(raw.len(), count * planes);
     match planes {

@@ -1182,22 +1182,26 @@ fn slab_tiles<'a>(
     let mut tiles: Vec<(Box3, Vec<&'a mut [u8]>)> = Vec::with_capacity(xs.len() * ys.len());
     for &(y0, y1) in ys {
         for &(x0, x1) in xs {
-            tiles.push((Box3::new([x0, y0, z0], [x1, y1, z1]), Vec::new()));
+            let rows = (y1 - y0) * (z1 - z0);
+            tiles.push((
+                Box3::new([x0, y0, z0], [x1, y1, z1]),
+                Vec::with_capacity(rows),
+            ));
         }
     }
-    let mut yi = 0;
-    for (r, row) in chunk.chunks_exact_mut((od.x * bpv).max(1)).enumerate() {
-        let y = region.min[1] + r % od.y;
-        if y == region.min[1] {
-            yi = 0;
-        } else if y >= ys[yi].1 {
-            yi += 1;
-        }
-        let mut rest = row;
-        for (xi, &(x0, x1)) in xs.iter().enumerate() {
-            let (piece, tail) = std::mem::take(&mut rest).split_at_mut((x1 - x0) * bpv);
-            tiles[yi * xs.len() + xi].1.push(piece);
-            rest = tail;
+    let mut rows = chunk.chunks_exact_mut((od.x * bpv).max(1));
+    for _ in z0..z1 {
+        for (yi, &(y0, y1)) in ys.iter().enumerate() {
+            for _ in y0..y1 {
+                let Some(mut rest) = rows.next() else {
+                    return tiles;
+                };
+                for (xi, &(x0, x1)) in xs.iter().enumerate() {
+                    let (piece, tail) = std::mem::take(&mut rest).split_at_mut((x1 - x0) * bpv);
+                    tiles[yi * xs.len() + xi].1.push(piece);
+                    rest = tail;
+                }
+            }
         }
     }
     tiles
