@@ -6,7 +6,7 @@ use crate::manifest::{Manifest, ManifestError};
 use crate::packet::{
     decode_payload_low, Coeffs, DecodedPacket, DetailContext, PacketError, PacketHeader,
 };
-use crate::transform::{inv_x, inverse_zy, Lane};
+use crate::transform::{inv_x, inverse_x_rows, inverse_zy, Lane, XRows};
 use crate::voxels::write_row;
 use crate::CodecError;
 use std::sync::Arc;
@@ -821,11 +821,8 @@ impl Reconstructor {
             .into());
         }
         // With a fetch, the finest detail level comes from it.
-        let held_from = if fetch.is_some() && level < self.geom.levels {
-            level + 1
-        } else {
-            level
-        };
+        let fetched = fetch.is_some() && level < self.geom.levels;
+        let held_from = if fetched { level + 1 } else { level };
         if self.first_missing(roi, held_from).is_some() {
             return Err(self.missing_error(roi, held_from).into());
         }
@@ -861,7 +858,6 @@ impl Reconstructor {
             slabs.push((z0, z1, head));
             rest = tail;
         }
-        let fetched = fetch.is_some() && level < self.geom.levels;
         let one_tile =
             |scratch: &mut Scratch, (tile, mut rows): (Box3, Vec<&mut [u8]>)| -> Result<(), E> {
                 let mut overlay = Vec::new();
@@ -1075,21 +1071,13 @@ impl Reconstructor {
                     fill_row(&sources[s], ky, kz, r.min[0], o);
                 }
                 inverse_zy([&mut *o0, o1, o2, o3, o4, o5, o6, o7], y1, z1);
-                // The x steps of the (up to) four output rows of the cell
-                // row, as `inverse_x_rows` orders them; written out so that
-                // the sink is inlined into the AVX2 clone of the caller.
-                let out = &mut rows.out;
-                let (y, z) = (2 * ky, 2 * kz);
-                emit_row(sink, next, &keep, out, y, z, o0, o1);
-                if y1 {
-                    emit_row(sink, next, &keep, out, y + 1, z, o2, o3);
-                }
-                if z1 {
-                    emit_row(sink, next, &keep, out, y, z + 1, o4, o5);
-                    if y1 {
-                        emit_row(sink, next, &keep, out, y + 1, z + 1, o6, o7);
-                    }
-                }
+                let mut emit = EmitRows {
+                    sink: &mut *sink,
+                    next,
+                    keep: keep.clone(),
+                    out: &mut rows.out,
+                };
+                inverse_x_rows([o0, o1, o2, o3, o4, o5, o6, o7], ky, kz, y1, z1, &mut emit);
             }
         }
     }
@@ -1249,23 +1237,24 @@ impl<T: Lane> RowSink<T> for VoxelRows<'_, '_> {
     }
 }
 
-/// The inverse x step of output row `(y, z)` from its low and high x
-/// bands, the part `keep` of it to `sink`; rows outside `next` are skipped.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn emit_row<T: Lane>(
-    sink: &mut impl RowSink<T>,
-    next: &Box3,
-    keep: &std::ops::Range<usize>,
-    out: &mut [T],
-    y: usize,
-    z: usize,
-    low: &[T],
-    high: &[T],
-) {
-    if next.min[1] <= y && y < next.max[1] && next.min[2] <= z && z < next.max[2] {
-        inv_x(low, high, out);
-        sink.row(y, z, &out[keep.clone()]);
+/// The x steps of an inverse cycle's rows: each row inside `next` is
+/// inverted along x into `out` and its part `keep` goes to `sink`; rows
+/// outside `next` are skipped.
+struct EmitRows<'a, T, S> {
+    sink: &'a mut S,
+    next: &'a Box3,
+    keep: std::ops::Range<usize>,
+    out: &'a mut [T],
+}
+
+impl<T: Lane, S: RowSink<T>> XRows<T> for EmitRows<'_, T, S> {
+    #[inline(always)]
+    fn put(&mut self, y: usize, z: usize, low: &[T], high: &[T]) {
+        let n = self.next;
+        if n.min[1] <= y && y < n.max[1] && n.min[2] <= z && z < n.max[2] {
+            inv_x(low, high, self.out);
+            self.sink.row(y, z, &self.out[self.keep.clone()]);
+        }
     }
 }
 

@@ -148,29 +148,53 @@ pub(crate) fn inverse_zy<T: Lane>(o: [&mut [T]; 8], y1: bool, z1: bool) {
     }
 }
 
-/// Hands `put(y, z, low, high)` the x-band pairs of the (up to) four
-/// output rows of cell row `(ky, kz)` after [`inverse_zy`]: subbands 0 and
-/// 1 give row `(2ky, 2kz)`, 2 and 3 `(2ky+1, 2kz)`, 4 and 5 `(2ky, 2kz+1)`,
-/// 6 and 7 `(2ky+1, 2kz+1)`; rows that do not exist are skipped.
+/// Takes the x-band pairs that [`inverse_x_rows`] hands out. A trait
+/// rather than a closure, so that its calls are inlined into the
+/// reconstruction's AVX2 clone (a closure is compiled on its own, without).
+pub(crate) trait XRows<T> {
+    /// The low and high x bands of output row `(y, z)`.
+    fn put(&mut self, y: usize, z: usize, low: &[T], high: &[T]);
+}
+
+/// Hands `rows` the x-band pairs of the (up to) four output rows of cell
+/// row `(ky, kz)` after [`inverse_zy`]: subbands 0 and 1 give row
+/// `(2ky, 2kz)`, 2 and 3 `(2ky+1, 2kz)`, 4 and 5 `(2ky, 2kz+1)`, 6 and 7
+/// `(2ky+1, 2kz+1)`; rows that do not exist are skipped.
 #[inline(always)]
-pub(crate) fn inverse_x_rows(
-    o: [&mut [i32]; 8],
+pub(crate) fn inverse_x_rows<T>(
+    o: [&mut [T]; 8],
     ky: usize,
     kz: usize,
     y1: bool,
     z1: bool,
-    mut put: impl FnMut(usize, usize, &[i32], &[i32]),
+    rows: &mut impl XRows<T>,
 ) {
     let [o0, o1, o2, o3, o4, o5, o6, o7] = o;
-    put(2 * ky, 2 * kz, o0, o1);
+    rows.put(2 * ky, 2 * kz, o0, o1);
     if y1 {
-        put(2 * ky + 1, 2 * kz, o2, o3);
+        rows.put(2 * ky + 1, 2 * kz, o2, o3);
     }
     if z1 {
-        put(2 * ky, 2 * kz + 1, o4, o5);
+        rows.put(2 * ky, 2 * kz + 1, o4, o5);
         if y1 {
-            put(2 * ky + 1, 2 * kz + 1, o6, o7);
+            rows.put(2 * ky + 1, 2 * kz + 1, o6, o7);
         }
+    }
+}
+
+/// The rows of [`inverse_cycle`]: each inverted along x into its place in
+/// a band of `nx × ny` samples per plane.
+struct CycleRows<'a> {
+    out: &'a mut [i32],
+    nx: usize,
+    ny: usize,
+}
+
+impl XRows<i32> for CycleRows<'_> {
+    #[inline(always)]
+    fn put(&mut self, y: usize, z: usize, low: &[i32], high: &[i32]) {
+        let start = (z * self.ny + y) * self.nx;
+        inv_x(low, high, &mut self.out[start..start + self.nx]);
     }
 }
 
@@ -284,6 +308,7 @@ pub fn inverse_cycle(bands: &mut [i32], n: [usize; 3], out: &mut [i32]) {
     let [nx, ny, nz] = n;
     let hx = h[0];
     let mut subbands = split8(bands, hn);
+    let mut rows = CycleRows { out, nx, ny };
     for kz in 0..h[2] {
         let z1 = 2 * kz + 1 < nz;
         for ky in 0..h[1] {
@@ -291,17 +316,7 @@ pub fn inverse_cycle(bands: &mut [i32], n: [usize; 3], out: &mut [i32]) {
             let o = (kz * h[1] + ky) * hx;
             let [o0, o1, o2, o3, o4, o5, o6, o7] = subbands.each_mut().map(|b| &mut b[o..o + hx]);
             inverse_zy([&mut *o0, o1, o2, o3, o4, o5, o6, o7], y1, z1);
-            inverse_x_rows(
-                [o0, o1, o2, o3, o4, o5, o6, o7],
-                ky,
-                kz,
-                y1,
-                z1,
-                |y, z, l, hh| {
-                    let start = (z * ny + y) * nx;
-                    inv_x(l, hh, &mut out[start..start + nx]);
-                },
-            );
+            inverse_x_rows([o0, o1, o2, o3, o4, o5, o6, o7], ky, kz, y1, z1, &mut rows);
         }
     }
 }
