@@ -148,12 +148,24 @@ pub fn zstd_compress(bytes: &[u8], level: i32) -> Vec<u8> {
             if cctx.set_compression_level(level).is_err() {
                 let _ = cctx.set_compression_level(zstd::DEFAULT_COMPRESSION_LEVEL);
             }
+            // The slow levels look for matches from 3 bytes on; on byte
+            // planes of detail coefficients those short matches cost the
+            // decoder more than they save (a sequence each), and from 6
+            // bytes on the frames come out no larger and decode up to a
+            // quarter faster (docs/codec.md, section 5.8). 0 restores the
+            // level's own minimum (6 or 5 at levels up to 6).
+            let min_match = if level > 6 { MIN_MATCH_SLOW_LEVELS } else { 0 };
+            let _ = cctx.set_parameter(zstd::zstd_safe::CParameter::MinMatch(min_match));
             *lvl = level;
         }
         cctx.compress(bytes)
             .expect("zstd compression into a growable buffer cannot fail")
     })
 }
+
+/// The shortest match the slow zstd levels may code (see [`zstd_compress`]).
+#[cfg(feature = "encode")]
+const MIN_MATCH_SLOW_LEVELS: u32 = 6;
 
 #[cfg(feature = "encode")]
 thread_local! {
@@ -316,6 +328,51 @@ mod tests {
             split_planes(&vals, p, &mut buf);
             assert_eq!(join_planes(&buf, vals.len(), p as usize).to_vec(), vals);
         }
+    }
+
+    /// Planes of noisy detail-like coefficients: a low plane of small
+    /// values, a sparse high plane (a fixed pseudo-random sequence).
+    #[cfg(feature = "encode")]
+    fn detail_like_planes(n: usize) -> Vec<u8> {
+        let mut x = 0x2545_f491_u32;
+        let coeffs: Vec<i32> = (0..n)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                let small = (x % 23) as i32 - 11;
+                if x % 97 == 0 {
+                    small * 40
+                } else {
+                    small
+                }
+            })
+            .collect();
+        let max = coeffs.iter().map(|&c| zigzag(c)).max().unwrap();
+        let mut buf = Vec::new();
+        split_planes(&coeffs, planes_for(max), &mut buf);
+        buf
+    }
+
+    #[cfg(feature = "encode")]
+    #[test]
+    fn the_slow_levels_code_no_match_shorter_than_six_bytes() {
+        let planes = detail_like_planes(40_000);
+        let with = |level: i32, min_match: u32| {
+            let mut c = zstd::bulk::Compressor::new(level).unwrap();
+            c.set_parameter(zstd::zstd_safe::CParameter::MinMatch(min_match))
+                .unwrap();
+            c.compress(&planes).unwrap()
+        };
+        let slow = zstd_compress(&planes, 19);
+        assert_eq!(slow, with(19, MIN_MATCH_SLOW_LEVELS));
+        assert_ne!(slow, with(19, 0), "level 19's own minimum is 3");
+        assert_eq!(decompress(&slow, planes.len()).unwrap(), planes);
+        // The parameter does not stick to the thread's context: a fast
+        // level afterwards codes as a fresh context of that level does.
+        assert_eq!(zstd_compress(&planes, 1), with(1, 0));
+        assert_eq!(zstd_compress(&planes, 6), with(6, 0));
+        assert_eq!(zstd_compress(&planes, 19), slow);
     }
 
     #[test]
