@@ -46,7 +46,8 @@ fi
 
 # The code under test, rebuilt from the working tree every time.
 cargo build --release -p volstream-cli
-rustup target list --installed 2>/dev/null | grep -q wasm32-unknown-unknown || rustup target add wasm32-unknown-unknown
+# The wasm32 target and clang (libzstd is compiled for wasm32 too).
+make --no-print-directory setup-rust
 CARGO_PROFILE_RELEASE_DEBUG=0 CARGO_PROFILE_RELEASE_STRIP=symbols cargo build -p volstream-wasm --target wasm32-unknown-unknown --release
 cargo build --release --manifest-path bench/rust/Cargo.toml --target-dir target/bench
 
