@@ -1,10 +1,10 @@
 //! Fuzz target: arbitrary bytes through the packet parser, the payload
-//! decoders (codec 1 with libzstd, as natively and in WASM; codec 2 with a
-//! made-up low band and with the true one) and reconstructors.
+//! decoders (codec 1 with libzstd, as natively and in WASM; codec 3; codec 2
+//! with a made-up low band and with the true one) and reconstructors.
 //! Errors are expected; panics, hangs and huge allocations are bugs.
 //!
-//! Seeds: `fuzz/corpus/packet_decode` holds codec-1 and codec-2 packets of
-//! the reference volume below (`cargo run -p volstream-codec --example
+//! Seeds: `fuzz/corpus/packet_decode` holds codec-1, codec-2 and codec-3
+//! packets of the reference volume below (`cargo run -p volstream-codec --example
 //! fuzz_seeds -- fuzz/corpus/packet_decode` writes them again).
 
 #![no_main]

@@ -96,9 +96,11 @@ pub enum Command {
         /// Brick edge B of the detail packets.
         #[arg(long, value_name = "B", default_value_t = 32)]
         brick: u32,
-        /// Packet codec: `smallest` (per packet the smaller of the two),
-        /// `context` (codec 2: context model + rANS, smallest stores) or
-        /// `zstd` (codec 1: byte planes + zstd, fastest decoding).
+        /// Packet codec: `smallest` (per packet the smaller of codecs 1
+        /// and 2), `context` (codec 2: context model + rANS, smallest
+        /// stores), `fast` (the fast tier: codec 3, bit-packed groups, where
+        /// it is within 5 % of codec 1's size, else codec 1; fastest
+        /// decoding) or `zstd` (codec 1 alone: byte planes + zstd).
         #[arg(long, value_enum, default_value_t = CodecChoice::Smallest)]
         codec: CodecChoice,
         /// Use codec 2's built-in prediction weights instead of fitting
@@ -188,9 +190,9 @@ pub enum Command {
         #[arg(long, value_name = "BYTES", default_value_t = 256 << 20)]
         decoded_cache_bytes: usize,
         /// Packet codec of the stores the server encodes, as for `encode
-        /// --codec`: `zstd` serves the fast tier (larger stores that
-        /// decode several times faster, for fast links); a store made
-        /// with another codec is not reused.
+        /// --codec`: `fast` (or `zstd`) serves the fast tier (larger
+        /// stores that decode many times faster, for fast links); a store
+        /// made with another codec is not reused.
         #[arg(long, value_enum, default_value_t = CodecChoice::Smallest)]
         codec: CodecChoice,
         /// Per-dataset access tokens: one rule per line, a token (16 or more
@@ -314,6 +316,8 @@ pub enum CodecChoice {
     Context,
     /// Codec 1 only (byte planes + zstd).
     Zstd,
+    /// The fast tier: codec 3 where within 5 % of codec 1, else codec 1.
+    Fast,
 }
 
 impl From<CodecChoice> for volstream_store::CodecPolicy {
@@ -322,6 +326,7 @@ impl From<CodecChoice> for volstream_store::CodecPolicy {
             CodecChoice::Smallest => volstream_store::CodecPolicy::Smallest,
             CodecChoice::Context => volstream_store::CodecPolicy::Context,
             CodecChoice::Zstd => volstream_store::CodecPolicy::Zstd,
+            CodecChoice::Fast => volstream_store::CodecPolicy::Fast,
         }
     }
 }

@@ -242,7 +242,7 @@ fn every_integer_type_round_trips_with_every_codec() {
         let raw = dir.path().join(format!("{ty}.raw"));
         std::fs::write(&raw, &data).unwrap();
         let dims = format!("{x},{y},{z}");
-        for codec in ["smallest", "context", "zstd"] {
+        for codec in ["smallest", "context", "zstd", "fast"] {
             let store = dir.path().join(format!("{ty}-{codec}.store"));
             ok(&[
                 "encode",

@@ -1,6 +1,7 @@
 //! Writes seed packets for `fuzz/fuzz_targets/packet_decode.rs`: every packet
 //! of the fuzz target's reference volume (40×24×9 u16, 2 levels, B = 8) with
-//! codec 1 and with codec 2.
+//! codec 1, with codec 2, and of the same volume with 12-bit noise added
+//! with the fast tier (codec-3 packets).
 //!
 //! `cargo run -p volstream-codec --example fuzz_seeds -- fuzz/corpus/packet_decode`
 
@@ -14,9 +15,24 @@ fn main() {
     let data: Vec<u8> = (0..dims.voxel_count().unwrap())
         .flat_map(|i| (((i * 37) % 1000 + (i % 40) * 20) as u16).to_le_bytes())
         .collect();
+    let mut r = 0x9e37_79b9_7f4a_7c15u64;
+    let noisy: Vec<u8> = data
+        .chunks_exact(2)
+        .flat_map(|v| {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            (u16::from_le_bytes([v[0], v[1]]) + (r % 4096) as u16).to_le_bytes()
+        })
+        .collect();
     let vol = Volume::new(dims, VoxelType::U16, data).unwrap();
+    let noisy = Volume::new(dims, VoxelType::U16, noisy).unwrap();
     let mut n = 0;
-    for (tag, codec) in [("zstd", CodecPolicy::Zstd), ("ctx", CodecPolicy::Context)] {
+    for (tag, codec) in [
+        ("zstd", CodecPolicy::Zstd),
+        ("ctx", CodecPolicy::Context),
+        ("fast", CodecPolicy::Fast),
+    ] {
         let opts = EncodeOptions {
             levels: Some(2),
             brick: 8,
@@ -29,7 +45,12 @@ fn main() {
             fit_model: false,
             ..opts
         };
-        let (_, packets) = encode_in_memory(&vol, &opts).unwrap();
+        let source = if codec == CodecPolicy::Fast {
+            &noisy
+        } else {
+            &vol
+        };
+        let (_, packets) = encode_in_memory(source, &opts).unwrap();
         for p in packets {
             let k = p.key;
             let name = format!(

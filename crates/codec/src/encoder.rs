@@ -192,7 +192,7 @@ pub fn memory_bound(
     // Codec 2: the symbols of one packet (4 bytes each, at most about 3 per
     // coefficient plus a zero flag per cell), a copy of its coefficients
     // and low band, and its models.
-    let ctx: u64 = if opts.codec == CodecPolicy::Zstd {
+    let ctx: u64 = if !opts.codec.uses_context() {
         0
     } else {
         7 * b * b * b * c * (3 * 4 + 4) + b * b * b * 4 * c + (64 << 10)
@@ -203,7 +203,7 @@ pub fn memory_bound(
     // The fit pass (before the encode) keeps at most FIT_CELLS cells (plus
     // the brick in hand): a low value and seven coefficients each, and
     // eight accumulators of its solve.
-    let fit = if opts.fit_model && opts.codec != CodecPolicy::Zstd {
+    let fit = if opts.fit_model && opts.codec.uses_context() {
         (FIT_CELLS as u64 + b * b * b) * 32 * c + 8 * (64 << 10)
     } else {
         0
@@ -329,7 +329,7 @@ pub fn encode(
         .into());
     }
     let m = leaf_levels(&geom, opts.max_block_edge.min(1024));
-    let fitting = opts.fit_model && opts.codec != CodecPolicy::Zstd;
+    let fitting = opts.fit_model && opts.codec.uses_context();
     // With a fit pass, the source is read twice: the fit reports the first
     // half of the work, the encode the second, so that progress moves
     // from the start and never goes back.
@@ -731,7 +731,7 @@ impl<'a> Ctx<'a> {
         let hn = volume(h);
         let mut coeffs = Vec::with_capacity(self.geom.coefficient_count(&key));
         let mut lows: Vec<Vec<i32>> = Vec::new();
-        if self.policy != CodecPolicy::Zstd {
+        if self.policy.uses_context() {
             for out in outs {
                 let mut low = Vec::with_capacity(volume(e));
                 for z in 0..e[2] {

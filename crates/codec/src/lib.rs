@@ -14,7 +14,9 @@
 //!   ([`entropy`]): zigzag + byte planes + zstd, decodable on its own.
 //!   Codec 2 ([`ctx`], [`rans`]): context modelling and adaptive rANS;
 //!   a detail packet also needs the low band of its brick, which coarser
-//!   packets give. Parsing never panics on arbitrary bytes.
+//!   packets give. Codec 3 ([`bitpack`]): zigzag in groups of eight at
+//!   their bit width, the fast tier's coder for dense detail. Parsing
+//!   never panics on arbitrary bytes.
 //! * [`Manifest`]: the serde description of a coded volume and its packet
 //!   index.
 //! * [`plan_keys`] / [`plan()`]: the packets an ROI at a level needs, coarse to
@@ -29,6 +31,7 @@
 //! runs blocks and tiles on rayon. Codec-1 packets go through the zstd C
 //! library in both directions, in the WASM build too.
 
+pub mod bitpack;
 pub mod ctx;
 #[cfg(feature = "encode")]
 pub mod encoder;

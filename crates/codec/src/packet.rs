@@ -7,11 +7,11 @@
 //! | 0 | 4 | magic `VSPK` |
 //! | 4 | 1 | format version, 1 |
 //! | 5 | 1 | kind: 0 coarse, 1 detail |
-//! | 6 | 1 | codec id: 1 zigzag + byte planes + zstd, 2 context modelling + rANS |
+//! | 6 | 1 | codec id: 1 zigzag + byte planes + zstd, 2 context modelling + rANS, 3 zigzag bit-packed in groups of eight |
 //! | 7 | 1 | components, 1 to 5 |
 //! | 8 | 1 | level |
 //! | 9 | 1 | odd mask (bit `a`: the last position along axis `a` has no high coefficient) |
-//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; codec 2: 0, 1, or 2 for a detail packet with the extended prediction; 0 means every coefficient is 0) |
+//! | 10 | 1 | codec parameter (codec 1: byte planes, 0 to 4; codec 2: 0, 1, or 2 for a detail packet with the extended prediction; codec 3: 0 or 1; 0 means every coefficient is 0) |
 //! | 11 | 1 | reserved, 0 |
 //! | 12 | 12 | brick coordinates x, y, z (`u32` each) |
 //! | 24 | 12 | brick extent x, y, z in positions (`u32` each) |
@@ -61,6 +61,9 @@ pub enum Codec {
     /// Context modelling and adaptive rANS (id 2); detail packets need the
     /// low band of their brick (see [`crate::ctx`]).
     Context,
+    /// Zigzag, groups of eight at the width of their largest value, the
+    /// widths in a zstd frame (id 3; see [`crate::bitpack`]).
+    BitPack,
 }
 
 impl Codec {
@@ -69,6 +72,7 @@ impl Codec {
         match self {
             Codec::ZstdPlanes => 1,
             Codec::Context => 2,
+            Codec::BitPack => 3,
         }
     }
     /// The codec of an id.
@@ -76,6 +80,7 @@ impl Codec {
         match id {
             1 => Some(Codec::ZstdPlanes),
             2 => Some(Codec::Context),
+            3 => Some(Codec::BitPack),
             _ => None,
         }
     }
@@ -84,6 +89,7 @@ impl Codec {
         match self {
             Codec::ZstdPlanes => "zstd-planes",
             Codec::Context => "ctx-rans",
+            Codec::BitPack => "bitpack-g8",
         }
     }
     /// The largest codec parameter (header byte 10).
@@ -91,6 +97,7 @@ impl Codec {
         match self {
             Codec::ZstdPlanes => 4,
             Codec::Context => 2,
+            Codec::BitPack => 1,
         }
     }
 }
@@ -105,7 +112,27 @@ pub enum CodecPolicy {
     /// Per packet, the smaller of codec 1 and codec 2.
     #[default]
     Smallest,
+    /// The fast tier: per packet codec 3 where it is no larger than codec
+    /// 1, or for coefficients of two or more byte planes at most
+    /// [`FAST_SIZE_MARGIN`] times codec 1's size (it decodes there several
+    /// times faster); else codec 1.
+    Fast,
 }
+
+impl CodecPolicy {
+    /// Whether the policy writes codec-2 packets (and so needs low bands
+    /// and fitted weights).
+    pub fn uses_context(self) -> bool {
+        matches!(self, CodecPolicy::Context | CodecPolicy::Smallest)
+    }
+}
+
+/// How much larger than codec 1 a codec-3 packet of the fast tier may be
+/// where the coefficients take two or more byte planes: on noisy 16-bit
+/// detail codec 3 unpacks about three times faster than codec 1's zstd
+/// (docs/codec.md §5.8), which is worth a few per cent. On one plane zstd
+/// is fast enough that codec 3 must be no larger.
+pub const FAST_SIZE_MARGIN: f64 = 1.05;
 
 /// Errors of parsing or decoding a packet.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -510,6 +537,19 @@ pub fn decode_payload_low(
     if header.codec == Codec::Context {
         return decode_context(header, &bytes[HEADER_LEN..HEADER_LEN + payload_len], low);
     }
+    if header.codec == Codec::BitPack {
+        let coeffs = crate::bitpack::unpack(&bytes[HEADER_LEN..HEADER_LEN + payload_len], count)
+            .map_err(|reason| PacketError::Payload {
+                level: header.key.level,
+                brick: header.key.brick,
+                expected: count as u64,
+                reason,
+            })?;
+        return Ok(DecodedPacket {
+            header: *header,
+            coeffs,
+        });
+    }
     let expected = count * planes;
     let fail = |reason: String| PacketError::Payload {
         level: header.key.level,
@@ -623,6 +663,31 @@ pub fn encode_packet_with(
         components as usize * subband_total(key.kind, e, odd_mask),
         "encode_packet: coefficient count for {key}"
     );
+    if policy == CodecPolicy::Fast {
+        let zstd = encode_packet(key, components, odd_mask, extent, coeffs, zstd_level);
+        if coeffs.iter().all(|&c| c == 0) {
+            return zstd;
+        }
+        let payload = crate::bitpack::pack(coeffs, zstd_level);
+        let bits = HEADER_LEN + payload.len() + TRAILER_LEN;
+        // Header byte 10 of a codec-1 packet: its byte planes.
+        let planes = zstd[10];
+        let margin = if planes >= 2 { FAST_SIZE_MARGIN } else { 1.0 };
+        return if bits as f64 <= margin * zstd.len() as f64 {
+            assemble(
+                key,
+                Codec::BitPack,
+                components,
+                odd_mask,
+                1,
+                extent,
+                coeffs.len(),
+                &payload,
+            )
+        } else {
+            zstd
+        };
+    }
     let ctx_ok = key.kind == PacketKind::Coarse || low.is_some();
     let policy = if ctx_ok { policy } else { CodecPolicy::Zstd };
     if coeffs.iter().all(|&c| c == 0) || policy == CodecPolicy::Zstd {
@@ -872,8 +937,8 @@ mod tests {
     #[test]
     fn unknown_codecs_are_named() {
         let mut p = sample();
-        p[6] = 3;
-        assert_eq!(decode_packet(&p), Err(PacketError::UnsupportedCodec(3)));
+        p[6] = 4;
+        assert_eq!(decode_packet(&p), Err(PacketError::UnsupportedCodec(4)));
     }
 
     fn sample_ctx(kind: PacketKind) -> (Vec<u8>, Vec<i32>, Vec<Vec<i32>>) {
@@ -983,5 +1048,54 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    /// The fast policy: codec 3 on dense 16-bit detail (smaller there and
+    /// several times faster to decode), codec 1 where zstd wins by more
+    /// than the margin (sparse detail) and for empty packets.
+    #[test]
+    fn fast_policy_packs_dense_detail_and_leaves_sparse_to_zstd() {
+        let key = PacketKey {
+            kind: PacketKind::Detail,
+            level: 1,
+            brick: [0, 0, 0],
+        };
+        let e = [16u32, 16, 16];
+        let n = subband_total(PacketKind::Detail, e.map(|v| v as usize), 0);
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        let mut noise = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            rng
+        };
+        let dense: Vec<i32> = (0..n).map(|_| (noise() % 3000) as i32 - 1500).collect();
+        let sparse: Vec<i32> = (0..n)
+            .map(|i| {
+                if i % 97 == 0 {
+                    (noise() % 600) as i32 - 300
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let zero = vec![0i32; n];
+        let model = CtxModel::default();
+        for (coeffs, want, param) in [
+            (&dense, Codec::BitPack, 1),
+            (&sparse, Codec::ZstdPlanes, 2),
+            (&zero, Codec::ZstdPlanes, 0),
+        ] {
+            let p = encode_packet_with(key, 1, 0, e, coeffs, None, &model, CodecPolicy::Fast, 3);
+            let d = decode_packet(&p).unwrap();
+            assert_eq!((d.header.codec, d.header.param), (want, param));
+            assert_eq!(&d.coeffs.to_vec(), coeffs);
+            let zstd = encode_packet(key, 1, 0, e, coeffs, 3);
+            let limit = if zstd[10] >= 2 { FAST_SIZE_MARGIN } else { 1.0 };
+            assert!(p.len() as f64 <= limit * zstd.len() as f64);
+        }
+        // Dense 12-bit noise packs to about 12 bits a value, below zstd.
+        let packed = encode_packet_with(key, 1, 0, e, &dense, None, &model, CodecPolicy::Fast, 3);
+        assert!(packed.len() < encode_packet(key, 1, 0, e, &dense, 3).len());
     }
 }

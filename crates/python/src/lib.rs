@@ -218,9 +218,10 @@ fn encode(
         "smallest" => CodecPolicy::Smallest,
         "context" => CodecPolicy::Context,
         "zstd" => CodecPolicy::Zstd,
+        "fast" => CodecPolicy::Fast,
         other => {
             return Err(error(format!(
-                "codec {other:?}: expected smallest, context or zstd"
+                "codec {other:?}: expected smallest, context, fast or zstd"
             )))
         }
     };

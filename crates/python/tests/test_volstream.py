@@ -109,14 +109,21 @@ def test_arrays_of_every_type_encode_losslessly(tmp_path, dtype):
     assert store.spacing == pytest.approx((1, 2, 3))
 
 
-@pytest.mark.parametrize("codec", ["smallest", "context", "zstd"])
+@pytest.mark.parametrize("codec", ["smallest", "context", "zstd", "fast"])
 def test_every_codec_is_lossless(tmp_path, codec):
     a = ramp((17, 33, 40), np.uint16)
     store = volstream.encode(a, tmp_path / "s.store", codec=codec)
     np.testing.assert_array_equal(store.decode(), a)
-    want = {"zstd": 1, "context": 2, "smallest": None}[codec]
+    want = {"zstd": 1, "context": 2, "smallest": None, "fast": None}[codec]
     if want is not None:
         assert store.manifest["codec"] == want
+
+
+def test_the_fast_tier_bit_packs_noisy_detail(tmp_path):
+    a = np.random.default_rng(7).integers(-2048, 2048, size=(17, 30, 41), dtype=np.int16)
+    store = volstream.encode(a, tmp_path / "s.store", codec="fast", levels=2, brick=8)
+    np.testing.assert_array_equal(store.decode(), a)
+    assert (store.manifest["codec"], store.manifest["codec_name"]) == (3, "bitpack-g8")
 
 
 def test_levels_regions_and_slices(tmp_path):

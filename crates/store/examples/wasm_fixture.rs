@@ -59,6 +59,27 @@ fn main() {
             EncodeOptions::default(),
         ),
     ];
+    // The fast tier on 12-bit noise: codec-3 packets (checked below), which
+    // the WASM build unpacks with its scalar loop.
+    let mut r = 0x9e37_79b9_7f4a_7c15u64;
+    let noise: Vec<u8> = (0..41 * 30 * 17)
+        .flat_map(|_| {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            ((r % 4096) as i16 - 2048).to_le_bytes()
+        })
+        .collect();
+    stores.push((
+        "i16-fast".into(),
+        Volume::new(Dims::new(41, 30, 17), VoxelType::I16, noise).unwrap(),
+        EncodeOptions {
+            levels: Some(2),
+            brick: 8,
+            codec: volstream_store::CodecPolicy::Fast,
+            ..EncodeOptions::default()
+        },
+    ));
     // A real CT, from the repository's bundled samples (always present).
     let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../data/samples/ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
@@ -69,6 +90,9 @@ fn main() {
         let dir = out.join(name);
         let m = encode_to_store(vol, &dir, opts, &|_, _| {}).unwrap();
         let store = Store::open(&dir).unwrap();
+        if opts.codec == volstream_store::CodecPolicy::Fast {
+            assert_eq!(m.codec, 3, "{name}: the fast tier wrote no codec-3 packet");
+        }
         let d = vol.dims();
         let full = d.full_box();
         let roi = Box3::new(

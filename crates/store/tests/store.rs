@@ -684,3 +684,75 @@ fn ranges_at_the_bound_of_16_bit_lanes_decode_exactly() {
         }
     }
 }
+
+/// The fast tier (`CodecPolicy::Fast`): codec-3 packets where the detail is
+/// dense, codec 1 elsewhere; every store decodes exactly, at every level
+/// and in a box, widest details included.
+#[test]
+fn the_fast_tier_is_lossless_and_bit_packs_dense_detail() {
+    let opts = EncodeOptions {
+        codec: volstream_codec::CodecPolicy::Fast,
+        ..small_opts()
+    };
+    // 12-bit noise: byte planes compress badly, packed groups do not.
+    let mut r = 0x9e37_79b9_7f4a_7c15u64;
+    let noisy: Vec<u8> = (0..37 * 21 * 19)
+        .flat_map(|_| {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            ((r % 4096) as i16 - 2048).to_le_bytes()
+        })
+        .collect();
+    let noisy = Volume::new(Dims::new(37, 21, 19), VoxelType::I16, noisy).unwrap();
+    let two = |voxel, lo, hi, seed| {
+        (
+            two_valued(Dims::new(37, 21, 19), voxel, lo, hi, seed),
+            false,
+        )
+    };
+    let vols = vec![
+        (noisy, true),
+        (waves(Dims::new(45, 38, 21)), false),
+        two(VoxelType::U16, 0, 8192, 3),
+        two(VoxelType::I16, -32768, 32767, 4),
+        two(VoxelType::U8, 0, 255, 5),
+        (synthetic(Dims::new(30, 20, 17), VoxelType::I32), false),
+    ];
+    for (vol, dense) in vols {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = encode_to_store(&vol, tmp.path(), &opts, &|_, _| {}).unwrap();
+        let what = format!("{} {:?}", vol.voxel(), vol.dims());
+        let store = Store::open(tmp.path()).unwrap();
+        let codecs: Vec<u8> = (0..m.packets.len())
+            .map(|i| store.read_packet(i).unwrap()[6])
+            .collect();
+        assert!(
+            codecs.iter().all(|&c| c == 1 || c == 3),
+            "{what}: {codecs:?}"
+        );
+        if dense {
+            assert!(codecs.contains(&3), "{what}: no codec-3 packet");
+            assert_eq!(
+                (m.codec, m.codec_name.as_str()),
+                (3, "bitpack-g8"),
+                "{what}"
+            );
+        }
+        assert!(m.codec_model.is_none(), "{what}: no codec-2 weights");
+        assert!(store.verify().unwrap().is_ok(), "{what}");
+        assert!(
+            store.decode(0, None).unwrap().data() == vol.data(),
+            "{what}"
+        );
+        let roi = Box3::new([3, 5, 2], [28, 19, 16]);
+        for level in 0..=2 {
+            let whole = store.decode(level, None).unwrap();
+            let part = store.decode(level, Some(roi)).unwrap();
+            assert!(
+                part.data() == whole.crop(&roi.at_level(level)).unwrap().data(),
+                "{what}, level {level}"
+            );
+        }
+    }
+}

@@ -23,9 +23,9 @@
 //! | `vs_is_decoded(handle, index) -> 0 \| 1` (-1: error) | whether the packet's coefficients are here (not waiting for coarser ones) |
 //! | `vs_error_ptr()`, `vs_error_len()` | UTF-8 text of the last error |
 //!
-//! Both packet codecs decode here with the same code as natively (codec 1
-//! with libzstd compiled for wasm32 by clang; the Node test checks both bit
-//! for bit). The workspace's `.cargo/config.toml` builds this target with
+//! All three packet codecs decode here with the same code as natively
+//! (codec 1 with libzstd compiled for wasm32 by clang, codec 3 with its
+//! scalar loop; the Node test checks each bit for bit). The workspace's `.cargo/config.toml` builds this target with
 //! 128-bit SIMD (`+simd128`), which every current browser and Node >= 16
 //! run.
 //!

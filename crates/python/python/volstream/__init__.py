@@ -93,8 +93,9 @@ def encode(
 ) -> Store:
     """Encodes a volume file (a path, read in bounded memory) or an array into
     the store folder ``store`` and returns it opened. ``codec`` is
-    ``"smallest"`` (per packet the smaller of the two codecs), ``"context"``
-    or ``"zstd"`` (the fast tier); ``levels`` and ``brick`` as for
+    ``"smallest"`` (per packet the smaller of codecs 1 and 2), ``"context"``,
+    ``"fast"`` (the fast tier: codecs 3 and 1) or ``"zstd"`` (codec 1
+    alone); ``levels`` and ``brick`` as for
     ``volstream encode``; ``spacing`` and ``origin`` go with an array."""
     if not isinstance(source, np.ndarray):
         source = os.fspath(source)
