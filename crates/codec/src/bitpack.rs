@@ -8,7 +8,7 @@
 //! shuffle, one shift per lane and a mask (AVX2, chosen at run time; a
 //! scalar loop elsewhere, WASM included).
 
-use crate::entropy::{unzigzag, zigzag};
+use crate::entropy::unzigzag;
 use crate::packet::Coeffs;
 
 /// Coefficients per group.
@@ -22,6 +22,7 @@ const WIDTHS_LEN_BYTES: usize = 4;
 /// Codes `coeffs` (at least one not zero): the payload of a codec-3 packet.
 #[cfg(feature = "encode")]
 pub fn pack(coeffs: &[i32], zstd_level: i32) -> Vec<u8> {
+    use crate::entropy::zigzag;
     let groups = coeffs.len().div_ceil(GROUP);
     let mut widths = Vec::with_capacity(groups);
     let mut bits = Vec::with_capacity(coeffs.len() * 2);
