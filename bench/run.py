@@ -64,6 +64,8 @@ ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "bench"
 QUICK = os.environ.get("BENCH_QUICK", "") not in ("", "0")
 RUNS = int(os.environ.get("BENCH_RUNS", "3" if QUICK else "5"))
+# The row of the fast tier's store (`volstream encode --codec fast`).
+FAST_ROW = "volstream fast tier (--codec fast)"
 WORK = BENCH / "work"
 OUT_DIR = BENCH / "out" if QUICK else ROOT / "docs"
 VOLSTREAM = ROOT / "target" / "release" / "volstream"
@@ -370,6 +372,12 @@ def bench_codecs(v):
             j1 = volstream_inproc(v, 0 if threads == NCORES else 1, "zstd")
             add("volstream codec 1 (--codec zstd)", threads, j1["encode_s"][0], j1["decode_s"][0],
                 j1["compressed_bytes"] + j1["manifest_bytes"], {"store": j1["store"]})
+            # The fast tier, `volstream encode --codec fast`: codec 3 (bit-packed
+            # groups) where it is about as small as codec 1, else codec 1.
+            j3 = volstream_inproc(v, 0 if threads == NCORES else 1, "fast")
+            add(FAST_ROW, threads, j3["encode_s"][0], j3["decode_s"][0],
+                j3["compressed_bytes"] + j3["manifest_bytes"],
+                {"store": j3["store"], "packet_codecs": j3["packet_codecs"]})
             for p in ps:
                 add(p["name"], threads, *peer_round(p, v, threads))
         te, td, size = volstream_cli(v)
@@ -391,6 +399,7 @@ def bench_codecs(v):
         out.append(row)
     v["store"] = Path(acc["volstream"]["store"])
     v["store_zstd"] = Path(acc["volstream codec 1 (--codec zstd)"]["store"])
+    v["store_fast"] = Path(acc[FAST_ROW]["store"])
     return out
 
 
@@ -513,7 +522,7 @@ def bench_node(v):
         "raw": str(v["u_raw"]),
         "volume_raw": str(v["raw"]),
         "volstream": {"decoder_js": str(DECODER_JS), "wasm": str(WASM), "store": str(v["store"]),
-                      "store_zstd": str(v["store_zstd"])},
+                      "store_zstd": str(v["store_zstd"]), "store_fast": str(v["store_fast"])},
         "htj2k": {"file": str(d / "slices.j2c"), "lengths": [len(c) for c in cs],
                   "slice_bytes": a[0].nbytes},
         "zstd": {"file": str(d / "volume.zst")},
@@ -522,6 +531,7 @@ def bench_node(v):
     r = run_json(["node", BENCH / "node" / "decode.mjs", d / "node-job.json"])
     names = {"volstream_wasm": "volstream WASM (decoder.js)",
              "volstream_zstd_wasm": "volstream WASM, codec 1 store (--codec zstd)",
+             "volstream_fast_wasm": "volstream WASM, fast-tier store (--codec fast)",
              "openjph_wasm": "HTJ2K RPCL, @cornerstonejs/codec-openjph WASM",
              "fzstd": "zstd -19, fzstd (pure JS)"}
     rows = [{"decoder": names[k], "compressed_bytes": r[k]["compressed_bytes"],
@@ -1187,21 +1197,22 @@ def render(data):
       "memory as the web client's worker reads it), OpenJPH's WASM build decoding each "
       "HTJ2K RPCL slice (one decoder reused, so each slice is copied out before the next), fzstd decompressing "
       "the zstd -19 frame of the volume. Every output is compared with the original bytes.\n")
-    w("The codec-1 row decodes the store of `volstream encode --codec zstd` (the fast tier; its packets "
-      "go through libzstd compiled for wasm32, as natively). *volstream/peer* divides the default store's speed by "
-      "each peer's, *codec 1/peer* the codec-1 store's.\n")
+    w("The codec-1 row decodes the store of `volstream encode --codec zstd` (its packets go through libzstd "
+      "compiled for wasm32, as natively), the fast-tier row that of `volstream encode --codec fast` (codec-3 "
+      "packets unpacked by the scalar loop, codec-1 packets as before). *volstream/peer* divides the default "
+      "store's speed by each peer's, *fast tier/peer* the fast-tier store's.\n")
     w("The *decode worker + helpers* row is the default store through the web client's `ParallelDecoder` "
       "(web/src/backend/decode_pool.ts) with one helper per other core on Node's worker_threads: the decode "
       "worker keeps the reconstructor and decodes too, the helpers decode codec-2 detail packets from the low "
       "band of their brick; its ratio is to the same decoder without helpers in the same job. It is not a "
       "per-worker figure, so the peer ratios use the one-thread rows.\n")
-    w("| Volume | Decoder | Compressed bytes | Decode MB/s | volstream/peer | codec 1/peer |")
+    w("| Volume | Decoder | Compressed bytes | Decode MB/s | volstream/peer | fast tier/peer |")
     w("| --- | --- | --- | --- | --- | --- |")
     for v in data["volumes"]:
         rows = data["node"][v["name"]]["rows"]
         ours = [r for r in rows if r["decoder"].startswith("volstream") and "cores" not in r]
         base = ours[0]["decode_MBps"]["median"]
-        fast = ours[1]["decode_MBps"]["median"] if len(ours) > 1 else None
+        fast = next((r["decode_MBps"]["median"] for r in ours if "--codec fast" in r["decoder"]), None)
         for r in rows:
             peer = r["decode_MBps"]["median"]
             mine = r["decoder"].startswith("volstream")

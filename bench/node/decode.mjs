@@ -6,7 +6,7 @@
 //   node bench/node/decode.mjs JOB.json
 //
 // Job: {"runs", "raw" (the original voxels, x fastest), "original_bytes",
-//       "volstream": {"decoder_js", "wasm", "store", "store_zstd"},
+//       "volstream": {"decoder_js", "wasm", "store", "store_zstd", "store_fast"},
 //       "htj2k": {"file", "lengths": [...], "slice_bytes"},
 //       "zstd": {"file"}}
 // Each decoder's output is compared with the original bytes, every run.
@@ -59,6 +59,7 @@ function volstreamOf(store, what) {
 }
 const store = readStore(job.volstream.store);
 const storeZstd = job.volstream.store_zstd ? readStore(job.volstream.store_zstd) : null;
+const storeFast = job.volstream.store_fast ? readStore(job.volstream.store_fast) : null;
 
 const ojph = await require("@cornerstonejs/codec-openjph")();
 const all = new Uint8Array(readFileSync(job.htj2k.file));
@@ -105,6 +106,10 @@ const sizes = { volstream_wasm: store.bin.length };
 if (storeZstd) {
   decoders.volstream_zstd_wasm = volstreamOf(storeZstd, "volstream wasm, codec 1");
   sizes.volstream_zstd_wasm = storeZstd.bin.length;
+}
+if (storeFast) {
+  decoders.volstream_fast_wasm = volstreamOf(storeFast, "volstream wasm, fast tier");
+  sizes.volstream_fast_wasm = storeFast.bin.length;
 }
 Object.assign(decoders, { openjph_wasm: openjph, fzstd });
 Object.assign(sizes, { openjph_wasm: all.length, fzstd: zst.length });

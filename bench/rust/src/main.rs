@@ -45,10 +45,7 @@ fn main() {
 }
 
 fn read_volume(raw: &str, dims: &str, voxel: &str) -> Res<Volume> {
-    let d: Vec<usize> = dims
-        .split(',')
-        .map(str::parse)
-        .collect::<Result<_, _>>()?;
+    let d: Vec<usize> = dims.split(',').map(str::parse).collect::<Result<_, _>>()?;
     let [x, y, z] = d[..] else {
         return Err(format!("bad dims {dims}").into());
     };
@@ -58,7 +55,9 @@ fn read_volume(raw: &str, dims: &str, voxel: &str) -> Res<Volume> {
 }
 
 fn pool(threads: usize) -> Res<rayon::ThreadPool> {
-    Ok(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?)
+    Ok(rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?)
 }
 
 fn secs(t: Instant) -> f64 {
@@ -82,7 +81,11 @@ fn codec(a: &[String]) -> Res<Value> {
     let (raw, dims, voxel, work, runs, threads, policy) = match a {
         [r, d, v, w, n, t] => (r, d, v, w, n, t, "smallest"),
         [r, d, v, w, n, t, p] => (r, d, v, w, n, t, p.as_str()),
-        _ => return Err("codec RAW X,Y,Z TYPE WORKDIR RUNS THREADS [smallest|context|zstd]".into()),
+        _ => {
+            return Err(
+                "codec RAW X,Y,Z TYPE WORKDIR RUNS THREADS [smallest|context|zstd|fast]".into(),
+            )
+        }
     };
     let vol = read_volume(raw, dims, voxel)?;
     let runs: usize = runs.parse()?;
@@ -93,6 +96,7 @@ fn codec(a: &[String]) -> Res<Value> {
         "smallest" => volstream_codec::CodecPolicy::Smallest,
         "context" => volstream_codec::CodecPolicy::Context,
         "zstd" => volstream_codec::CodecPolicy::Zstd,
+        "fast" => volstream_codec::CodecPolicy::Fast,
         other => return Err(format!("unknown codec policy {other}").into()),
     };
     let opts = EncodeOptions {
@@ -255,7 +259,8 @@ fn transform(a: &[String]) -> Res<Value> {
 }
 
 fn parse_box(s: &str) -> Res<Box3> {
-    s.parse::<Box3>().map_err(|e| format!("roi {s}: {e}").into())
+    s.parse::<Box3>()
+        .map_err(|e| format!("roi {s}: {e}").into())
 }
 
 /// One stage of a progressive session: the packets of `plan(roi, level)`,
