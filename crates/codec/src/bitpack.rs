@@ -5,8 +5,8 @@
 //! On noisy 16-bit detail, where zstd's matches find nothing and its
 //! Huffman literals are most of a codec-1 decode, this is as small as codec
 //! 1 and unpacks several times faster: eight values are one load, one byte
-//! shuffle, one shift per lane and a mask (AVX2, chosen at run time; a
-//! scalar loop elsewhere, WASM included).
+//! shuffle, one shift per lane and a mask (AVX2, chosen at run time, or
+//! WASM's 128-bit SIMD; a scalar loop elsewhere).
 
 use crate::entropy::unzigzag;
 use crate::packet::Coeffs;
@@ -161,6 +161,12 @@ fn unpack_narrow(widths: &[u8], bits: &[u8], out: &mut Vec<i16>) {
             return;
         }
     }
+    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+    {
+        simd128::unpack(widths, bits, out);
+        return;
+    }
+    #[allow(unreachable_code)]
     unpack_narrow_scalar(widths, bits, out, 0, 0);
 }
 
@@ -189,49 +195,129 @@ fn unpack_narrow_scalar(
     }
 }
 
+/// Per width: the byte shuffle that gives each 32-bit lane the three
+/// bytes its value starts in (values 0–3 from bytes 0–15, values 4–7 from
+/// bytes 16–31, each half indexing the same 16 group bytes), the right
+/// shift that aligns it, the same shift as a multiplier (`2^(7 − shift)`,
+/// then a right shift by 7: WASM SIMD shifts every lane alike), and the
+/// mask.
+#[cfg(any(
+    target_arch = "x86_64",
+    all(target_arch = "wasm32", target_feature = "simd128")
+))]
+struct Tables {
+    shuffle: [[u8; 32]; 17],
+    #[cfg(target_arch = "x86_64")]
+    shift: [[u32; 8]; 17],
+    #[cfg(target_arch = "wasm32")]
+    mul: [[u32; 8]; 17],
+    mask: [u32; 17],
+}
+
+#[cfg(any(
+    target_arch = "x86_64",
+    all(target_arch = "wasm32", target_feature = "simd128")
+))]
+static TABLES: Tables = {
+    let mut t = Tables {
+        shuffle: [[0x80; 32]; 17],
+        #[cfg(target_arch = "x86_64")]
+        shift: [[0; 8]; 17],
+        #[cfg(target_arch = "wasm32")]
+        mul: [[0; 8]; 17],
+        mask: [0; 17],
+    };
+    let mut w = 0;
+    while w <= 16 {
+        t.mask[w] = if w == 0 { 0 } else { (1u32 << w) - 1 };
+        let mut j = 0;
+        while j < 8 {
+            let bit = j * w;
+            #[cfg(target_arch = "x86_64")]
+            {
+                t.shift[w][j] = (bit % 8) as u32;
+            }
+            #[cfg(target_arch = "wasm32")]
+            {
+                t.mul[w][j] = 1 << (7 - bit % 8);
+            }
+            let lane = if j < 4 { j * 4 } else { 16 + (j - 4) * 4 };
+            let mut k = 0;
+            while k < 3 {
+                // Bytes past the 16th are never part of the value
+                // (bit / 8 + 2 > 15 only where the value ends sooner).
+                let b = bit / 8 + k;
+                t.shuffle[w][lane + k] = if b < 16 { b as u8 } else { 0x80 };
+                k += 1;
+            }
+            j += 1;
+        }
+        w += 1;
+    }
+    t
+};
+
+#[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+#[allow(unsafe_code)]
+mod simd128 {
+    use super::{GROUP, TABLES};
+    use std::arch::wasm32::*;
+
+    /// Appends every group of width at most 16 to `out` with 128-bit WASM
+    /// SIMD, one group at a time (the caller checked the widths and that
+    /// they sum to `bits.len()`).
+    pub(super) fn unpack(widths: &[u8], bits: &[u8], out: &mut Vec<i16>) {
+        out.reserve(widths.len() * GROUP);
+        let start = out.len();
+        let one = u32x4_splat(1);
+        let zero = u32x4_splat(0);
+        let mut off = 0usize;
+        let mut g = 0usize;
+        // While the group's 16-byte window lies in `bits`.
+        while g < widths.len() && off + 16 <= bits.len() {
+            let w = usize::from(widths[g]);
+            let window = &bits[off..off + 16];
+            // SAFETY: `window` is 16 readable bytes (bounds-checked slice)
+            // and the table rows are 32 and 8·4 bytes; v128 loads need no
+            // alignment.
+            let (v, lo, hi, mul_lo, mul_hi) = unsafe {
+                (
+                    v128_load(window.as_ptr().cast()),
+                    v128_load(TABLES.shuffle[w].as_ptr().cast()),
+                    v128_load(TABLES.shuffle[w][16..].as_ptr().cast()),
+                    v128_load(TABLES.mul[w].as_ptr().cast()),
+                    v128_load(TABLES.mul[w][4..].as_ptr().cast()),
+                )
+            };
+            let mask = u32x4_splat(TABLES.mask[w]);
+            let lane = |shuffle: v128, mul: v128| {
+                // Three bytes per lane (< 2^24), times 2^(7 - shift) < 2^31.
+                let x = i32x4_mul(i8x16_swizzle(v, shuffle), mul);
+                let x = v128_and(u32x4_shr(x, 7), mask);
+                // Unzigzag: (z >> 1) ^ -(z & 1).
+                v128_xor(u32x4_shr(x, 1), i32x4_sub(zero, v128_and(x, one)))
+            };
+            // Saturation never bites: the values fit i16.
+            let packed = i16x8_narrow_i32x4(lane(lo, mul_lo), lane(hi, mul_hi));
+            let dst = &mut out.spare_capacity_mut()[g * GROUP..(g + 1) * GROUP];
+            // SAFETY: `dst` is 8 i16 of reserved capacity (bounds-checked
+            // slice); v128 stores need no alignment.
+            unsafe { v128_store(dst.as_mut_ptr().cast(), packed) };
+            off += w;
+            g += 1;
+        }
+        // SAFETY: the loop wrote values `start .. start + 8 · g`, all
+        // within the reserved capacity.
+        unsafe { out.set_len(start + g * GROUP) };
+        super::unpack_narrow_scalar(widths, bits, out, g, off);
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod avx2 {
-    use super::GROUP;
+    use super::{GROUP, TABLES};
     use std::arch::x86_64::*;
-
-    /// Per width: the byte shuffle that gives each 32-bit lane the three
-    /// bytes its value starts in (the 16 group bytes are in both halves of
-    /// the register), the right shift that aligns it, and its mask.
-    struct Tables {
-        shuffle: [[u8; 32]; 17],
-        shift: [[u32; 8]; 17],
-        mask: [u32; 17],
-    }
-
-    const TABLES: Tables = {
-        let mut t = Tables {
-            shuffle: [[0x80; 32]; 17],
-            shift: [[0; 8]; 17],
-            mask: [0; 17],
-        };
-        let mut w = 0;
-        while w <= 16 {
-            t.mask[w] = if w == 0 { 0 } else { (1u32 << w) - 1 };
-            let mut j = 0;
-            while j < 8 {
-                let bit = j * w;
-                t.shift[w][j] = (bit % 8) as u32;
-                let lane = if j < 4 { j * 4 } else { 16 + (j - 4) * 4 };
-                let mut k = 0;
-                while k < 3 {
-                    // Bytes past the 16th are never part of the value
-                    // (bit / 8 + 2 > 15 only where the value ends sooner).
-                    let b = bit / 8 + k;
-                    t.shuffle[w][lane + k] = if b < 16 { b as u8 } else { 0x80 };
-                    k += 1;
-                }
-                j += 1;
-            }
-            w += 1;
-        }
-        t
-    };
 
     /// Appends every group of width at most 16 to `out` (the caller
     /// checked the widths and that they sum to `bits.len()`).
