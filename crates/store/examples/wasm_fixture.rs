@@ -9,6 +9,8 @@
 
 #[path = "../tests/common/nifti.rs"]
 mod nifti;
+#[path = "../tests/common/noise.rs"]
+mod noise;
 
 use std::path::PathBuf;
 use volstream_store::{encode_to_store, EncodeOptions, Store};
@@ -60,19 +62,10 @@ fn main() {
         ),
     ];
     // The fast tier on 12-bit noise: codec-3 packets (checked below), which
-    // the WASM build unpacks with its scalar loop.
-    let mut r = 0x9e37_79b9_7f4a_7c15u64;
-    let noise: Vec<u8> = (0..41 * 30 * 17)
-        .flat_map(|_| {
-            r ^= r << 13;
-            r ^= r >> 7;
-            r ^= r << 17;
-            ((r % 4096) as i16 - 2048).to_le_bytes()
-        })
-        .collect();
+    // the WASM build unpacks with its simd128 kernel.
     stores.push((
         "i16-fast".into(),
-        Volume::new(Dims::new(41, 30, 17), VoxelType::I16, noise).unwrap(),
+        noise::noise_i16(Dims::new(41, 30, 17)),
         EncodeOptions {
             levels: Some(2),
             brick: 8,

@@ -694,17 +694,7 @@ fn the_fast_tier_is_lossless_and_bit_packs_dense_detail() {
         codec: volstream_codec::CodecPolicy::Fast,
         ..small_opts()
     };
-    // 12-bit noise: byte planes compress badly, packed groups do not.
-    let mut r = 0x9e37_79b9_7f4a_7c15u64;
-    let noisy: Vec<u8> = (0..37 * 21 * 19)
-        .flat_map(|_| {
-            r ^= r << 13;
-            r ^= r >> 7;
-            r ^= r << 17;
-            ((r % 4096) as i16 - 2048).to_le_bytes()
-        })
-        .collect();
-    let noisy = Volume::new(Dims::new(37, 21, 19), VoxelType::I16, noisy).unwrap();
+    let noisy = common::noise::noise_i16(Dims::new(37, 21, 19));
     let two = |voxel, lo, hi, seed| {
         (
             two_valued(Dims::new(37, 21, 19), voxel, lo, hi, seed),

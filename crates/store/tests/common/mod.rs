@@ -1,3 +1,4 @@
 //! Helpers shared by the store tests.
 
 pub mod nifti;
+pub mod noise;
