@@ -480,9 +480,12 @@ pub async fn slice(
     let mut plane = dims.full_box();
     plane.min[axis.index()] = index;
     plane.max[axis.index()] = index + 1;
+    let gone = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let _gone_on_drop = SetOnDrop(gone.clone());
     let png = blocking(move || {
+        let stop = || gone.load(std::sync::atomic::Ordering::Relaxed);
         let vol = store
-            .decode(level, Some(plane))
+            .decode_until(level, Some(plane), &stop)
             .map_err(ApiError::internal)?;
         let image = vol.slice(axis, 0).map_err(ApiError::internal)?;
         cross_section_png(image, window, &store)
@@ -704,8 +707,15 @@ pub async fn subvolume(
             ),
         ));
     }
+    // Set when this handler is dropped (the client went away): the decode
+    // stops before its next packet.
+    let gone = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let _gone_on_drop = SetOnDrop(gone.clone());
     let body = blocking(move || {
-        let vol = store.decode(level, Some(roi)).map_err(ApiError::internal)?;
+        let stop = || gone.load(std::sync::atomic::Ordering::Relaxed);
+        let vol = store
+            .decode_until(level, Some(roi), &stop)
+            .map_err(ApiError::internal)?;
         if nii {
             let mut out = Vec::new();
             volstream_format::nifti::write_to(&vol, &mut out).map_err(ApiError::internal)?;

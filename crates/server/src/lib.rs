@@ -11,8 +11,9 @@
 //! Safety rules: binds 127.0.0.1 by default; ids are looked up in a table
 //! built at startup, never joined to a path, so no request reaches a file
 //! outside REPO; every request's memory is bounded (streams send packet by
-//! packet, sub-volumes and ranges have size limits); a stream stops as soon
-//! as its client goes away; concurrent streams are capped (503 beyond).
+//! packet, sub-volumes and ranges have size limits); a stream, a slice, a
+//! sub-volume or an oblique plane stops as soon as its client goes away;
+//! concurrent streams are capped (503 beyond).
 
 mod access;
 mod api;

@@ -646,6 +646,18 @@ impl Store {
     /// # Errors
     /// The first damaged packet or I/O error.
     pub fn load_into(&self, rec: &mut Reconstructor, indices: &[usize]) -> Result<(), StoreError> {
+        self.load_into_until(rec, indices, &|| false)
+    }
+
+    /// [`Store::load_into`] that stops with [`StoreError::Cancelled`]
+    /// before a level's packets when `stop` says so (never while packets
+    /// it has claimed in the decoded cache are outstanding).
+    fn load_into_until(
+        &self,
+        rec: &mut Reconstructor,
+        indices: &[usize],
+        stop: &(dyn Fn() -> bool + Sync),
+    ) -> Result<(), StoreError> {
         let todo: Vec<usize> = indices
             .iter()
             .copied()
@@ -657,6 +669,9 @@ impl Store {
             })
             .collect();
         for group in self.by_level(&todo) {
+            if stop() {
+                return Err(StoreError::Cancelled);
+            }
             // Packets held in the cache go in at once; the others are
             // decoded here (claimed) or, where another decode has claimed
             // them, waited for after ours are done: a packet of a level
@@ -713,19 +728,40 @@ impl Store {
     /// [`StoreError::Plan`] for a bad ROI or level, [`StoreError::Packet`]
     /// for a damaged packet (CRC), [`StoreError::Io`].
     pub fn decode(&self, level: u32, roi: Option<Box3>) -> Result<Volume, StoreError> {
+        self.decode_until(level, roi, &|| false)
+    }
+
+    /// [`Store::decode`] that gives up with [`StoreError::Cancelled`] as
+    /// soon as `stop` says so, which it asks before each level's packets
+    /// and before each packet of the finest level (the server's answer
+    /// when its client has gone away).
+    ///
+    /// # Errors
+    /// As [`Store::decode`], and [`StoreError::Cancelled`].
+    pub fn decode_until(
+        &self,
+        level: u32,
+        roi: Option<Box3>,
+        stop: &(dyn Fn() -> bool + Sync),
+    ) -> Result<Volume, StoreError> {
         let roi = roi.unwrap_or_else(|| self.geom.dims.full_box());
         let mut indices = self.plan(Some(roi), level, None)?;
         let mut rec = self.reconstructor();
         if self.cache.is_some() {
             // Every packet goes through the cache, for the next request.
-            self.load_into(&mut rec, &indices)?;
+            self.load_into_until(&mut rec, &indices, stop)?;
             return Ok(rec.extract(&roi, level)?);
         }
         // The finest level is decoded tile by tile as the extraction needs
         // it, and dropped after (Reconstructor::extract_fetching).
         indices.retain(|&i| !self.is_finest(i, level));
-        self.load_into(&mut rec, &indices)?;
-        rec.extract_fetching(&roi, level, &|key| self.fetch(&rec, key, &roi, level))
+        self.load_into_until(&mut rec, &indices, stop)?;
+        rec.extract_fetching(&roi, level, &|key| {
+            if stop() {
+                return Err(StoreError::Cancelled);
+            }
+            self.fetch(&rec, key, &roi, level)
+        })
     }
 
     /// True when packet `index` is a detail packet of level `level + 1`:

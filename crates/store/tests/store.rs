@@ -746,3 +746,54 @@ fn the_fast_tier_is_lossless_and_bit_packs_dense_detail() {
         }
     }
 }
+
+/// A decode asks `stop` before each level and each finest packet, and ends
+/// with `Cancelled` at the first yes; a decoded cache is left usable.
+#[test]
+fn a_stopped_decode_is_cancelled_and_leaves_the_cache_usable() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Arc;
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("store");
+    let vol = synthetic(Dims::new(45, 30, 19), VoxelType::I16);
+    encode_to_store(&vol, &dir, &small_opts(), &|_, _| {}).unwrap();
+    let plain = Store::open(&dir).unwrap();
+    let cache = Arc::new(volstream_store::DecodedCache::new(64 << 20));
+    let cached = Store::open(&dir).unwrap().with_decoded_cache(cache);
+    let stopped_at = |store: &Store, at: usize| {
+        let asked = AtomicUsize::new(0);
+        let stop = || asked.fetch_add(1, Ordering::Relaxed) + 1 >= at;
+        let cancelled = matches!(
+            store.decode_until(0, None, &stop),
+            Err(StoreError::Cancelled)
+        );
+        (cancelled, asked.into_inner())
+    };
+    let levels = plain.manifest().levels as usize;
+    for (store, name) in [(&plain, "plain"), (&cached, "cached")] {
+        // The cached store's first tries stop with its cache still empty.
+        for at in [1, 2] {
+            assert_eq!(stopped_at(store, at), (true, at), "{name}: stop at {at}");
+        }
+        let asked = AtomicUsize::new(0);
+        let count = || {
+            asked.fetch_add(1, Ordering::Relaxed);
+            false
+        };
+        assert_eq!(store.decode_until(0, None, &count).unwrap(), vol, "{name}");
+        let asks = asked.into_inner();
+        // Plain: the level groups and the finest packets; cached: the
+        // finest level goes through the cache, so only the groups.
+        if name == "plain" {
+            assert!(asks > levels + 1, "{name}: asked {asks} times");
+        } else {
+            assert_eq!(asks, levels + 1, "{name}");
+        }
+        assert_eq!(
+            stopped_at(store, asks),
+            (true, asks),
+            "{name}: the last ask"
+        );
+        assert_eq!(store.decode(0, None).unwrap(), vol, "{name}: after");
+    }
+}
