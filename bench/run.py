@@ -1199,7 +1199,7 @@ def render(data):
       "the zstd -19 frame of the volume. Every output is compared with the original bytes.\n")
     w("The codec-1 row decodes the store of `volstream encode --codec zstd` (its packets go through libzstd "
       "compiled for wasm32, as natively), the fast-tier row that of `volstream encode --codec fast` (codec-3 "
-      "packets unpacked by the scalar loop, codec-1 packets as before). *volstream/peer* divides the default "
+      "packets unpacked with WASM's 128-bit SIMD, codec-1 packets as before). *volstream/peer* divides the default "
       "store's speed by each peer's, *fast tier/peer* the fast-tier store's.\n")
     w("The *decode worker + helpers* row is the default store through the web client's `ParallelDecoder` "
       "(web/src/backend/decode_pool.ts) with one helper per other core on Node's worker_threads: the decode "
