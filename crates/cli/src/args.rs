@@ -107,6 +107,13 @@ pub enum Command {
         /// them to the volume (a faster encode, a larger store).
         #[arg(long)]
         fixed_model: bool,
+        /// zstd's level (1-22) for codec-1 byte planes and codec-3 widths:
+        /// lower encodes faster into a larger store (with `--codec fast`,
+        /// level 1 encodes 14-28 times faster than 19 into a 2-8 % larger
+        /// store; docs/codec.md 5.8).
+        #[arg(long, value_name = "N", default_value_t = volstream_codec::DEFAULT_ZSTD_LEVEL,
+              value_parser = clap::value_parser!(i32).range(1..=22))]
+        zstd_level: i32,
         #[command(flatten)]
         raw: RawArgs,
     },

@@ -26,23 +26,35 @@ fn store_failure(path: &Path, e: volstream_store::StoreError) -> Failure {
     }
 }
 
+/// What `volstream encode` was asked for, beyond its input and output.
+pub struct EncodeChoices {
+    /// Levels (`None`: the default).
+    pub levels: Option<u32>,
+    /// Brick edge.
+    pub brick: u32,
+    /// Packet codec policy.
+    pub codec: volstream_store::CodecPolicy,
+    /// Fit codec 2's weights to the volume.
+    pub fit_model: bool,
+    /// zstd's level.
+    pub zstd_level: i32,
+}
+
 /// `volstream encode`.
 pub fn encode(
     input: &Path,
     output: &Path,
-    levels: Option<u32>,
-    brick: u32,
-    codec: volstream_store::CodecPolicy,
-    fit_model: bool,
+    choices: EncodeChoices,
     raw: &RawArgs,
 ) -> Result<(), Failure> {
     let spec = raw_spec(raw)?;
     let source = crate::commands::open_input(input, spec.as_ref())?;
     let options = EncodeOptions {
-        levels,
-        brick,
-        codec,
-        fit_model,
+        levels: choices.levels,
+        brick: choices.brick,
+        codec: choices.codec,
+        fit_model: choices.fit_model,
+        zstd_level: choices.zstd_level,
         ..EncodeOptions::default()
     };
     let bar = Progress::bar(format!("encoding {}", input.display()));

@@ -25,14 +25,18 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             brick,
             codec,
             fixed_model,
+            zstd_level,
             raw,
         } => crate::codec_cmds::encode(
             &input,
             &output,
-            levels,
-            brick,
-            codec.into(),
-            !fixed_model,
+            crate::codec_cmds::EncodeChoices {
+                levels,
+                brick,
+                codec: codec.into(),
+                fit_model: !fixed_model,
+                zstd_level,
+            },
             &raw,
         ),
         Command::Decode {

@@ -505,3 +505,47 @@ fn oblique_planes_of_a_store() {
         );
     }
 }
+
+/// `--zstd-level` trades store size for encoding time, losslessly either
+/// way; levels outside 1-22 are refused before anything is written.
+#[test]
+fn a_lower_zstd_level_is_lossless_and_larger() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = sample("ct_head_headsq_vtkjs_64x64x93_int16.nii.gz");
+    let raw = dir.path().join("orig.raw");
+    ok(&["convert", s(&src), s(&raw)]);
+    let mut sizes = Vec::new();
+    for level in ["1", "19"] {
+        let store = dir.path().join(format!("l{level}.store"));
+        ok(&[
+            "encode",
+            s(&src),
+            "--codec",
+            "fast",
+            "--zstd-level",
+            level,
+            "-o",
+            s(&store),
+        ]);
+        let out = dir.path().join(format!("l{level}.raw"));
+        ok(&["decode", s(&store), "-o", s(&out)]);
+        assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&raw).unwrap());
+        let info: serde_json::Value =
+            serde_json::from_str(&ok(&["info", s(&store), "--json"])).unwrap();
+        sizes.push(info["compressed_bytes"].as_u64().unwrap());
+    }
+    assert!(
+        sizes[0] > sizes[1],
+        "level 1 {} vs 19 {}",
+        sizes[0],
+        sizes[1]
+    );
+    for bad in ["0", "23", "x"] {
+        let store = dir.path().join("bad.store");
+        let out = run(&["encode", s(&src), "--zstd-level", bad, "-o", s(&store)]);
+        assert!(!out.status.success(), "--zstd-level {bad}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--zstd-level"), "{err}");
+        assert!(!store.exists());
+    }
+}

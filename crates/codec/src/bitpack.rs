@@ -19,32 +19,62 @@ pub const MAX_WIDTH: u8 = 32;
 /// Bytes of the length field that opens the payload.
 const WIDTHS_LEN_BYTES: usize = 4;
 
+/// The bit width of each group of eight of `coeffs` (zigzagged).
+#[cfg(feature = "encode")]
+pub fn group_widths(coeffs: &[i32]) -> Vec<u8> {
+    use crate::entropy::zigzag;
+    coeffs
+        .chunks(GROUP)
+        .map(|g| (32 - g.iter().fold(0, |a, &c| a | zigzag(c)).leading_zeros()) as u8)
+        .collect()
+}
+
+/// Bytes of packed values for these widths: a lower bound of the payload,
+/// known before packing.
+#[cfg(feature = "encode")]
+pub fn packed_len(widths: &[u8]) -> usize {
+    widths.iter().map(|&w| usize::from(w)).sum()
+}
+
 /// Codes `coeffs` (at least one not zero): the payload of a codec-3 packet.
 #[cfg(feature = "encode")]
 pub fn pack(coeffs: &[i32], zstd_level: i32) -> Vec<u8> {
+    pack_with_widths(coeffs, &group_widths(coeffs), zstd_level)
+}
+
+/// [`pack`] with the group widths already known ([`group_widths`]).
+#[cfg(feature = "encode")]
+pub fn pack_with_widths(coeffs: &[i32], widths: &[u8], zstd_level: i32) -> Vec<u8> {
     use crate::entropy::zigzag;
-    let groups = coeffs.len().div_ceil(GROUP);
-    let mut widths = Vec::with_capacity(groups);
-    let mut bits = Vec::with_capacity(coeffs.len() * 2);
-    for g in coeffs.chunks(GROUP) {
-        let mut z = [0u32; GROUP];
-        for (d, &c) in z.iter_mut().zip(g) {
-            *d = zigzag(c);
+    debug_assert_eq!(widths.len(), coeffs.len().div_ceil(GROUP));
+    let mut bits = Vec::with_capacity(packed_len(widths));
+    for (g, &w) in coeffs.chunks(GROUP).zip(widths) {
+        let w = usize::from(w);
+        if w <= 16 {
+            // Eight values of at most 16 bits fit one u128.
+            let mut acc = 0u128;
+            for (j, &c) in g.iter().enumerate() {
+                acc |= u128::from(zigzag(c)) << (j * w);
+            }
+            bits.extend_from_slice(&acc.to_le_bytes()[..w]);
+            continue;
         }
-        let w = 32 - z.iter().fold(0, |a, &b| a | b).leading_zeros();
-        widths.push(w as u8);
         let mut acc = [0u64; 4];
-        for (j, &v) in z.iter().enumerate() {
-            let bit = j * w as usize;
-            acc[bit / 64] |= u64::from(v) << (bit % 64);
-            if bit % 64 + w as usize > 64 {
-                acc[bit / 64 + 1] |= u64::from(v) >> (64 - bit % 64);
+        for (j, &c) in g.iter().enumerate() {
+            let v = u64::from(zigzag(c));
+            let bit = j * w;
+            acc[bit / 64] |= v << (bit % 64);
+            if bit % 64 + w > 64 {
+                acc[bit / 64 + 1] |= v >> (64 - bit % 64);
             }
         }
-        let bytes: Vec<u8> = acc.iter().flat_map(|a| a.to_le_bytes()).collect();
-        bits.extend_from_slice(&bytes[..w as usize]);
+        let mut bytes = [0u8; 32];
+        for (d, a) in bytes.chunks_exact_mut(8).zip(acc) {
+            d.copy_from_slice(&a.to_le_bytes());
+        }
+        bits.extend_from_slice(&bytes[..w]);
     }
-    let frame = crate::entropy::zstd_compress(&widths, zstd_level);
+    let frame = crate::entropy::zstd_compress(widths, zstd_level);
     let mut out = Vec::with_capacity(WIDTHS_LEN_BYTES + frame.len() + bits.len());
     out.extend_from_slice(&(frame.len() as u32).to_le_bytes());
     out.extend_from_slice(&frame);
@@ -459,6 +489,20 @@ mod tests {
         ) {
             let c: Vec<i32> = c.into_iter().map(|v| v >> shift).collect();
             prop_assert_eq!(round_trip(&c), c);
+        }
+
+        /// The fast policy skips packing where the packed values alone
+        /// are too many bytes: they must bound the payload from below.
+        #[test]
+        fn the_packed_values_bound_the_payload(
+            c in prop::collection::vec(any::<i32>(), 1..600),
+            shift in 0u32..32,
+        ) {
+            let c: Vec<i32> = c.into_iter().map(|v| v >> shift).collect();
+            let widths = group_widths(&c);
+            let payload = pack(&c, 3);
+            prop_assert_eq!(&payload, &pack_with_widths(&c, &widths, 3));
+            prop_assert!(packed_len(&widths) + WIDTHS_LEN_BYTES < payload.len());
         }
 
         #[test]

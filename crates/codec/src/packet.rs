@@ -668,12 +668,19 @@ pub fn encode_packet_with(
         if coeffs.iter().all(|&c| c == 0) {
             return zstd;
         }
-        let payload = crate::bitpack::pack(coeffs, zstd_level);
-        let bits = HEADER_LEN + payload.len() + TRAILER_LEN;
         // Header byte 10 of a codec-1 packet: its byte planes.
         let planes = zstd[10];
         let margin = if planes >= 2 { FAST_SIZE_MARGIN } else { 1.0 };
-        return if bits as f64 <= margin * zstd.len() as f64 {
+        let fits =
+            |len: usize| (HEADER_LEN + len + TRAILER_LEN) as f64 <= margin * zstd.len() as f64;
+        // The packed values alone bound codec 3's size from below: sparse
+        // packets, where codec 1 wins by far, are not packed at all.
+        let widths = crate::bitpack::group_widths(coeffs);
+        if !fits(crate::bitpack::packed_len(&widths)) {
+            return zstd;
+        }
+        let payload = crate::bitpack::pack_with_widths(coeffs, &widths, zstd_level);
+        return if fits(payload.len()) {
             assemble(
                 key,
                 Codec::BitPack,

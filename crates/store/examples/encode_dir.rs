@@ -2,7 +2,8 @@
 //! decoders outside Rust (e.g. the WASM one under Node).
 //!
 //! `cargo run -p volstream-store --release --example encode_dir -- OUTDIR [FILE.nii.gz ...]`
-//! Environment: `VOLSTREAM_CODEC` (`zstd`, `context` or `smallest`, the default).
+//! Environment: `VOLSTREAM_CODEC` (`zstd`, `context`, `fast` or `smallest`,
+//! the default), `VOLSTREAM_ZSTD_LEVEL` (zstd's level, default 19).
 
 #[path = "../tests/common/nifti.rs"]
 mod nifti;
@@ -24,7 +25,11 @@ fn main() {
     match std::env::var("VOLSTREAM_CODEC").as_deref() {
         Ok("zstd") => opts.codec = CodecPolicy::Zstd,
         Ok("context") => opts.codec = CodecPolicy::Context,
+        Ok("fast") => opts.codec = CodecPolicy::Fast,
         _ => {}
+    }
+    if let Ok(level) = std::env::var("VOLSTREAM_ZSTD_LEVEL") {
+        opts.zstd_level = level.parse().expect("VOLSTREAM_ZSTD_LEVEL: an integer");
     }
     for f in files {
         let vol = nifti::read_nifti(&f).expect("read");
@@ -33,10 +38,14 @@ fn main() {
             .unwrap()
             .to_string_lossy()
             .replace(".nii.gz", "");
+        let start = std::time::Instant::now();
         let m = encode_to_store(&vol, &out.join(&name), &opts, &|_, _| {}).expect("encode");
+        let secs = start.elapsed().as_secs_f64();
         println!(
-            "{name}: {} -> {} bytes",
-            m.original_bytes, m.compressed_bytes
+            "{name}: {} -> {} bytes in {secs:.3} s ({:.1} MB/s)",
+            m.original_bytes,
+            m.compressed_bytes,
+            m.original_bytes as f64 / secs / 1e6
         );
     }
 }
