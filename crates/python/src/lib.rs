@@ -201,7 +201,7 @@ fn write(
 /// `encode(source, store, ...)`: a store made from a volume file (a path)
 /// or an array; returns it opened.
 #[pyfunction]
-#[pyo3(signature = (source, store, codec="smallest", levels=None, brick=32, fit_model=true, spacing=None, origin=None))]
+#[pyo3(signature = (source, store, codec="smallest", levels=None, brick=32, fit_model=true, spacing=None, origin=None, zstd_level=volstream_codec::DEFAULT_ZSTD_LEVEL))]
 #[allow(clippy::too_many_arguments)]
 fn encode(
     py: Python<'_>,
@@ -213,7 +213,14 @@ fn encode(
     fit_model: bool,
     spacing: Option<[f64; 3]>,
     origin: Option<[f64; 3]>,
+    zstd_level: i32,
 ) -> PyResult<Store> {
+    if !(1..=22).contains(&zstd_level) {
+        return Err(error(format!(
+            "{}: zstd_level {zstd_level}: expected 1 to 22",
+            store.display()
+        )));
+    }
     let codec = match codec {
         "smallest" => CodecPolicy::Smallest,
         "context" => CodecPolicy::Context,
@@ -230,6 +237,7 @@ fn encode(
         levels,
         brick,
         fit_model,
+        zstd_level,
         ..EncodeOptions::default()
     };
     let progress = |_: u64, _: u64| {};

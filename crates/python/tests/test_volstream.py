@@ -126,6 +126,20 @@ def test_the_fast_tier_bit_packs_noisy_detail(tmp_path):
     assert (store.manifest["codec"], store.manifest["codec_name"]) == (3, "bitpack-g8")
 
 
+def test_a_lower_zstd_level_is_lossless_and_larger(tmp_path):
+    a = ramp((37, 30, 45), np.int16) + np.random.default_rng(3).integers(0, 4, size=(37, 30, 45), dtype=np.int16)
+    sizes = []
+    for level in (1, 19):
+        store = volstream.encode(a, tmp_path / f"l{level}.store", codec="fast", levels=2, brick=8, zstd_level=level)
+        np.testing.assert_array_equal(store.decode(), a)
+        sizes.append(store.manifest["compressed_bytes"])
+    assert sizes[0] > sizes[1], sizes
+    for bad in (0, 23):
+        with pytest.raises(volstream.VolstreamError, match="zstd_level"):
+            volstream.encode(a, tmp_path / "bad.store", zstd_level=bad)
+    assert not (tmp_path / "bad.store").exists()
+
+
 def test_levels_regions_and_slices(tmp_path):
     a = ramp((37, 30, 45), np.int16)
     store = volstream.encode(a, tmp_path / "s.store", levels=2, brick=8)

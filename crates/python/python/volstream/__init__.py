@@ -90,17 +90,27 @@ def encode(
     fit_model: bool = True,
     spacing: Optional[Sequence[float]] = None,
     origin: Optional[Sequence[float]] = None,
+    zstd_level: int = 19,
 ) -> Store:
     """Encodes a volume file (a path, read in bounded memory) or an array into
     the store folder ``store`` and returns it opened. ``codec`` is
     ``"smallest"`` (per packet the smaller of codecs 1 and 2), ``"context"``,
     ``"fast"`` (the fast tier: codecs 3 and 1) or ``"zstd"`` (codec 1
-    alone); ``levels`` and ``brick`` as for
-    ``volstream encode``; ``spacing`` and ``origin`` go with an array."""
+    alone); ``levels``, ``brick`` and ``zstd_level`` (1-22: lower encodes
+    faster into a larger store) as for ``volstream encode``; ``spacing`` and
+    ``origin`` go with an array."""
     if not isinstance(source, np.ndarray):
         source = os.fspath(source)
     return _encode(
-        source, os.fspath(store), codec, levels, brick, fit_model, _triple(spacing), _triple(origin)
+        source,
+        os.fspath(store),
+        codec,
+        levels,
+        brick,
+        fit_model,
+        _triple(spacing),
+        _triple(origin),
+        zstd_level,
     )
 
 

@@ -26,6 +26,7 @@ def encode(
     fit_model: bool = ...,
     spacing: Optional[Vec3] = ...,
     origin: Optional[Vec3] = ...,
+    zstd_level: int = ...,
 ) -> Store: ...
 def fetch(
     url: str,
