@@ -209,6 +209,14 @@ impl Stats {
     fn add_histogram(&mut self, voxel: VoxelType, data: &[u8]) {
         match voxel {
             VoxelType::U8 => data.iter().for_each(|&b| self.table[b as usize] += 1),
+            // The common 16-bit types without a match per voxel (as
+            // histogram_value maps them).
+            VoxelType::U16 => data
+                .chunks_exact(2)
+                .for_each(|c| self.table[usize::from(u16::from_le_bytes([c[0], c[1]]))] += 1),
+            VoxelType::I16 => data.chunks_exact(2).for_each(|c| {
+                self.table[usize::from(u16::from_le_bytes([c[0], c[1]]) ^ 0x8000)] += 1
+            }),
             _ => data
                 .chunks_exact(voxel.bytes_per_voxel())
                 .for_each(|v| self.table[histogram_value(voxel, v)] += 1),
@@ -228,6 +236,34 @@ impl Stats {
 #[cfg(all(test, feature = "encode"))]
 mod tests {
     use super::*;
+
+    #[test]
+    fn histograms_count_each_voxel_at_its_histogram_value() {
+        let mut r = 0x2545_f491_4f6c_dd1du64;
+        let data: Vec<u8> = (0..4096)
+            .map(|_| {
+                r ^= r << 13;
+                r ^= r >> 7;
+                r ^= r << 17;
+                r as u8
+            })
+            .collect();
+        for voxel in [
+            VoxelType::U8,
+            VoxelType::I8,
+            VoxelType::U16,
+            VoxelType::I16,
+            VoxelType::U32,
+        ] {
+            let mut stats = Stats::new(voxel);
+            stats.add_histogram(voxel, &data);
+            let mut expected = vec![0u64; histogram_domain(voxel)];
+            for v in data.chunks_exact(voxel.bytes_per_voxel()) {
+                expected[histogram_value(voxel, v)] += 1;
+            }
+            assert_eq!(stats.table, expected, "{voxel}");
+        }
+    }
 
     #[test]
     fn planar_round_trip_every_type() {
