@@ -66,6 +66,7 @@ QUICK = os.environ.get("BENCH_QUICK", "") not in ("", "0")
 RUNS = int(os.environ.get("BENCH_RUNS", "3" if QUICK else "5"))
 # The row of the fast tier's store (`volstream encode --codec fast`).
 FAST_ROW = "volstream fast tier (--codec fast)"
+FAST_L1_ROW = "volstream fast tier, quick encode (--codec fast --zstd-level 1)"
 WORK = BENCH / "work"
 OUT_DIR = BENCH / "out" if QUICK else ROOT / "docs"
 VOLSTREAM = ROOT / "target" / "release" / "volstream"
@@ -226,11 +227,14 @@ def run_json(cmd, env=None):
     return json.loads(r.stdout)
 
 
-def volstream_inproc(v, threads, policy="smallest"):
-    w = v["dir"] / (f"inproc-{threads}" if policy == "smallest" else f"inproc-{policy}-{threads}")
+def volstream_inproc(v, threads, policy="smallest", zstd_level=None):
+    tag = policy if zstd_level is None else f"{policy}-l{zstd_level}"
+    w = v["dir"] / (f"inproc-{threads}" if tag == "smallest" else f"inproc-{tag}-{threads}")
     w.mkdir(exist_ok=True)
-    return run_json([RUST_BENCH, "codec", v["raw"], ",".join(map(str, v["dims"])), v["voxel"], w, 1, threads,
-                     policy])
+    args = [RUST_BENCH, "codec", v["raw"], ",".join(map(str, v["dims"])), v["voxel"], w, 1, threads, policy]
+    if zstd_level is not None:
+        args.append(zstd_level)
+    return run_json(args)
 
 
 def volstream_cli(v):
@@ -378,6 +382,10 @@ def bench_codecs(v):
             add(FAST_ROW, threads, j3["encode_s"][0], j3["decode_s"][0],
                 j3["compressed_bytes"] + j3["manifest_bytes"],
                 {"store": j3["store"], "packet_codecs": j3["packet_codecs"]})
+            # The same tier encoded for speed (`--zstd-level 1`).
+            jq = volstream_inproc(v, 0 if threads == NCORES else 1, "fast", 1)
+            add(FAST_L1_ROW, threads, jq["encode_s"][0], jq["decode_s"][0],
+                jq["compressed_bytes"] + jq["manifest_bytes"], {"packet_codecs": jq["packet_codecs"]})
             for p in ps:
                 add(p["name"], threads, *peer_round(p, v, threads))
         te, td, size = volstream_cli(v)

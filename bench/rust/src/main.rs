@@ -78,14 +78,14 @@ fn packet_codecs(store: &Store) -> Res<Value> {
 }
 
 fn codec(a: &[String]) -> Res<Value> {
-    let (raw, dims, voxel, work, runs, threads, policy) = match a {
-        [r, d, v, w, n, t] => (r, d, v, w, n, t, "smallest"),
-        [r, d, v, w, n, t, p] => (r, d, v, w, n, t, p.as_str()),
-        _ => {
-            return Err(
-                "codec RAW X,Y,Z TYPE WORKDIR RUNS THREADS [smallest|context|zstd|fast]".into(),
-            )
-        }
+    let (raw, dims, voxel, work, runs, threads, policy, zstd_level) = match a {
+        [r, d, v, w, n, t] => (r, d, v, w, n, t, "smallest", None),
+        [r, d, v, w, n, t, p] => (r, d, v, w, n, t, p.as_str(), None),
+        [r, d, v, w, n, t, p, l] => (r, d, v, w, n, t, p.as_str(), Some(l.parse::<i32>()?)),
+        _ => return Err(
+            "codec RAW X,Y,Z TYPE WORKDIR RUNS THREADS [smallest|context|zstd|fast [ZSTD_LEVEL]]"
+                .into(),
+        ),
     };
     let vol = read_volume(raw, dims, voxel)?;
     let runs: usize = runs.parse()?;
@@ -101,6 +101,7 @@ fn codec(a: &[String]) -> Res<Value> {
     };
     let opts = EncodeOptions {
         codec,
+        zstd_level: zstd_level.unwrap_or(volstream_codec::DEFAULT_ZSTD_LEVEL),
         ..EncodeOptions::default()
     };
     let (mut enc, mut dec) = (Vec::new(), Vec::new());
