@@ -30,8 +30,7 @@ pub fn group_widths(coeffs: &[i32]) -> Vec<u8> {
 }
 
 /// Bytes of packed values for these widths: a lower bound of the payload,
-/// known before packing.
-#[cfg(feature = "encode")]
+/// known before packing (and what a payload's widths must account for).
 pub fn packed_len(widths: &[u8]) -> usize {
     widths.iter().map(|&w| usize::from(w)).sum()
 }
@@ -113,7 +112,7 @@ pub fn unpack(payload: &[u8], count: usize) -> Result<Coeffs, String> {
     if widest > MAX_WIDTH {
         return Err(format!("group width {widest} above {MAX_WIDTH}"));
     }
-    let total: usize = widths.iter().map(|&w| usize::from(w)).sum();
+    let total = packed_len(&widths);
     if total != bits.len() {
         return Err(format!(
             "the widths need {total} bytes of packed values, the payload has {}",

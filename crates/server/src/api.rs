@@ -480,10 +480,10 @@ pub async fn slice(
     let mut plane = dims.full_box();
     plane.min[axis.index()] = index;
     plane.max[axis.index()] = index + 1;
-    let gone = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let _gone_on_drop = SetOnDrop(gone.clone());
+    // The decode stops before its next packet once the client is gone.
+    let (_gone_on_drop, gone) = ClientGone::watch();
     let png = blocking(move || {
-        let stop = || gone.load(std::sync::atomic::Ordering::Relaxed);
+        let stop = || gone.is_set();
         let vol = store
             .decode_until(level, Some(plane), &stop)
             .map_err(ApiError::internal)?;
@@ -492,6 +492,24 @@ pub async fn slice(
     })
     .await?;
     Ok(png_response(png, scope(&state, &id)))
+}
+
+/// Whether a request's client has gone away: set when the guard that
+/// [`ClientGone::watch`] returns is dropped, as a handler's locals are when
+/// its client disconnects or the request times out. The blocking work of
+/// the handler polls it to stop early.
+struct ClientGone(Arc<std::sync::atomic::AtomicBool>);
+
+impl ClientGone {
+    /// The flag, and the guard (kept by the handler) that sets it.
+    fn watch() -> (SetOnDrop, ClientGone) {
+        let flag = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        (SetOnDrop(flag.clone()), ClientGone(flag))
+    }
+
+    fn is_set(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
 }
 
 /// Sets its flag when dropped.
@@ -577,12 +595,11 @@ pub async fn oblique(
             .map_err(|e: String| ApiError::bad_request(format!("interp: {e}")))?,
     };
     let window = window_param(&p)?;
-    // Set when this handler is dropped, as it is when the client goes
-    // away: the decode stops before its next layer of tiles.
-    let gone = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let _gone_on_drop = SetOnDrop(gone.clone());
+    // The decode stops before its next layer of tiles once the client is
+    // gone.
+    let (_gone_on_drop, gone) = ClientGone::watch();
     let png = blocking(move || {
-        let stop = || gone.load(std::sync::atomic::Ordering::Relaxed);
+        let stop = || gone.is_set();
         let image = store
             .oblique_until(&plane, level, interpolation, &stop)
             .map_err(ApiError::internal)?;
@@ -707,12 +724,10 @@ pub async fn subvolume(
             ),
         ));
     }
-    // Set when this handler is dropped (the client went away): the decode
-    // stops before its next packet.
-    let gone = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let _gone_on_drop = SetOnDrop(gone.clone());
+    // The decode stops before its next packet once the client is gone.
+    let (_gone_on_drop, gone) = ClientGone::watch();
     let body = blocking(move || {
-        let stop = || gone.load(std::sync::atomic::Ordering::Relaxed);
+        let stop = || gone.is_set();
         let vol = store
             .decode_until(level, Some(roi), &stop)
             .map_err(ApiError::internal)?;

@@ -25,7 +25,7 @@
 //!
 //! All three packet codecs decode here with the same code as natively
 //! (codec 1 with libzstd compiled for wasm32 by clang, codec 3 with its
-//! scalar loop; the Node test checks each bit for bit). The workspace's `.cargo/config.toml` builds this target with
+//! simd128 kernel; the Node test checks each bit for bit). The workspace's `.cargo/config.toml` builds this target with
 //! 128-bit SIMD (`+simd128`), which every current browser and Node >= 16
 //! run.
 //!
