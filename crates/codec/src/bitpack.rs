@@ -23,10 +23,14 @@ const WIDTHS_LEN_BYTES: usize = 4;
 #[cfg(feature = "encode")]
 pub fn group_widths(coeffs: &[i32]) -> Vec<u8> {
     use crate::entropy::zigzag;
-    coeffs
-        .chunks(GROUP)
-        .map(|g| (32 - g.iter().fold(0, |a, &c| a | zigzag(c)).leading_zeros()) as u8)
-        .collect()
+    let width = |g: &[i32]| (32 - g.iter().fold(0, |a, &c| a | zigzag(c)).leading_zeros()) as u8;
+    let groups = coeffs.chunks_exact(GROUP);
+    let tail = groups.remainder();
+    let mut widths: Vec<u8> = groups.map(width).collect();
+    if !tail.is_empty() {
+        widths.push(width(tail));
+    }
+    widths
 }
 
 /// Bytes of packed values for these widths: a lower bound of the payload,
@@ -44,6 +48,25 @@ pub fn pack(coeffs: &[i32], zstd_level: i32) -> Vec<u8> {
 /// [`pack`] with the group widths already known ([`group_widths`]).
 #[cfg(feature = "encode")]
 pub fn pack_with_widths(coeffs: &[i32], widths: &[u8], zstd_level: i32) -> Vec<u8> {
+    pack_with_frame(coeffs, widths, &widths_frame(widths, zstd_level))
+}
+
+/// The zstd frame of a packet's group widths, as the payload holds it.
+#[cfg(feature = "encode")]
+pub fn widths_frame(widths: &[u8], zstd_level: i32) -> Vec<u8> {
+    crate::entropy::zstd_compress(widths, zstd_level)
+}
+
+/// The payload's length for these widths and their frame: known before
+/// any value is packed.
+#[cfg(feature = "encode")]
+pub fn payload_len(widths: &[u8], frame: &[u8]) -> usize {
+    WIDTHS_LEN_BYTES + frame.len() + packed_len(widths)
+}
+
+/// The payload of `coeffs`, given their widths and the widths' frame.
+#[cfg(feature = "encode")]
+pub fn pack_with_frame(coeffs: &[i32], widths: &[u8], frame: &[u8]) -> Vec<u8> {
     use crate::entropy::zigzag;
     debug_assert_eq!(widths.len(), coeffs.len().div_ceil(GROUP));
     let mut bits = Vec::with_capacity(packed_len(widths));
@@ -73,10 +96,9 @@ pub fn pack_with_widths(coeffs: &[i32], widths: &[u8], zstd_level: i32) -> Vec<u
         }
         bits.extend_from_slice(&bytes[..w]);
     }
-    let frame = crate::entropy::zstd_compress(widths, zstd_level);
     let mut out = Vec::with_capacity(WIDTHS_LEN_BYTES + frame.len() + bits.len());
     out.extend_from_slice(&(frame.len() as u32).to_le_bytes());
-    out.extend_from_slice(&frame);
+    out.extend_from_slice(frame);
     out.extend_from_slice(&bits);
     out
 }

@@ -828,11 +828,7 @@ impl<'a> Ctx<'a> {
         let (first, mut done_levels) = match (self.voxel, self.m) {
             (_, 0) => (None, 0),
             (VoxelType::U8, _) => {
-                stats.add_scalar(
-                    vol.data().iter().map(|&b| i32::from(b)),
-                    vol.data(),
-                    self.voxel,
-                );
+                stats.add_exact(vol.data());
                 (Some(self.first_cycle(vol.data(), dims)), 1)
             }
             (VoxelType::U16, _) => {
@@ -841,7 +837,7 @@ impl<'a> Ctx<'a> {
                     .chunks_exact(2)
                     .map(|c| u16::from_le_bytes([c[0], c[1]]))
                     .collect();
-                stats.add_scalar(v.iter().map(|&x| i32::from(x)), vol.data(), self.voxel);
+                stats.add_exact(&v);
                 (Some(self.first_cycle(&v, dims)), 1)
             }
             (VoxelType::I16, _) => {
@@ -850,7 +846,7 @@ impl<'a> Ctx<'a> {
                     .chunks_exact(2)
                     .map(|c| i16::from_le_bytes([c[0], c[1]]))
                     .collect();
-                stats.add_scalar(v.iter().map(|&x| i32::from(x)), vol.data(), self.voxel);
+                stats.add_exact(&v);
                 (Some(self.first_cycle(&v, dims)), 1)
             }
             _ => (None, 0),

@@ -107,7 +107,15 @@ pub fn join_planes(raw: &[u8], count: usize, planes: usize) -> Coeffs {
 /// (empty when every coefficient is zero).
 #[cfg(feature = "encode")]
 pub fn compress_planes(coeffs: &[i32], level: i32) -> (u8, Vec<u8>) {
-    with_planes(coeffs, |planes, bytes| {
+    let max = coeffs.iter().map(|&c| zigzag(c)).max().unwrap_or(0);
+    compress_known_planes(coeffs, planes_for(max), level)
+}
+
+/// [`compress_planes`] where the plane count is already known (that of the
+/// largest zigzag value).
+#[cfg(feature = "encode")]
+pub fn compress_known_planes(coeffs: &[i32], planes: u8, level: i32) -> (u8, Vec<u8>) {
+    with_known_planes(coeffs, planes, |planes, bytes| {
         (
             planes,
             if planes == 0 {
@@ -125,7 +133,13 @@ pub fn compress_planes(coeffs: &[i32], level: i32) -> (u8, Vec<u8>) {
 #[cfg(feature = "encode")]
 pub fn with_planes<R>(coeffs: &[i32], f: impl FnOnce(u8, &[u8]) -> R) -> R {
     let max = coeffs.iter().map(|&c| zigzag(c)).max().unwrap_or(0);
-    let planes = planes_for(max);
+    with_known_planes(coeffs, planes_for(max), f)
+}
+
+/// [`with_planes`] where the plane count is already known (it must be
+/// that of the largest zigzag value).
+#[cfg(feature = "encode")]
+pub fn with_known_planes<R>(coeffs: &[i32], planes: u8, f: impl FnOnce(u8, &[u8]) -> R) -> R {
     if planes == 0 {
         return f(0, &[]);
     }

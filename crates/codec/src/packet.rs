@@ -664,23 +664,36 @@ pub fn encode_packet_with(
         "encode_packet: coefficient count for {key}"
     );
     if policy == CodecPolicy::Fast {
-        let zstd = encode_packet(key, components, odd_mask, extent, coeffs, zstd_level);
-        if coeffs.iter().all(|&c| c == 0) {
+        // One pass gives the group widths, and from the widest the byte
+        // planes of codec 1 (a width of 0 to 8 bits is one plane, ...).
+        let widths = crate::bitpack::group_widths(coeffs);
+        let planes = widths.iter().max().map_or(0, |&w| w.div_ceil(8));
+        let (planes, payload) = crate::entropy::compress_known_planes(coeffs, planes, zstd_level);
+        let zstd = zstd_packet(
+            key,
+            components,
+            odd_mask,
+            extent,
+            coeffs.len(),
+            planes,
+            &payload,
+        );
+        if planes == 0 {
             return zstd;
         }
-        // Header byte 10 of a codec-1 packet: its byte planes.
-        let planes = zstd[10];
         let margin = if planes >= 2 { FAST_SIZE_MARGIN } else { 1.0 };
         let fits =
             |len: usize| (HEADER_LEN + len + TRAILER_LEN) as f64 <= margin * zstd.len() as f64;
         // The packed values alone bound codec 3's size from below: sparse
         // packets, where codec 1 wins by far, are not packed at all.
-        let widths = crate::bitpack::group_widths(coeffs);
         if !fits(crate::bitpack::packed_len(&widths)) {
             return zstd;
         }
-        let payload = crate::bitpack::pack_with_widths(coeffs, &widths, zstd_level);
-        return if fits(payload.len()) {
+        // The widths' frame gives the payload's exact length before any
+        // value is packed.
+        let frame = crate::bitpack::widths_frame(&widths, zstd_level);
+        return if fits(crate::bitpack::payload_len(&widths, &frame)) {
+            let payload = crate::bitpack::pack_with_frame(coeffs, &widths, &frame);
             assemble(
                 key,
                 Codec::BitPack,

@@ -192,31 +192,20 @@ impl Stats {
         self.add_histogram(voxel, data);
     }
 
-    /// Adds scalar voxels given as values (and their canonical bytes).
-    pub fn add_scalar(&mut self, values: impl Iterator<Item = i32>, data: &[u8], voxel: VoxelType) {
-        let (mut lo, mut hi) = (i32::MAX, i32::MIN);
-        for v in values {
-            lo = lo.min(v);
-            hi = hi.max(v);
+    /// Adds the voxels of an 8- or 16-bit scalar type, given as values:
+    /// one pass for the histogram, the extremes read off it.
+    pub fn add_exact<T: ExactHistogram>(&mut self, values: &[T]) {
+        if let Some((lo, hi)) = count_interleaved(&mut self.table, values) {
+            self.min = self.min.min(T::value(lo));
+            self.max = self.max.max(T::value(hi));
         }
-        if lo <= hi {
-            self.min = self.min.min(lo.into());
-            self.max = self.max.max(hi.into());
-        }
-        self.add_histogram(voxel, data);
     }
 
     fn add_histogram(&mut self, voxel: VoxelType, data: &[u8]) {
         match voxel {
-            VoxelType::U8 => data.iter().for_each(|&b| self.table[b as usize] += 1),
-            // The common 16-bit types without a match per voxel (as
-            // histogram_value maps them).
-            VoxelType::U16 => data
-                .chunks_exact(2)
-                .for_each(|c| self.table[usize::from(u16::from_le_bytes([c[0], c[1]]))] += 1),
-            VoxelType::I16 => data.chunks_exact(2).for_each(|c| {
-                self.table[usize::from(u16::from_le_bytes([c[0], c[1]]) ^ 0x8000)] += 1
-            }),
+            VoxelType::U8 => {
+                count_interleaved(&mut self.table, data);
+            }
             _ => data
                 .chunks_exact(voxel.bytes_per_voxel())
                 .for_each(|v| self.table[histogram_value(voxel, v)] += 1),
@@ -231,6 +220,79 @@ impl Stats {
             .zip(&o.table)
             .for_each(|(a, b)| *a += b);
     }
+}
+
+/// A voxel type whose histogram (section 6) has one entry per value, in
+/// the order of the values.
+#[cfg(feature = "encode")]
+pub(crate) trait ExactHistogram: Copy {
+    fn index(self) -> usize;
+    fn value(index: usize) -> i64;
+}
+
+#[cfg(feature = "encode")]
+impl ExactHistogram for u8 {
+    fn index(self) -> usize {
+        self.into()
+    }
+    fn value(index: usize) -> i64 {
+        index as i64
+    }
+}
+
+#[cfg(feature = "encode")]
+impl ExactHistogram for u16 {
+    fn index(self) -> usize {
+        self.into()
+    }
+    fn value(index: usize) -> i64 {
+        index as i64
+    }
+}
+
+#[cfg(feature = "encode")]
+impl ExactHistogram for i16 {
+    fn index(self) -> usize {
+        usize::from(self as u16 ^ 0x8000)
+    }
+    fn value(index: usize) -> i64 {
+        index as i64 - 32768
+    }
+}
+
+/// Adds one to `table[v.index()]` for each value, counting in four `u32`
+/// tables in turn and adding them to `table` at the end. With one table,
+/// each increment would wait for the one before it wherever a value
+/// repeats (the zero background of most scans): it reads what that one
+/// wrote. Every index must be below `table.len()`. Returns the lowest and
+/// the highest index counted.
+#[cfg(feature = "encode")]
+fn count_interleaved<T: ExactHistogram>(table: &mut [u64], values: &[T]) -> Option<(usize, usize)> {
+    let n = table.len();
+    let mut lanes = vec![[0u32; 4]; n];
+    let (mut lo, mut hi) = (usize::MAX, 0);
+    // A piece adds at most 2^28 to a count, so the u32s never overflow.
+    for piece in values.chunks(1 << 30) {
+        let quads = piece.chunks_exact(4);
+        let rest = quads.remainder();
+        for q in quads {
+            for (lane, v) in q.iter().enumerate() {
+                lanes[v.index()][lane] += 1;
+            }
+        }
+        for v in rest {
+            lanes[v.index()][0] += 1;
+        }
+        for (i, (t, l)) in table.iter_mut().zip(&mut lanes).enumerate() {
+            let c = l.iter().map(|&c| u64::from(c)).sum::<u64>();
+            if c > 0 {
+                (lo, hi) = (lo.min(i), i);
+            }
+            *t += c;
+            *l = [0; 4];
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
 }
 
 #[cfg(all(test, feature = "encode"))]
@@ -263,6 +325,47 @@ mod tests {
             }
             assert_eq!(stats.table, expected, "{voxel}");
         }
+    }
+
+    /// The typed path of the 8- and 16-bit encoders: the same table as
+    /// the byte path, and the extremes read off it, over two calls (the
+    /// second adds to the first) and a length that is not a multiple of
+    /// the four counting lanes.
+    #[test]
+    fn exact_histograms_match_the_byte_path_and_find_the_extremes() {
+        let mut r = 0x9e37_79b9_7f4a_7c15u64;
+        let data: Vec<u8> = (0..4099 * 2)
+            .map(|_| {
+                r ^= r << 13;
+                r ^= r >> 7;
+                r ^= r << 17;
+                // Mostly zeros, as a scan's background.
+                if r % 4 == 0 {
+                    r as u8
+                } else {
+                    0
+                }
+            })
+            .collect();
+        fn check<T: ExactHistogram + Into<i64>>(voxel: VoxelType, data: &[u8], values: &[T]) {
+            let (a, b) = values.split_at(values.len() / 3);
+            let mut typed = Stats::new(voxel);
+            typed.add_exact(a);
+            typed.add_exact(b);
+            let mut bytes = Stats::new(voxel);
+            bytes.add_histogram(voxel, data);
+            assert_eq!(typed.table, bytes.table, "{voxel}");
+            let min = values.iter().map(|&v| v.into()).min().unwrap();
+            let max = values.iter().map(|&v| v.into()).max().unwrap();
+            assert_eq!((typed.min, typed.max), (min, max), "{voxel}");
+        }
+        check(VoxelType::U8, &data, &data);
+        let words =
+            |d: &[u8]| -> Vec<[u8; 2]> { d.chunks_exact(2).map(|c| [c[0], c[1]]).collect() };
+        let u: Vec<u16> = words(&data).into_iter().map(u16::from_le_bytes).collect();
+        check(VoxelType::U16, &data, &u);
+        let i: Vec<i16> = words(&data).into_iter().map(i16::from_le_bytes).collect();
+        check(VoxelType::I16, &data, &i);
     }
 
     #[test]
