@@ -233,8 +233,12 @@ pub fn forward_cycle(src: &[i32], n: [usize; 3], out: &mut [i32]) {
 /// [`forward_cycle`] straight from narrower samples (`u8`, `i16`, `u16`),
 /// so the first cycle reads the voxels without an `i32` copy.
 ///
+/// Compiled once more for AVX2 and chosen at run time where the CPU has it
+/// (the x step's deinterleaving and widening take twice as wide vectors).
+///
 /// # Panics
 /// When the buffer lengths do not match `n`.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
 pub fn forward_cycle_from<T: Copy + Into<i32>>(src: &[T], n: [usize; 3], out: &mut [i32]) {
     let h = half_dims(n);
     let hn = volume(h);

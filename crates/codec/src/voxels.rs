@@ -226,12 +226,15 @@ impl Stats {
 /// the order of the values.
 #[cfg(feature = "encode")]
 pub(crate) trait ExactHistogram: Copy {
+    /// Entries of the table: every `index` is below it.
+    const SIZE: usize;
     fn index(self) -> usize;
     fn value(index: usize) -> i64;
 }
 
 #[cfg(feature = "encode")]
 impl ExactHistogram for u8 {
+    const SIZE: usize = 1 << 8;
     fn index(self) -> usize {
         self.into()
     }
@@ -242,6 +245,7 @@ impl ExactHistogram for u8 {
 
 #[cfg(feature = "encode")]
 impl ExactHistogram for u16 {
+    const SIZE: usize = 1 << 16;
     fn index(self) -> usize {
         self.into()
     }
@@ -252,6 +256,7 @@ impl ExactHistogram for u16 {
 
 #[cfg(feature = "encode")]
 impl ExactHistogram for i16 {
+    const SIZE: usize = 1 << 16;
     fn index(self) -> usize {
         usize::from(self as u16 ^ 0x8000)
     }
@@ -264,12 +269,15 @@ impl ExactHistogram for i16 {
 /// tables in turn and adding them to `table` at the end. With one table,
 /// each increment would wait for the one before it wherever a value
 /// repeats (the zero background of most scans): it reads what that one
-/// wrote. Every index must be below `table.len()`. Returns the lowest and
-/// the highest index counted.
+/// wrote. `table` has `T::SIZE` entries. Returns the lowest and the
+/// highest index counted.
 #[cfg(feature = "encode")]
 fn count_interleaved<T: ExactHistogram>(table: &mut [u64], values: &[T]) -> Option<(usize, usize)> {
-    let n = table.len();
-    let mut lanes = vec![[0u32; 4]; n];
+    let mut lanes = vec![[0u32; 4]; T::SIZE];
+    // A slice of constant length, so that indexing it by a value of the
+    // type needs no bounds check.
+    let lanes = &mut lanes[..T::SIZE];
+    let table = &mut table[..T::SIZE];
     let (mut lo, mut hi) = (usize::MAX, 0);
     // A piece adds at most 2^28 to a count, so the u32s never overflow.
     for piece in values.chunks(1 << 30) {
@@ -283,7 +291,7 @@ fn count_interleaved<T: ExactHistogram>(table: &mut [u64], values: &[T]) -> Opti
         for v in rest {
             lanes[v.index()][0] += 1;
         }
-        for (i, (t, l)) in table.iter_mut().zip(&mut lanes).enumerate() {
+        for (i, (t, l)) in table.iter_mut().zip(lanes.iter_mut()).enumerate() {
             let c = l.iter().map(|&c| u64::from(c)).sum::<u64>();
             if c > 0 {
                 (lo, hi) = (lo.min(i), i);
