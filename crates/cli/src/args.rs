@@ -112,7 +112,9 @@ pub enum Command {
         /// level 1 encodes 14-28 times faster than 19 into a 2-8 % larger
         /// store; docs/codec.md 5.8).
         #[arg(long, value_name = "N", default_value_t = volstream_codec::DEFAULT_ZSTD_LEVEL,
-              value_parser = clap::value_parser!(i32).range(1..=22))]
+              value_parser = clap::value_parser!(i32).range(
+                  i64::from(*volstream_codec::ZSTD_LEVELS.start())
+                      ..=i64::from(*volstream_codec::ZSTD_LEVELS.end())))]
         zstd_level: i32,
         #[command(flatten)]
         raw: RawArgs,

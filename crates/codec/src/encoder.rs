@@ -80,6 +80,10 @@ impl Default for EncodeOptions {
 /// The default zstd level of packets.
 pub const DEFAULT_ZSTD_LEVEL: i32 = 19;
 
+/// The zstd levels an encoder is offered (the CLI and the Python package
+/// refuse others; a level zstd itself rejects falls back to its default).
+pub const ZSTD_LEVELS: std::ops::RangeInclusive<i32> = 1..=22;
+
 /// One packet handed to the sink.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct EncodedPacket {

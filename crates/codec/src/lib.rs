@@ -51,7 +51,7 @@ pub use ctx::CtxModel;
 #[cfg(feature = "encode")]
 pub use encoder::{
     encode, encode_in_memory, leaf_levels, memory_bound, EncodeError, EncodeOptions, EncodeSummary,
-    EncodedPacket, SinkError, DEFAULT_ZSTD_LEVEL,
+    EncodedPacket, SinkError, DEFAULT_ZSTD_LEVEL, ZSTD_LEVELS,
 };
 pub use geometry::{default_levels, supports, Geometry, PacketKey, PacketKind, DEFAULT_BRICK};
 pub use manifest::{CodecModel, Histogram, HistogramSource, Manifest, ManifestError, PacketEntry};

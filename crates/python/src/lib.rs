@@ -215,10 +215,13 @@ fn encode(
     origin: Option<[f64; 3]>,
     zstd_level: i32,
 ) -> PyResult<Store> {
-    if !(1..=22).contains(&zstd_level) {
+    let zstd_levels = volstream_codec::ZSTD_LEVELS;
+    if !zstd_levels.contains(&zstd_level) {
         return Err(error(format!(
-            "{}: zstd_level {zstd_level}: expected 1 to 22",
-            store.display()
+            "{}: zstd_level {zstd_level}: expected {} to {}",
+            store.display(),
+            zstd_levels.start(),
+            zstd_levels.end()
         )));
     }
     let codec = match codec {
