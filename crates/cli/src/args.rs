@@ -107,15 +107,8 @@ pub enum Command {
         /// them to the volume (a faster encode, a larger store).
         #[arg(long)]
         fixed_model: bool,
-        /// zstd's level (1-22) for codec-1 byte planes and codec-3 widths:
-        /// lower encodes faster into a larger store (with `--codec fast`,
-        /// level 1 encodes 14-28 times faster than 19 into a 2-8 % larger
-        /// store; docs/codec.md 5.8).
-        #[arg(long, value_name = "N", default_value_t = volstream_codec::DEFAULT_ZSTD_LEVEL,
-              value_parser = clap::value_parser!(i32).range(
-                  i64::from(*volstream_codec::ZSTD_LEVELS.start())
-                      ..=i64::from(*volstream_codec::ZSTD_LEVELS.end())))]
-        zstd_level: i32,
+        #[command(flatten)]
+        zstd: ZstdLevelArg,
         #[command(flatten)]
         raw: RawArgs,
     },
@@ -204,6 +197,8 @@ pub enum Command {
         /// made with another codec is not reused.
         #[arg(long, value_enum, default_value_t = CodecChoice::Smallest)]
         codec: CodecChoice,
+        #[command(flatten)]
+        zstd: ZstdLevelArg,
         /// Per-dataset access tokens: one rule per line, a token (16 or more
         /// of A-Z a-z 0-9 . _ ~ -, or `-` for everyone) and the dataset ids
         /// it opens (`*` matches any characters); a dataset no rule opens to
@@ -314,6 +309,20 @@ pub fn parse_window(s: &str) -> Result<(f64, f64), String> {
         return Err(bad());
     }
     Ok((lo, hi))
+}
+
+/// `encode --zstd-level` and `serve --zstd-level`.
+#[derive(Args, Debug, Clone, Copy)]
+pub struct ZstdLevelArg {
+    /// zstd's level (1-22) for codec-1 byte planes and codec-3 widths of
+    /// the stores encoded: lower encodes faster into a larger store (with
+    /// `--codec fast`, level 1 encodes 14-28 times faster than 19 into a
+    /// 2-8 % larger store; docs/codec.md 5.8).
+    #[arg(long, value_name = "N", default_value_t = volstream_codec::DEFAULT_ZSTD_LEVEL,
+          value_parser = clap::value_parser!(i32).range(
+              i64::from(*volstream_codec::ZSTD_LEVELS.start())
+                  ..=i64::from(*volstream_codec::ZSTD_LEVELS.end())))]
+    pub zstd_level: i32,
 }
 
 /// `encode --codec` and `serve --codec`.

@@ -25,7 +25,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             brick,
             codec,
             fixed_model,
-            zstd_level,
+            zstd,
             raw,
         } => crate::codec_cmds::encode(
             &input,
@@ -35,7 +35,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
                 brick,
                 codec: codec.into(),
                 fit_model: !fixed_model,
-                zstd_level,
+                zstd_level: zstd.zstd_level,
             },
             &raw,
         ),
@@ -81,6 +81,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             max_subvolume_bytes,
             decoded_cache_bytes,
             codec,
+            zstd,
             tokens,
         } => crate::net::serve(crate::net::ServeArgs {
             repo,
@@ -92,6 +93,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             max_subvolume_bytes,
             decoded_cache_bytes,
             codec,
+            zstd_level: zstd.zstd_level,
             tokens,
         }),
         Command::Fetch {

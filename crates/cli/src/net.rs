@@ -25,6 +25,8 @@ pub struct ServeArgs {
     pub decoded_cache_bytes: usize,
     /// Packet codec of the stores it encodes.
     pub codec: crate::args::CodecChoice,
+    /// zstd's level in the stores it encodes.
+    pub zstd_level: i32,
     /// The tokens file.
     pub tokens: Option<PathBuf>,
 }
@@ -66,6 +68,7 @@ pub fn serve(a: ServeArgs) -> Result<(), Failure> {
         },
         encode: volstream_store::EncodeOptions {
             codec: a.codec.into(),
+            zstd_level: a.zstd_level,
             ..volstream_store::EncodeOptions::default()
         },
         spill: crate::commands::spill_from_env_telling(|m| tracing::info!("{m}"))?,

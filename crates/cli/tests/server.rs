@@ -544,9 +544,10 @@ fn ingest_spills_compressed_inputs_above_the_threshold() {
 }
 
 /// `serve --codec zstd` serves codec-1 stores (the fast tier), which fetch
-/// exactly; a restart with the default codec does not reuse them.
+/// exactly; `--zstd-level 1` a larger one of the same codec; a restart
+/// with other options does not reuse a store made with the old ones.
 #[test]
-fn serve_codec_picks_the_stores_codec() {
+fn serve_codec_and_zstd_level_pick_the_store() {
     let dir = tempfile::tempdir().unwrap();
     let repo = head_repo(dir.path());
     let src = repo.join("head.nii.gz");
@@ -554,24 +555,38 @@ fn serve_codec_picks_the_stores_codec() {
     let fetched = dir.path().join("fetched.raw");
     let want = dir.path().join("want.raw");
     ok(&["convert", s(&src), s(&want)]);
-    for (codec, id, name) in [("zstd", 1, "zstd-planes"), ("smallest", 2, "ctx-rans")] {
-        let server = start(&repo, &cache, &["--codec", codec]);
+    let mut sizes = Vec::new();
+    for (options, id, name) in [
+        (&["--codec", "zstd"][..], 1, "zstd-planes"),
+        (
+            &["--codec", "zstd", "--zstd-level", "1"][..],
+            1,
+            "zstd-planes",
+        ),
+        (&["--codec", "smallest"][..], 2, "ctx-rans"),
+    ] {
+        let server = start(&repo, &cache, options);
         wait_ready(&server, 1);
         let m = json(&format!("{}/api/datasets/head", server.url));
-        assert_eq!(m["codec"], id, "--codec {codec}: {m}");
-        assert_eq!(m["codec_name"], name, "--codec {codec}");
+        assert_eq!(m["codec"], id, "{options:?}: {m}");
+        assert_eq!(m["codec_name"], name, "{options:?}");
+        sizes.push(m["compressed_bytes"].as_u64().expect("compressed_bytes"));
         ok(&["fetch", &server.url, "--dataset", "head", "-o", s(&fetched)]);
         assert_eq!(
             std::fs::read(&fetched).unwrap(),
             std::fs::read(&want).unwrap(),
-            "--codec {codec}: lossless"
+            "{options:?}: lossless"
         );
     }
+    assert!(
+        sizes[1] > sizes[0],
+        "level 1 codes larger than 19: {sizes:?}"
+    );
     let stores = std::fs::read_dir(&cache)
         .unwrap()
         .filter(|e| e.as_ref().unwrap().path().is_dir())
         .count();
-    assert_eq!(stores, 2, "one store per codec");
+    assert_eq!(stores, 3, "one store per set of options");
 }
 
 /// `serve --tokens`: a dataset needs a token that opens it (as a bearer
