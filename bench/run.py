@@ -1139,9 +1139,10 @@ def render(data):
       "with `nthreads`. 2-D codecs code axial slices at the bit depth in the inputs table; every round trip is "
       "compared bit for bit. `volstream CLI` times the `volstream encode`/`decode` processes "
       "(NIfTI in, raw out, default threads, process start-up included). volstream's in-process decode "
-      "(`Store::open` + `Store::decode`) is timed after two untimed decodes in the same process (the second "
-      "leaves glibc's heap holding a whole output), warm as the peers' decoders are in this long-lived "
-      "Python process. The *volstream/peer* columns divide "
+      "(`Store::open` + `Store::decode`) is, per run, the median of five decodes that follow two untimed ones "
+      "in the same process (the second leaves glibc's heap holding a whole output; the third still faults "
+      "pages in now and then), warm as the peers' decoders are in this long-lived Python process (each peer "
+      "decodes slice by slice, into buffers small enough for the allocator to reuse). The *volstream/peer* columns divide "
       "volstream's (in-process) median by the peer's: above 1 volstream is denser or faster.\n")
     n = data["machine"]["cores"]
     for v in data["volumes"]:

@@ -4,9 +4,10 @@
 //! real library code (`volstream_store::encode_to_store`, `Store::decode`,
 //! the codec's transform and `Reconstructor`), checks the round trip bit
 //! for bit and prints one JSON object on stdout. Timings are wall-clock
-//! seconds per run; the caller takes medians. `codec` times the decode
-//! that follows two untimed ones in the same process (warm, as the peers'
-//! decoders in the long-lived benchmark process are).
+//! seconds per run; the caller takes medians. `codec` reports per run the
+//! median of five decodes that follow two untimed ones in the same process
+//! (warm, as the peers' decoders in the long-lived benchmark process are),
+//! and all five in `decode_s_each`.
 //!
 //! ```text
 //! volstream-bench codec       RAW X,Y,Z TYPE WORKDIR RUNS THREADS
@@ -104,7 +105,7 @@ fn codec(a: &[String]) -> Res<Value> {
         zstd_level: zstd_level.unwrap_or(volstream_codec::DEFAULT_ZSTD_LEVEL),
         ..EncodeOptions::default()
     };
-    let (mut enc, mut dec) = (Vec::new(), Vec::new());
+    let (mut enc, mut dec, mut decode_all) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..runs {
         if dir.exists() {
             std::fs::remove_dir_all(&dir)?;
@@ -117,19 +118,27 @@ fn codec(a: &[String]) -> Res<Value> {
         // the caches warm, and so is this one when it is timed. Two,
         // because of glibc's dynamic mmap threshold: the first decode's
         // multi-MiB output is mapped and given back on free, the second
-        // grows the heap, the third reuses it. (A fresh process
-        // first-touches every page it allocates, which on these virtual
-        // machines costs about as much as the decode itself; the
-        // `volstream CLI (process)` row times that case.)
+        // grows the heap. Even the third still faults pages in now and
+        // then (glibc trims the heap it gave back), so the run's number is
+        // the median of five timed decodes. (A fresh process first-touches
+        // every page it allocates, which on these virtual machines costs
+        // about as much as the decode itself; the `volstream CLI
+        // (process)` row times that case.)
         for _ in 0..2 {
             drop(pool.install(|| Store::open(&dir).and_then(|s| s.decode(0, None)))?);
         }
-        let t = Instant::now();
-        let out = pool.install(|| Store::open(&dir).and_then(|s| s.decode(0, None)))?;
-        dec.push(secs(t));
-        if out.data() != vol.data() || out.dims() != vol.dims() || out.voxel() != vol.voxel() {
-            return Err("the decoded volume differs from the input".into());
+        let mut timed = Vec::new();
+        for _ in 0..5 {
+            let t = Instant::now();
+            let out = pool.install(|| Store::open(&dir).and_then(|s| s.decode(0, None)))?;
+            timed.push(secs(t));
+            if out.data() != vol.data() || out.dims() != vol.dims() || out.voxel() != vol.voxel() {
+                return Err("the decoded volume differs from the input".into());
+            }
         }
+        decode_all.push(timed.clone());
+        timed.sort_by(f64::total_cmp);
+        dec.push(timed[timed.len() / 2]);
     }
     let store = Store::open(&dir)?;
     let m = store.manifest();
@@ -138,6 +147,7 @@ fn codec(a: &[String]) -> Res<Value> {
         "threads": pool.current_num_threads(),
         "encode_s": enc,
         "decode_s": dec,
+        "decode_s_each": decode_all,
         "exact": true,
         "original_bytes": m.original_bytes,
         "compressed_bytes": m.compressed_bytes,
