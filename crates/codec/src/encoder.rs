@@ -308,6 +308,11 @@ struct Ctx<'a> {
     total: u64,
     stats: Mutex<Stats>,
     coarse: Option<Mutex<Vec<Vec<i32>>>>,
+    /// Cycle buffers of finished leaves, for the next ones: a fresh
+    /// multi-MiB buffer costs a page fault per 4 KiB page on first touch
+    /// (1.4-6 µs each on the virtual machines measured, docs/codec.md 5.8),
+    /// about a fifth of a quick encode. Dropped with the pass.
+    spare: Mutex<Vec<Vec<i32>>>,
 }
 
 /// Encodes a source block by block, handing every packet to `sink` (from
@@ -650,7 +655,38 @@ impl<'a> Ctx<'a> {
                     geom.components
                 ])
             }),
+            spare: Mutex::new(Vec::new()),
         }
+    }
+
+    /// A buffer of `len` values for a forward cycle to overwrite: a spare
+    /// one where one is large enough (its old values left in place), else
+    /// a new one.
+    fn cycle_buffer(&self, len: usize) -> Vec<i32> {
+        let mut spare = self.spare.lock().unwrap_or_else(|e| e.into_inner());
+        // The smallest that fits, so that large buffers go to large leaves.
+        let fit = (0..spare.len())
+            .filter(|&i| spare[i].capacity() >= len)
+            .min_by_key(|&i| spare[i].capacity());
+        let mut v = match fit {
+            Some(i) => spare.swap_remove(i),
+            None => Vec::new(),
+        };
+        drop(spare);
+        if v.len() > len {
+            v.truncate(len);
+        } else {
+            v.resize(len, 0);
+        }
+        v
+    }
+
+    /// Hands buffers back for [`Ctx::cycle_buffer`].
+    fn give_back(&self, buffers: impl IntoIterator<Item = Vec<i32>>) {
+        self.spare
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .extend(buffers);
     }
 
     /// One pass over the pyramid: every leaf and node, then the coarse band.
@@ -855,12 +891,14 @@ impl<'a> Ctx<'a> {
             }
             _ => (None, 0),
         };
+        // Each plane of `cur` holds the samples of the current level in its
+        // first `volume(dims)` values: after a cycle, its low band.
         let mut cur: Vec<Vec<i32>> = match first {
             Some(outs) => {
                 let h = half_dims(dims);
                 self.emit_level(b, 1, &outs, h)?;
                 dims = h;
-                outs.into_iter().map(|o| low_only(o, volume(h))).collect()
+                outs
             }
             None => {
                 let p = to_planar(vol.data(), self.voxel);
@@ -879,26 +917,32 @@ impl<'a> Ctx<'a> {
             let outs: Vec<Vec<i32>> = cur
                 .iter()
                 .map(|p| {
-                    let mut out = vec![0i32; 8 * volume(h)];
-                    forward_cycle(p, dims, &mut out);
+                    let mut out = self.cycle_buffer(8 * volume(h));
+                    forward_cycle(&p[..volume(dims)], dims, &mut out);
                     out
                 })
                 .collect();
-            drop(cur);
-            self.emit_level(b, k, &outs, h)?;
-            cur = outs.into_iter().map(|o| low_only(o, volume(h))).collect();
+            self.give_back(std::mem::replace(&mut cur, outs));
+            self.emit_level(b, k, &cur, h)?;
             dims = h;
             done_levels = k;
         }
         let voxels = volume(roi.dims().to_array()) as u64;
         let done = self.done.fetch_add(voxels, Ordering::Relaxed) + voxels;
         (self.progress)(done, self.total);
-        Ok(Piece { dims, planes: cur })
+        // The piece waits for its siblings: only its samples go up.
+        let n = volume(dims);
+        if cur.iter().all(|p| p.len() == n) {
+            return Ok(Piece { dims, planes: cur });
+        }
+        let planes = cur.iter().map(|p| p[..n].to_vec()).collect();
+        self.give_back(cur);
+        Ok(Piece { dims, planes })
     }
 
     /// The first cycle of a one-component leaf, from its own sample width.
     fn first_cycle<T: Copy + Into<i32>>(&self, src: &[T], dims: [usize; 3]) -> Vec<Vec<i32>> {
-        let mut out = vec![0i32; 8 * volume(half_dims(dims))];
+        let mut out = self.cycle_buffer(8 * volume(half_dims(dims)));
         forward_cycle_from(src, dims, &mut out);
         vec![out]
     }
@@ -970,7 +1014,7 @@ impl<'a> Ctx<'a> {
         let outs: Vec<Vec<i32>> = buf
             .iter()
             .map(|p| {
-                let mut out = vec![0i32; 8 * hn];
+                let mut out = self.cycle_buffer(8 * hn);
                 forward_cycle(p, n, &mut out);
                 out
             })
@@ -982,16 +1026,10 @@ impl<'a> Ctx<'a> {
             brick: b.map(|v| v as u32),
         };
         self.emit_detail(key, &outs, h, [0; 3])?;
-        let planes = outs.into_iter().map(|o| o[..hn].to_vec()).collect();
+        let planes = outs.iter().map(|o| o[..hn].to_vec()).collect();
+        self.give_back(outs);
         Ok(Piece { dims: h, planes })
     }
-}
-
-/// The low band (subband 0) of a cycle output, its memory trimmed.
-fn low_only(mut o: Vec<i32>, h: usize) -> Vec<i32> {
-    o.truncate(h);
-    o.shrink_to_fit();
-    o
 }
 
 /// Copies `src` (extent `sd`) into `dst` (extent `dd`) at `at`.
