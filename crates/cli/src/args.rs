@@ -316,7 +316,7 @@ pub fn parse_window(s: &str) -> Result<(f64, f64), String> {
 pub struct ZstdLevelArg {
     /// zstd's level (1-22) for codec-1 byte planes and codec-3 widths of
     /// the stores encoded: lower encodes faster into a larger store (with
-    /// `--codec fast`, level 1 encodes 14-28 times faster than 19 into a
+    /// `--codec fast`, level 1 encodes 13-38 times faster than 19 into a
     /// 2-8 % larger store; docs/codec.md 5.8).
     #[arg(long, value_name = "N", default_value_t = volstream_codec::DEFAULT_ZSTD_LEVEL,
           value_parser = clap::value_parser!(i32).range(
