@@ -232,27 +232,23 @@ pub(crate) trait ExactHistogram: Copy {
     fn value(index: usize) -> i64;
 }
 
-#[cfg(feature = "encode")]
-impl ExactHistogram for u8 {
-    const SIZE: usize = 1 << 8;
-    fn index(self) -> usize {
-        self.into()
-    }
-    fn value(index: usize) -> i64 {
-        index as i64
-    }
+/// The unsigned types: the value is its own index.
+macro_rules! exact_unsigned {
+    ($t:ty) => {
+        #[cfg(feature = "encode")]
+        impl ExactHistogram for $t {
+            const SIZE: usize = 1 << <$t>::BITS;
+            fn index(self) -> usize {
+                self.into()
+            }
+            fn value(index: usize) -> i64 {
+                index as i64
+            }
+        }
+    };
 }
-
-#[cfg(feature = "encode")]
-impl ExactHistogram for u16 {
-    const SIZE: usize = 1 << 16;
-    fn index(self) -> usize {
-        self.into()
-    }
-    fn value(index: usize) -> i64 {
-        index as i64
-    }
-}
+exact_unsigned!(u8);
+exact_unsigned!(u16);
 
 #[cfg(feature = "encode")]
 impl ExactHistogram for i16 {
