@@ -310,8 +310,9 @@ struct Ctx<'a> {
     coarse: Option<Mutex<Vec<Vec<i32>>>>,
     /// Cycle buffers of finished leaves, for the next ones: a fresh
     /// multi-MiB buffer costs a page fault per 4 KiB page on first touch
-    /// (1.4-6 µs each on the virtual machines measured, docs/codec.md 5.8),
-    /// about a fifth of a quick encode. Dropped with the pass.
+    /// (1.4-6 µs each on the virtual machines measured, docs/codec.md 5.8;
+    /// 6 600 of them in a quick encode of the MNI brain). Dropped with the
+    /// pass.
     spare: Mutex<Vec<Vec<i32>>>,
 }
 
