@@ -104,7 +104,7 @@ pub fn decode(
     let out_voxel = crate::commands::output_voxel(m.voxel, window);
     if let Some(mut writer) = SlabWriter::create(output, out_dims, out_voxel).at(output)? {
         let plane = out_dims.x * out_dims.y * out_voxel.bytes_per_voxel();
-        let planes = slab_planes(plane);
+        let planes = store_slab_planes(plane, m.brick);
         let mut first = true;
         store
             .decode_slabs(level, roi, planes, |slab| -> Result<(), SlabFailure> {
@@ -125,14 +125,33 @@ pub fn decode(
     volstream_format::write_path(&vol, output, None).at(output)
 }
 
-/// Planes per slab of a decode, conversion or extraction written in
-/// slabs: about 16 MiB of output,
-/// in multiples of 64 planes where that many fit (a level-1 brick layer of
-/// the default brick, and the reconstruction's tile height).
-pub(crate) fn slab_planes(plane_bytes: usize) -> usize {
+/// Planes per slab of a conversion or extraction written in slabs: about
+/// 16 MiB of output, in whole layers of `layer` planes where that many fit.
+pub(crate) fn slab_planes(plane_bytes: usize, layer: usize) -> usize {
     let planes = ((16 << 20) / plane_bytes.max(1)).max(1);
-    if planes >= 64 {
-        planes / 64 * 64
+    let layer = layer.max(1);
+    if planes >= layer {
+        planes / layer * layer
+    } else {
+        planes
+    }
+}
+
+/// The most a slab of a store's decode grows to, to be a whole layer of
+/// the finest bricks.
+const MAX_LAYER_BYTES: usize = 256 << 20;
+
+/// Planes per slab of a store's decode: as [`slab_planes`] in layers of
+/// the finest detail bricks (`2·brick` planes at the output's level), and
+/// at least one such layer where it is at most [`MAX_LAYER_BYTES`]. Each
+/// of those bricks' packets is decoded once per slab that reaches into it,
+/// so a thinner slab decodes them again (at 16 planes for bricks of 32,
+/// the MR head's default store took 3.4 times as long as whole).
+fn store_slab_planes(plane_bytes: usize, brick: u32) -> usize {
+    let layer = 2 * brick as usize;
+    let planes = slab_planes(plane_bytes, layer);
+    if planes < layer && layer.saturating_mul(plane_bytes) <= MAX_LAYER_BYTES {
+        layer
     } else {
         planes
     }
@@ -257,4 +276,31 @@ pub fn info(store_path: &Path, as_json: bool) -> Result<(), Failure> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A store's slabs are whole layers of its finest bricks (2·brick
+    /// planes), at least one where that layer is at most 256 MiB, else
+    /// about 16 MiB.
+    #[test]
+    fn store_slabs_are_whole_brick_layers() {
+        // 256×256 u8: 256 planes of 64 KiB make 16 MiB, four layers.
+        assert_eq!(store_slab_planes(64 << 10, 32), 256);
+        // 300 planes fit: rounded down to whole layers.
+        assert_eq!(store_slab_planes((16 << 20) / 300, 32), 256);
+        // 512×512 i16 (512 KiB planes): 32 planes would split each layer
+        // in two; one layer of 64 planes is 32 MiB.
+        assert_eq!(store_slab_planes(512 << 10, 32), 64);
+        assert_eq!(store_slab_planes(512 << 10, 16), 32);
+        // 2048×2048 u16 (8 MiB planes): a layer would be 512 MiB, so the
+        // slab stays at 16 MiB.
+        assert_eq!(store_slab_planes(8 << 20, 32), 2);
+        // Files: about 16 MiB, in whole layers of the given planes.
+        assert_eq!(slab_planes(512 << 10, 64), 32);
+        assert_eq!(slab_planes(64 << 10, 64), 256);
+        assert_eq!(slab_planes(64 << 10, 1), 256);
+    }
 }

@@ -255,8 +255,10 @@ fn write_box(
     let out_voxel = output_voxel(source.voxel(), window);
     if chunk.is_none() {
         if let Some(mut writer) = format::SlabWriter::create(output, dims, out_voxel).at(output)? {
+            // Whole 64-plane layers where that many fit, as a store's
+            // decode has with the default brick.
             let planes =
-                crate::codec_cmds::slab_planes(dims.x * dims.y * out_voxel.bytes_per_voxel());
+                crate::codec_cmds::slab_planes(dims.x * dims.y * out_voxel.bytes_per_voxel(), 64);
             let mut z = roi.min[2];
             while z < roi.max[2] {
                 let mut slab = *roi;

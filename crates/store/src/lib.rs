@@ -794,12 +794,16 @@ impl Store {
     }
 
     /// [`Store::decode`] in slabs: the volume at `level` on `roi` (all of
-    /// it by default), `planes` level-`level` planes at a time along z (the
-    /// last slab may be thinner), each handed to `sink` in order. Each slab
+    /// it by default), `planes` level-`level` planes at a time along z
+    /// (slabs end at multiples of `planes`, so the first and the last may
+    /// be thinner), each handed to `sink` in order. Each slab
     /// reads the packets it needs that are not held yet, and after it the
     /// packets that no later slab needs are dropped, so memory holds the
     /// packets of about one slab per level (plus the coarse band), not the
-    /// volume's.
+    /// volume's. The finest level's packets are decoded for each slab that
+    /// reaches into their brick: slabs of a whole number of those bricks'
+    /// layers (`2·brick` planes) decode each once, thinner ones some more
+    /// than once.
     ///
     /// # Errors
     /// As [`Store::decode`], and the first error of `sink`, which stops it.
@@ -819,7 +823,10 @@ impl Store {
         let mut held: Vec<usize> = Vec::new();
         let mut z = region.min[2];
         while z < region.max[2] {
-            let z_end = (z + planes).min(region.max[2]);
+            // Slabs end at multiples of `planes` (the first may be
+            // thinner), so that slabs of whole brick layers stay aligned to
+            // the bricks whatever the ROI.
+            let z_end = ((z / planes + 1) * planes).min(region.max[2]);
             // The level-0 box whose level-`level` part is planes z..z_end.
             let mut slab = roi;
             slab.min[2] = roi.min[2].max(z << level);

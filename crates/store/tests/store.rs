@@ -474,7 +474,9 @@ fn slabs_decode_like_the_whole_and_drop_what_they_no_longer_need() {
                     whole.data(),
                     "roi {roi:?} level {level} planes {planes}"
                 );
-                assert_eq!(slabs, whole.dims().z.div_ceil(planes));
+                // Slabs end at multiples of `planes` (level-`level` z).
+                let z = roi.unwrap_or(vol.dims().full_box()).at_level(level);
+                assert_eq!(slabs, (z.max[2] - 1) / planes - z.min[2] / planes + 1);
             }
         }
     }
