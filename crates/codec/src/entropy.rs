@@ -24,13 +24,12 @@ pub fn unzigzag(z: u32) -> i32 {
 
 /// Byte planes needed for the largest zigzag value `max`.
 pub fn planes_for(max: u32) -> u8 {
-    match max {
-        0 => 0,
-        1..=0xff => 1,
-        0x100..=0xffff => 2,
-        0x1_0000..=0xff_ffff => 3,
-        _ => 4,
-    }
+    planes_for_width((u32::BITS - max.leading_zeros()) as u8)
+}
+
+/// Byte planes needed for values of `width` bits (0 to 32).
+pub fn planes_for_width(width: u8) -> u8 {
+    width.div_ceil(8)
 }
 
 /// Splits zigzag values into `planes` byte planes.
@@ -107,8 +106,7 @@ pub fn join_planes(raw: &[u8], count: usize, planes: usize) -> Coeffs {
 /// (empty when every coefficient is zero).
 #[cfg(feature = "encode")]
 pub fn compress_planes(coeffs: &[i32], level: i32) -> (u8, Vec<u8>) {
-    let max = coeffs.iter().map(|&c| zigzag(c)).max().unwrap_or(0);
-    compress_known_planes(coeffs, planes_for(max), level)
+    with_planes(coeffs, |planes, bytes| compress_split(planes, bytes, level))
 }
 
 /// [`compress_planes`] where the plane count is already known (that of the
@@ -116,15 +114,19 @@ pub fn compress_planes(coeffs: &[i32], level: i32) -> (u8, Vec<u8>) {
 #[cfg(feature = "encode")]
 pub fn compress_known_planes(coeffs: &[i32], planes: u8, level: i32) -> (u8, Vec<u8>) {
     with_known_planes(coeffs, planes, |planes, bytes| {
-        (
-            planes,
-            if planes == 0 {
-                Vec::new()
-            } else {
-                zstd_compress(bytes, level)
-            },
-        )
+        compress_split(planes, bytes, level)
     })
+}
+
+/// The payload of byte planes already split: empty for no planes.
+#[cfg(feature = "encode")]
+fn compress_split(planes: u8, bytes: &[u8], level: i32) -> (u8, Vec<u8>) {
+    let payload = if planes == 0 {
+        Vec::new()
+    } else {
+        zstd_compress(bytes, level)
+    };
+    (planes, payload)
 }
 
 /// Hands `f` the plane count of `coeffs` and their byte planes (empty when
@@ -306,6 +308,23 @@ pub fn decompress(payload: &[u8], expected: usize) -> Result<Vec<u8>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn plane_counts_follow_the_largest_value() {
+        for (max, planes) in [
+            (0, 0),
+            (1, 1),
+            (0xff, 1),
+            (0x100, 2),
+            (0xffff, 2),
+            (0x1_0000, 3),
+            (0xff_ffff, 3),
+            (0x100_0000, 4),
+            (u32::MAX, 4),
+        ] {
+            assert_eq!(planes_for(max), planes, "{max:#x}");
+        }
+    }
 
     #[test]
     fn zigzag_round_trips() {

@@ -665,9 +665,10 @@ pub fn encode_packet_with(
     );
     if policy == CodecPolicy::Fast {
         // One pass gives the group widths, and from the widest the byte
-        // planes of codec 1 (a width of 0 to 8 bits is one plane, ...).
+        // planes of codec 1.
         let widths = crate::bitpack::group_widths(coeffs);
-        let planes = widths.iter().max().map_or(0, |&w| w.div_ceil(8));
+        let widest = widths.iter().copied().max().unwrap_or(0);
+        let planes = crate::entropy::planes_for_width(widest);
         let (planes, payload) = crate::entropy::compress_known_planes(coeffs, planes, zstd_level);
         let zstd = zstd_packet(
             key,
