@@ -303,17 +303,22 @@ fn count_interleaved<T: ExactHistogram>(table: &mut [u64], values: &[T]) -> Opti
 mod tests {
     use super::*;
 
-    #[test]
-    fn histograms_count_each_voxel_at_its_histogram_value() {
-        let mut r = 0x2545_f491_4f6c_dd1du64;
-        let data: Vec<u8> = (0..4096)
+    /// `n` bytes of a xorshift sequence from `seed`, each kept by `keep`.
+    fn xorshift_bytes(seed: u64, n: usize, keep: impl Fn(u64) -> u8) -> Vec<u8> {
+        let mut r = seed;
+        (0..n)
             .map(|_| {
                 r ^= r << 13;
                 r ^= r >> 7;
                 r ^= r << 17;
-                r as u8
+                keep(r)
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn histograms_count_each_voxel_at_its_histogram_value() {
+        let data = xorshift_bytes(0x2545_f491_4f6c_dd1d, 4096, |r| r as u8);
         for voxel in [
             VoxelType::U8,
             VoxelType::I8,
@@ -337,20 +342,14 @@ mod tests {
     /// the four counting lanes.
     #[test]
     fn exact_histograms_match_the_byte_path_and_find_the_extremes() {
-        let mut r = 0x9e37_79b9_7f4a_7c15u64;
-        let data: Vec<u8> = (0..4099 * 2)
-            .map(|_| {
-                r ^= r << 13;
-                r ^= r >> 7;
-                r ^= r << 17;
-                // Mostly zeros, as a scan's background.
-                if r % 4 == 0 {
-                    r as u8
-                } else {
-                    0
-                }
-            })
-            .collect();
+        // Mostly zeros, as a scan's background.
+        let data = xorshift_bytes(0x9e37_79b9_7f4a_7c15, 4099 * 2, |r| {
+            if r % 4 == 0 {
+                r as u8
+            } else {
+                0
+            }
+        });
         fn check<T: ExactHistogram + Into<i64>>(voxel: VoxelType, data: &[u8], values: &[T]) {
             let (a, b) = values.split_at(values.len() / 3);
             let mut typed = Stats::new(voxel);
