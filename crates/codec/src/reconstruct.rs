@@ -829,7 +829,7 @@ impl Reconstructor {
         let region = roi.at_level(level);
         let od = region.dims();
         let bpv = self.voxel.bytes_per_voxel();
-        let mut data = vec![0u8; od.x * od.y * od.z * bpv];
+        let mut data = zeroed_output(od.x * od.y * od.z * bpv);
         // Tiles on a grid of level-`level` positions aligned to the bricks
         // of level `level + 1` (two positions per coefficient), so that a
         // fetched packet serves one tile.
@@ -1152,6 +1152,25 @@ impl Reconstructor {
     }
 }
 
+/// Outputs at least this large are zeroed by every thread of the pool.
+#[cfg(feature = "parallel")]
+const PARALLEL_ZERO_BYTES: usize = 1 << 20;
+
+/// A zeroed output buffer of `n` bytes. In a warm process the allocator
+/// hands back used memory, which `calloc` clears on one thread: 6-8 % of a
+/// whole-store fast-tier decode on one core, and a serial part of it
+/// however many cores decode, so a large buffer is cleared by them all.
+fn zeroed_output(n: usize) -> Vec<u8> {
+    #[cfg(feature = "parallel")]
+    if n >= PARALLEL_ZERO_BYTES && rayon::current_num_threads() > 1 {
+        use rayon::prelude::*;
+        let mut v = Vec::with_capacity(n);
+        v.par_extend(rayon::iter::repeat_n(0u8, n));
+        return v;
+    }
+    vec![0u8; n]
+}
+
 /// The tiles of the slab of planes `z0..z1` of `region` (whose output
 /// `chunk` holds), on the tile bounds `xs`, `ys`, each with its pieces of
 /// the slab's output rows, cut at the tiles' x bounds: tiles are then
@@ -1371,4 +1390,21 @@ struct Scratch {
 /// a low band first cost a pass over it.
 fn resize_for_overwrite(v: &mut Vec<i32>, n: usize) {
     v.resize(n, 0);
+}
+
+#[cfg(test)]
+mod tests {
+    #[cfg(feature = "parallel")]
+    #[test]
+    fn a_large_output_is_zeroed_by_the_pool_to_its_length() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for n in [super::PARALLEL_ZERO_BYTES - 1, super::PARALLEL_ZERO_BYTES + 3] {
+            let v = pool.install(|| super::zeroed_output(n));
+            assert_eq!(v.len(), n);
+            assert!(v.iter().all(|&b| b == 0));
+        }
+    }
 }
