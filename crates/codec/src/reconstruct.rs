@@ -1220,6 +1220,25 @@ trait RowSink<T> {
     /// Takes the values of row `(y, z)` (the positions of the region the
     /// rows are made for).
     fn row(&mut self, y: usize, z: usize, values: &[T]);
+
+    /// Takes the part `keep` of the row `(y, z)` that the inverse x step
+    /// of `low` and `high` makes, `out.len()` samples long, with `out` as
+    /// room for the whole row.
+    #[inline(always)]
+    fn x_row(
+        &mut self,
+        y: usize,
+        z: usize,
+        low: &[T],
+        high: &[T],
+        keep: std::ops::Range<usize>,
+        out: &mut [T],
+    ) where
+        T: Lane,
+    {
+        inv_x(low, high, out);
+        self.row(y, z, &out[keep]);
+    }
 }
 
 /// Rows into a low band laid over `region` (x fastest).
@@ -1254,6 +1273,58 @@ impl<T: Lane> RowSink<T> for VoxelRows<'_, '_> {
         let out = &mut self.rows[(z - self.z0) * self.ny + (y - self.y0)];
         write_row(self.voxel, self.component, values, out);
     }
+
+    /// Single-component 8- and 16-bit voxels are written by the x step
+    /// itself, not from a row of lanes in between: one pass over the row
+    /// fewer, in the loop that is most of a fast-tier decode.
+    #[inline(always)]
+    fn x_row(
+        &mut self,
+        y: usize,
+        z: usize,
+        low: &[T],
+        high: &[T],
+        keep: std::ops::Range<usize>,
+        out: &mut [T],
+    ) {
+        let bytes = match self.voxel {
+            VoxelType::U8 | VoxelType::I8 => 1,
+            VoxelType::U16 | VoxelType::I16 => 2,
+            _ => 0,
+        };
+        if bytes == 0 || keep.start % 2 == 1 {
+            inv_x(low, high, out);
+            return self.row(y, z, &out[keep]);
+        }
+        let row = &mut self.rows[(z - self.z0) * self.ny + (y - self.y0)];
+        let n = keep.len();
+        let first = keep.start / 2;
+        let (low, high) = (&low[first..], &high[first..]);
+        let pairs = low.iter().zip(high).map(|(&l, &h)| {
+            let a = l.sub(h.half());
+            (a.to_i32(), a.add(h).to_i32())
+        });
+        if bytes == 1 {
+            for (p, (a, b)) in row[..n / 2 * 2].chunks_exact_mut(2).zip(pairs) {
+                p[0] = a as u8;
+                p[1] = b as u8;
+            }
+        } else {
+            for (p, (a, b)) in row[..n / 2 * 4].chunks_exact_mut(4).zip(pairs) {
+                p[..2].copy_from_slice(&(a as u16).to_le_bytes());
+                p[2..].copy_from_slice(&(b as u16).to_le_bytes());
+            }
+        }
+        if n % 2 == 1 {
+            // The last sample kept: the first of a pair, or a lone sample
+            // at the end of an odd row, which passes unchanged.
+            let (l, h) = (low[n / 2], high[n / 2]);
+            let lone = keep.end == out.len() && out.len() % 2 == 1;
+            let v = if lone { l } else { l.sub(h.half()) }.to_i32();
+            let at = (n - 1) * bytes;
+            row[at..at + bytes].copy_from_slice(&(v as u16).to_le_bytes()[..bytes]);
+        }
+    }
 }
 
 /// The x steps of an inverse cycle's rows: each row inside `next` is
@@ -1271,8 +1342,8 @@ impl<T: Lane, S: RowSink<T>> XRows<T> for EmitRows<'_, T, S> {
     fn put(&mut self, y: usize, z: usize, low: &[T], high: &[T]) {
         let n = self.next;
         if n.min[1] <= y && y < n.max[1] && n.min[2] <= z && z < n.max[2] {
-            inv_x(low, high, self.out);
-            self.sink.row(y, z, &self.out[self.keep.clone()]);
+            self.sink
+                .x_row(y, z, low, high, self.keep.clone(), self.out);
         }
     }
 }
@@ -1401,7 +1472,10 @@ mod tests {
             .num_threads(2)
             .build()
             .unwrap();
-        for n in [super::PARALLEL_ZERO_BYTES - 1, super::PARALLEL_ZERO_BYTES + 3] {
+        for n in [
+            super::PARALLEL_ZERO_BYTES - 1,
+            super::PARALLEL_ZERO_BYTES + 3,
+        ] {
             let v = pool.install(|| super::zeroed_output(n));
             assert_eq!(v.len(), n);
             assert!(v.iter().all(|&b| b == 0));
