@@ -35,12 +35,12 @@ use crate::fit::ModelFit;
 use crate::geometry::{subband_extent, Geometry, PacketKey, PacketKind};
 use crate::manifest::{Histogram, HistogramSource};
 use crate::packet::{encode_packet_with, CodecPolicy};
-use crate::transform::{forward_cycle, forward_cycle_from, half_dims};
+use crate::transform::{forward_cycle, forward_cycle_from, forward_cycle_strided, half_dims};
 use crate::voxels::{histogram_offset, histogram_shift, to_planar, Stats};
 use crate::CodecError;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
-use volstream_volume::{Box3, SourceError, VoxelSource, VoxelType};
+use volstream_volume::{Box3, SourceError, Volume, VoxelSource, VoxelType};
 
 /// Options of an encode.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -846,6 +846,14 @@ impl<'a> Ctx<'a> {
             b.map(|v| v * s),
             std::array::from_fn(|a| ((b[a] + 1) * s).min(n[a])),
         );
+        // 8-bit voxels held in memory go through the first cycle in place:
+        // the copy of the box cost a pass over it and, on a leaf's fresh
+        // buffer, a page fault per 4 KiB.
+        if let (VoxelType::U8, 1.., Some(whole)) = (self.voxel, self.m, self.source.in_memory()) {
+            if whole.voxel() == VoxelType::U8 && whole.dims() == self.geom.dims {
+                return self.leaf_in_place(whole, b, roi);
+            }
+        }
         let vol = self
             .source
             .read_box(&roi)
@@ -866,7 +874,7 @@ impl<'a> Ctx<'a> {
         let mut stats = Stats::new(self.voxel);
         // Scalar types go through the first cycle from their own width; colour
         // types are split into i32 planes first.
-        let (first, mut done_levels) = match (self.voxel, self.m) {
+        let (first, done_levels) = match (self.voxel, self.m) {
             (_, 0) => (None, 0),
             (VoxelType::U8, _) => {
                 stats.add_exact(vol.data());
@@ -894,7 +902,7 @@ impl<'a> Ctx<'a> {
         };
         // Each plane of `cur` holds the samples of the current level in its
         // first `volume(dims)` values: after a cycle, its low band.
-        let mut cur: Vec<Vec<i32>> = match first {
+        let cur: Vec<Vec<i32>> = match first {
             Some(outs) => {
                 let h = half_dims(dims);
                 self.emit_level(b, 1, &outs, h)?;
@@ -908,10 +916,49 @@ impl<'a> Ctx<'a> {
             }
         };
         drop(vol);
+        self.leaf_rest(b, &roi, &stats, cur, dims, done_levels)
+    }
+
+    /// [`Ctx::leaf`] of an 8-bit leaf of a volume held in memory, its first
+    /// cycle reading the voxels where they are.
+    fn leaf_in_place(
+        &self,
+        whole: &Volume,
+        b: [usize; 3],
+        roi: Box3,
+    ) -> Result<Piece, EncodeError> {
+        let n = self.geom.dims.to_array();
+        let dims = roi.dims().to_array();
+        let pitch = [n[0], n[0] * n[1]];
+        let start = roi.min[2] * pitch[1] + roi.min[1] * pitch[0] + roi.min[0];
+        let src = &whole.data()[start..];
+        let mut stats = Stats::new(self.voxel);
+        stats.add_exact_rows((0..dims[2]).flat_map(|z| {
+            (0..dims[1]).map(move |y| &src[z * pitch[1] + y * pitch[0]..][..dims[0]])
+        }));
+        let h = half_dims(dims);
+        let mut out = self.cycle_buffer(8 * volume(h));
+        forward_cycle_strided(src, dims, pitch, &mut out);
+        let outs = vec![out];
+        self.emit_level(b, 1, &outs, h)?;
+        self.leaf_rest(b, &roi, &stats, outs, h, 1)
+    }
+
+    /// The rest of a leaf after its first cycle (or none): its voxels'
+    /// statistics merged, its remaining cycles, its low band returned.
+    fn leaf_rest(
+        &self,
+        b: [usize; 3],
+        roi: &Box3,
+        stats: &Stats,
+        mut cur: Vec<Vec<i32>>,
+        mut dims: [usize; 3],
+        mut done_levels: u32,
+    ) -> Result<Piece, EncodeError> {
         self.stats
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .merge(&stats);
+            .merge(stats);
         while done_levels < self.m {
             let k = done_levels + 1;
             let h = half_dims(dims);

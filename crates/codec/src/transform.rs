@@ -231,26 +231,45 @@ pub fn forward_cycle(src: &[i32], n: [usize; 3], out: &mut [i32]) {
 }
 
 /// [`forward_cycle`] straight from narrower samples (`u8`, `i16`, `u16`),
-/// so the first cycle reads the voxels without an `i32` copy.
-///
-/// Compiled once more for AVX2 and chosen at run time where the CPU has it
-/// (the x step's deinterleaving and widening take twice as wide vectors).
+/// so the first cycle reads the voxels without an `i32` copy. Through
+/// [`forward_cycle_strided`], compiled once more for AVX2 and chosen at run
+/// time where the CPU has it (the x step's deinterleaving and widening take
+/// twice as wide vectors).
 ///
 /// # Panics
 /// When the buffer lengths do not match `n`.
-#[multiversion::multiversion(targets("x86_64+avx2"))]
 pub fn forward_cycle_from<T: Copy + Into<i32>>(src: &[T], n: [usize; 3], out: &mut [i32]) {
+    assert_eq!(src.len(), volume(n), "forward_cycle: source length");
+    forward_cycle_strided(src, n, [n[0], n[0] * n[1]], out);
+}
+
+/// [`forward_cycle_from`] of a box inside a larger array, read in place:
+/// sample `(x, y, z)` of the box is `src[z·pitch[1] + y·pitch[0] + x]`.
+/// Compiled once more for AVX2 as [`forward_cycle_from`] is.
+///
+/// # Panics
+/// When `src` is too short for the box or `out` does not match `n`.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+pub fn forward_cycle_strided<T: Copy + Into<i32>>(
+    src: &[T],
+    n: [usize; 3],
+    pitch: [usize; 2],
+    out: &mut [i32],
+) {
     let h = half_dims(n);
     let hn = volume(h);
-    assert_eq!(src.len(), volume(n), "forward_cycle: source length");
     assert_eq!(out.len(), 8 * hn, "forward_cycle: output length");
     if hn == 0 {
         return;
     }
     let [nx, ny, nz] = n;
+    assert!(
+        (nz - 1) * pitch[1] + (ny - 1) * pitch[0] + nx <= src.len(),
+        "forward_cycle: source too short for its box"
+    );
     let hx = h[0];
     let mut subbands = split8(out, hn);
-    let row = |y: usize, z: usize| &src[(z * ny + y) * nx..(z * ny + y + 1) * nx];
+    let row = |y: usize, z: usize| &src[z * pitch[1] + y * pitch[0]..][..nx];
     for kz in 0..h[2] {
         let z1 = 2 * kz + 1 < nz;
         for ky in 0..h[1] {

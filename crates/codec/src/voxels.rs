@@ -195,7 +195,15 @@ impl Stats {
     /// Adds the voxels of an 8- or 16-bit scalar type, given as values:
     /// one pass for the histogram, the extremes read off it.
     pub fn add_exact<T: ExactHistogram>(&mut self, values: &[T]) {
-        if let Some((lo, hi)) = count_interleaved(&mut self.table, values) {
+        self.add_exact_rows([values]);
+    }
+
+    /// [`Stats::add_exact`] of values given as rows (a box read in place).
+    pub fn add_exact_rows<'a, T: ExactHistogram + 'a>(
+        &mut self,
+        rows: impl IntoIterator<Item = &'a [T]>,
+    ) {
+        if let Some((lo, hi)) = count_interleaved(&mut self.table, rows) {
             self.min = self.min.min(T::value(lo));
             self.max = self.max.max(T::value(hi));
         }
@@ -204,7 +212,7 @@ impl Stats {
     fn add_histogram(&mut self, voxel: VoxelType, data: &[u8]) {
         match voxel {
             VoxelType::U8 => {
-                count_interleaved(&mut self.table, data);
+                count_interleaved(&mut self.table, [data]);
             }
             _ => data
                 .chunks_exact(voxel.bytes_per_voxel())
@@ -268,34 +276,49 @@ impl ExactHistogram for i16 {
 /// wrote. `table` has `T::SIZE` entries. Returns the lowest and the
 /// highest index counted.
 #[cfg(feature = "encode")]
-fn count_interleaved<T: ExactHistogram>(table: &mut [u64], values: &[T]) -> Option<(usize, usize)> {
+fn count_interleaved<'a, T: ExactHistogram + 'a>(
+    table: &mut [u64],
+    rows: impl IntoIterator<Item = &'a [T]>,
+) -> Option<(usize, usize)> {
     let mut lanes = vec![[0u32; 4]; T::SIZE];
     // A slice of constant length, so that indexing it by a value of the
     // type needs no bounds check.
     let lanes = &mut lanes[..T::SIZE];
     let table = &mut table[..T::SIZE];
     let (mut lo, mut hi) = (usize::MAX, 0);
-    // A piece adds at most 2^28 to a count, so the u32s never overflow.
-    for piece in values.chunks(1 << 30) {
-        let quads = piece.chunks_exact(4);
-        let rest = quads.remainder();
-        for q in quads {
-            for (lane, v) in q.iter().enumerate() {
-                lanes[v.index()][lane] += 1;
-            }
-        }
-        for v in rest {
-            lanes[v.index()][0] += 1;
-        }
+    let mut flush = |lanes: &mut [[u32; 4]]| {
         for (i, (t, l)) in table.iter_mut().zip(lanes.iter_mut()).enumerate() {
             let c = l.iter().map(|&c| u64::from(c)).sum::<u64>();
             if c > 0 {
-                (lo, hi) = (lo.min(i), i);
+                (lo, hi) = (lo.min(i), hi.max(i));
             }
             *t += c;
             *l = [0; 4];
         }
+    };
+    // The lanes are flushed before they hold 2^30 values, so no u32 count
+    // overflows.
+    let mut pending = 0usize;
+    for row in rows {
+        for piece in row.chunks(1 << 29) {
+            if pending + piece.len() > 1 << 30 {
+                flush(lanes);
+                pending = 0;
+            }
+            pending += piece.len();
+            let quads = piece.chunks_exact(4);
+            let rest = quads.remainder();
+            for q in quads {
+                for (lane, v) in q.iter().enumerate() {
+                    lanes[v.index()][lane] += 1;
+                }
+            }
+            for v in rest {
+                lanes[v.index()][0] += 1;
+            }
+        }
     }
+    flush(lanes);
     (lo <= hi).then_some((lo, hi))
 }
 

@@ -9,7 +9,7 @@ use volstream_codec::{
     decode_packet, encode, plan_keys, CodecPolicy, Coeffs, EncodeOptions, Geometry, PacketHeader,
     PacketKey, PacketKind, ReconstructError, Reconstructor,
 };
-use volstream_volume::{Box3, Dims, Volume, VoxelType};
+use volstream_volume::{Box3, Dims, SourceError, Volume, VoxelSource, VoxelType};
 
 /// The level-`k` low band of one component by the definition, with naive
 /// loops: halve along x, then y, then z, `k` times; a pair `(a, b)` gives
@@ -344,11 +344,34 @@ proptest! {
         for other in &all[1..] {
             prop_assert_eq!(other, &all[0]);
         }
+        // A volume in memory is read in place (8-bit leaves) or through
+        // copies of its boxes: the same packets and statistics.
+        let opts = EncodeOptions { levels: Some(levels), brick: 4, zstd_level: 1, max_block_edge: 8, ..EncodeOptions::default() };
+        let (direct, packets) = encode_all(&vol, &opts);
+        let (copied, copied_packets) = volstream_codec::encode_in_memory(&Copying(&vol), &opts).unwrap();
+        prop_assert_eq!(copied_packets, packets);
+        prop_assert_eq!(copied.histogram, direct.histogram);
+        prop_assert_eq!(copied.value_range, direct.value_range);
     }
 
     #[test]
     fn packet_parsing_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
         let _ = decode_packet(&bytes);
+    }
+}
+
+/// A source that gives copies of boxes only, as a file reader does.
+struct Copying<'a>(&'a Volume);
+
+impl VoxelSource for Copying<'_> {
+    fn dims(&self) -> Dims {
+        self.0.dims()
+    }
+    fn voxel(&self) -> VoxelType {
+        self.0.voxel()
+    }
+    fn read_box(&self, roi: &Box3) -> Result<Volume, SourceError> {
+        self.0.read_box(roi)
     }
 }
 

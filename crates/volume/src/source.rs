@@ -33,6 +33,12 @@ pub trait VoxelSource: Sync {
     /// # Errors
     /// Whatever the underlying reader reports.
     fn read_box(&self, roi: &Box3) -> Result<Volume, SourceError>;
+    /// The whole volume, where the source already holds it in memory in
+    /// the canonical layout: a reader can then take boxes in place rather
+    /// than through [`VoxelSource::read_box`]'s copy.
+    fn in_memory(&self) -> Option<&Volume> {
+        None
+    }
 }
 
 impl VoxelSource for Volume {
@@ -53,5 +59,8 @@ impl VoxelSource for Volume {
     }
     fn read_box(&self, roi: &Box3) -> Result<Volume, SourceError> {
         Ok(self.crop(roi)?)
+    }
+    fn in_memory(&self) -> Option<&Volume> {
+        Some(self)
     }
 }
