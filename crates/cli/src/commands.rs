@@ -401,16 +401,13 @@ fn slice(
     let spec = raw_spec(raw)?;
     let source = open_input(file, spec.as_ref())?;
     let dims = source.dims();
-    let extent = dims.get(axis);
-    if index >= extent {
-        return Err(Failure::usage(format!(
-            "{}: slice index {index} along {axis} is out of range: the extent is {extent}",
-            file.display()
-        )));
-    }
-    let mut plane = dims.full_box();
-    plane.min[axis.index()] = index;
-    plane.max[axis.index()] = index + 1;
+    let plane = dims.plane_box(axis, index).ok_or_else(|| {
+        Failure::usage(format!(
+            "{}: slice index {index} along {axis} is out of range: the extent is {}",
+            file.display(),
+            dims.get(axis)
+        ))
+    })?;
     let mut vol = read_box(source.as_ref(), &plane, file)?;
     if let Some((lo, hi)) = window {
         vol = vol

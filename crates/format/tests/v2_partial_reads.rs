@@ -33,9 +33,7 @@ fn slices_and_boxes_read_only_their_chunks() {
     ];
     for (axis, index, chunks) in cases {
         let r = V2Reader::open(&path).unwrap();
-        let mut plane = dims.full_box();
-        plane.min[axis.index()] = index;
-        plane.max[axis.index()] = index + 1;
+        let plane = dims.plane_box(axis, index).unwrap();
         let got = r.read_box(&plane).unwrap();
         assert_eq!(got, v.crop(&plane).unwrap());
         assert_eq!(r.bytes_read(), chunks * chunk_bytes, "{axis} slice");

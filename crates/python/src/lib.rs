@@ -415,15 +415,12 @@ impl Store {
     ) -> PyResult<Bound<'py, PyAny>> {
         let axis: Axis = axis.parse().map_err(error)?;
         let dims = self.inner.manifest().dims;
-        if index >= dims.get(axis) {
-            return Err(error(format!(
+        let plane = dims.plane_box(axis, index).ok_or_else(|| {
+            error(format!(
                 "index {index} is beyond the extent {} along {axis}",
                 dims.get(axis)
-            )));
-        }
-        let mut plane = dims.full_box();
-        plane.min[axis.index()] = index;
-        plane.max[axis.index()] = index + 1;
+            ))
+        })?;
         let image = py
             .detach(|| {
                 let vol = self.inner.decode(level, Some(plane))?;

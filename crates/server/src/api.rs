@@ -464,22 +464,19 @@ pub async fn slice(
         .parse()
         .map_err(|e: String| ApiError::bad_request(format!("axis: {e}")))?;
     let dims = store.manifest().dims;
-    let extent = dims.get(axis);
     let index: usize = p
         .get("index")
         .ok_or_else(|| ApiError::bad_request("index: missing"))?
         .parse()
         .map_err(|_| ApiError::bad_request("index: not a non-negative integer"))?;
-    if index >= extent {
-        return Err(ApiError::bad_request(format!(
-            "index: {index} is beyond the extent {extent} along {axis}"
-        )));
-    }
+    let plane = dims.plane_box(axis, index).ok_or_else(|| {
+        ApiError::bad_request(format!(
+            "index: {index} is beyond the extent {} along {axis}",
+            dims.get(axis)
+        ))
+    })?;
     let level = parse_level_param(&p, "level", &store)?.unwrap_or(0);
     let window = window_param(&p)?;
-    let mut plane = dims.full_box();
-    plane.min[axis.index()] = index;
-    plane.max[axis.index()] = index + 1;
     // The decode stops before its next packet once the client is gone.
     let (_gone_on_drop, gone) = ClientGone::watch();
     let png = blocking(move || {

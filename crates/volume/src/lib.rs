@@ -86,6 +86,19 @@ impl Dims {
             max: [self.x, self.y, self.z],
         }
     }
+
+    /// The one-voxel-thick box of plane `index` across `axis` (an
+    /// axis-aligned cross-section), or `None` when `index` is not below the
+    /// extent along `axis`.
+    pub fn plane_box(self, axis: Axis, index: usize) -> Option<Box3> {
+        if index >= self.get(axis) {
+            return None;
+        }
+        let mut plane = self.full_box();
+        plane.min[axis.index()] = index;
+        plane.max[axis.index()] = index + 1;
+        Some(plane)
+    }
 }
 
 impl fmt::Display for Dims {
@@ -618,6 +631,21 @@ mod tests {
             Volume::zeros(Dims::new(usize::MAX, 2, 2), VoxelType::U8),
             Err(VolumeError::TooLarge { .. })
         ));
+    }
+
+    #[test]
+    fn plane_boxes_are_one_voxel_thick_and_end_at_the_extent() {
+        let d = Dims::new(4, 3, 2);
+        assert_eq!(
+            d.plane_box(Axis::Y, 2),
+            Some(Box3::new([0, 2, 0], [4, 3, 2]))
+        );
+        assert_eq!(
+            d.plane_box(Axis::Z, 0),
+            Some(Box3::new([0, 0, 0], [4, 3, 1]))
+        );
+        assert_eq!(d.plane_box(Axis::X, 4), None);
+        assert_eq!(d.plane_box(Axis::Z, 2), None);
     }
 
     #[test]
